@@ -1,0 +1,35 @@
+//! The detection API shared by the USIP network and the classical detectors.
+
+mod error;
+mod keypoints;
+mod options;
+
+pub use error::DetectError;
+pub use keypoints::{Keypoint, Keypoints, StageTimings};
+pub use options::DetectOptions;
+
+use crate::cloud::PointCloud;
+
+/// A keypoint detector: a cloud in, keypoints sorted by ascending sigma (most stable first) out.
+pub trait Detector: Send + Sync {
+    /// Short name used in tables and on the command line (`usip`, `iss`, ...).
+    fn name(&self) -> &str;
+
+    /// Largest keypoint count this detector accepts (M for the network).
+    fn max_keypoints(&self) -> usize;
+
+    fn detect(&self, cloud: &PointCloud, options: &DetectOptions) -> Result<Keypoints, DetectError>;
+
+    /// One result per cloud, in order; one bad cloud does not fail the rest.
+    fn detect_batch(
+        &self,
+        clouds: &[&PointCloud],
+        options: &[DetectOptions],
+    ) -> Vec<Result<Keypoints, DetectError>> {
+        clouds
+            .iter()
+            .zip(options)
+            .map(|(c, o)| self.detect(c, o))
+            .collect()
+    }
+}

@@ -1,0 +1,51 @@
+use serde::{Deserialize, Serialize};
+
+use super::DetectError;
+
+/// What the caller asks of one detection.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct DetectOptions {
+    /// How many keypoints to return (1..=M).
+    pub keypoint_count: usize,
+    /// Keep only keypoints with sigma strictly below this; None keeps all.
+    pub sigma_threshold: Option<f32>,
+    /// Greedy non-maximum suppression radius in metres, smallest sigma first; 0 turns it off.
+    pub nms_radius: f32,
+    /// Seeds the random subsampling and FPS, so equal inputs give bitwise equal keypoints.
+    pub seed: u64,
+}
+
+impl Default for DetectOptions {
+    fn default() -> Self {
+        Self {
+            keypoint_count: 128,
+            sigma_threshold: None,
+            nms_radius: 0.0,
+            seed: 0,
+        }
+    }
+}
+
+impl DetectOptions {
+    /// Checks every field against its limit; `max_keypoints` is the detector's M.
+    pub fn validate(&self, max_keypoints: usize) -> Result<(), DetectError> {
+        if self.keypoint_count == 0 || self.keypoint_count > max_keypoints {
+            return Err(DetectError::KeypointCount {
+                got: self.keypoint_count,
+                max: max_keypoints,
+            });
+        }
+        if let Some(t) = self.sigma_threshold
+            && !(t.is_finite() && t > 0.0)
+        {
+            return Err(DetectError::SigmaThreshold { got: t });
+        }
+        if !(self.nms_radius.is_finite() && self.nms_radius >= 0.0) {
+            return Err(DetectError::NmsRadius {
+                got: self.nms_radius,
+            });
+        }
+        Ok(())
+    }
+}

@@ -1,0 +1,7 @@
+//! USIP: unsupervised stable interest point detection for 3D lidar point clouds
+//! (Li and Lee, ICCV 2019), with the service that serves it.
+
+pub mod cloud;
+pub mod detect;
+pub mod geometry;
+pub mod preprocess;

@@ -1,0 +1,7 @@
+mod cli;
+
+use clap::Parser;
+
+fn main() -> anyhow::Result<()> {
+    cli::Cli::parse().command.run()
+}
