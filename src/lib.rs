@@ -4,4 +4,5 @@
 pub mod cloud;
 pub mod detect;
 pub mod geometry;
+pub mod kitti;
 pub mod preprocess;
