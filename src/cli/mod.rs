@@ -1,5 +1,9 @@
 //! The `usip` command line: one file per subcommand.
 
+mod bench;
+mod detect;
+mod train;
+
 use clap::{Parser, Subcommand};
 
 /// USIP keypoint detector for 3D lidar point clouds.
@@ -11,10 +15,18 @@ pub struct Cli {
 }
 
 #[derive(Debug, Subcommand)]
-pub enum Command {}
+pub enum Command {
+    Detect(detect::DetectArgs),
+    Train(train::TrainArgs),
+    Bench(bench::BenchArgs),
+}
 
 impl Command {
     pub fn run(self) -> anyhow::Result<()> {
-        match self {}
+        match self {
+            Command::Detect(a) => a.run(),
+            Command::Train(a) => a.run(),
+            Command::Bench(a) => a.run(),
+        }
     }
 }

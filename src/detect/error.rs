@@ -13,6 +13,8 @@ pub enum DetectError {
     SigmaThreshold { got: f32 },
     #[error("nms_radius must be a finite number >= 0, got {got}")]
     NmsRadius { got: f32 },
+    #[error("after the {voxel} m voxel grid the cloud keeps {got} points, fewer than the {min} the model needs")]
+    TooFewAfterVoxel { got: usize, min: usize, voxel: f32 },
     #[error("inference failed: {0}")]
     Inference(String),
 }

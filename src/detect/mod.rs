@@ -3,10 +3,12 @@
 mod error;
 mod keypoints;
 mod options;
+mod usip;
 
 pub use error::DetectError;
 pub use keypoints::{Keypoint, Keypoints, StageTimings};
 pub use options::DetectOptions;
+pub use usip::{DEFAULT_MAX_POINTS, UsipDetector, select_keypoints};
 
 use crate::cloud::PointCloud;
 

@@ -1,0 +1,126 @@
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, bail};
+use clap::{Args, ValueEnum};
+
+use usip::cloud::{self, PointCloud};
+use usip::detect::{DetectOptions, Detector, Keypoints, UsipDetector};
+use usip::model::default_model_dir;
+
+/// Detect keypoints in point cloud files (.bin, .pcd, .ply).
+#[derive(Debug, Args)]
+pub struct DetectArgs {
+    /// Point cloud files.
+    #[arg(required = true)]
+    pub files: Vec<PathBuf>,
+    /// Model directory (manifest.json + weights.bpk); defaults to the shipped model.
+    #[arg(long, env = "USIP_MODEL")]
+    pub model: Option<PathBuf>,
+    /// Keypoints to return per cloud (1..=M).
+    #[arg(long, default_value_t = 128)]
+    pub keypoints: usize,
+    /// Keep only keypoints whose sigma is below this.
+    #[arg(long)]
+    pub sigma_threshold: Option<f32>,
+    /// Non-maximum suppression radius in metres (0 = off).
+    #[arg(long, default_value_t = 0.0)]
+    pub nms_radius: f32,
+    /// Seed for subsampling and FPS.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Output format.
+    #[arg(long, value_enum, default_value_t = OutputFormat::Json)]
+    pub format: OutputFormat,
+    /// Write one file per input here (NAME.keypoints.EXT) instead of printing to stdout.
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum OutputFormat {
+    Json,
+    Csv,
+    Ply,
+}
+
+impl DetectArgs {
+    pub fn run(self) -> anyhow::Result<()> {
+        let dir = self.model.clone().unwrap_or_else(default_model_dir);
+        let detector = UsipDetector::load(&dir).with_context(|| format!("loading model {}", dir.display()))?;
+        let options = DetectOptions {
+            keypoint_count: self.keypoints,
+            sigma_threshold: self.sigma_threshold,
+            nms_radius: self.nms_radius,
+            seed: self.seed,
+        };
+        options.validate(detector.max_keypoints())?;
+        if let Some(out) = &self.out {
+            std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+        }
+        let mut failed = 0;
+        for file in &self.files {
+            let result = cloud::read(file)
+                .map_err(anyhow::Error::from)
+                .and_then(|c| detector.detect(&c, &options).map_err(anyhow::Error::from));
+            match result {
+                Ok(kps) => self.emit(file, &kps)?,
+                Err(e) => {
+                    failed += 1;
+                    eprintln!("{}: {e:#}", file.display());
+                }
+            }
+        }
+        if failed > 0 {
+            bail!("{failed} of {} files failed", self.files.len());
+        }
+        Ok(())
+    }
+
+    fn emit(&self, file: &Path, kps: &Keypoints) -> anyhow::Result<()> {
+        let bytes = encode(file, kps, self.format)?;
+        match &self.out {
+            Some(dir) => {
+                let stem = file.file_stem().unwrap_or_default().to_string_lossy();
+                let ext = match self.format {
+                    OutputFormat::Json => "json",
+                    OutputFormat::Csv => "csv",
+                    OutputFormat::Ply => "ply",
+                };
+                let path = dir.join(format!("{stem}.keypoints.{ext}"));
+                std::fs::write(&path, bytes).with_context(|| format!("writing {}", path.display()))
+            }
+            None => Ok(std::io::stdout().write_all(&bytes)?),
+        }
+    }
+}
+
+fn encode(file: &Path, kps: &Keypoints, format: OutputFormat) -> anyhow::Result<Vec<u8>> {
+    Ok(match format {
+        OutputFormat::Json => {
+            let mut v = serde_json::to_vec(&serde_json::json!({
+                "file": file.display().to_string(),
+                "proposals": kps.proposals,
+                "keypoints": kps.points.iter().map(|k| [k.position[0], k.position[1], k.position[2], k.sigma]).collect::<Vec<_>>(),
+                "timings": kps.timings,
+            }))?;
+            v.push(b'\n');
+            v
+        }
+        OutputFormat::Csv => {
+            let mut s = String::from("x,y,z,sigma\n");
+            for k in &kps.points {
+                s += &format!("{},{},{},{}\n", k.position[0], k.position[1], k.position[2], k.sigma);
+            }
+            s.into_bytes()
+        }
+        OutputFormat::Ply => {
+            // sigma travels as the intensity property, so any PLY viewer can colour by it
+            let cloud = PointCloud::with_intensity(
+                kps.points.iter().map(|k| k.position).collect(),
+                kps.points.iter().map(|k| k.sigma).collect(),
+            )?;
+            cloud::ply::to_bytes(&cloud, cloud::ply::PlyEncoding::Ascii)
+        }
+    })
+}

@@ -1,0 +1,201 @@
+use std::time::Instant;
+
+use burn::tensor::Device;
+use rand::SeedableRng;
+use rand_pcg::Pcg64Mcg;
+use rayon::prelude::*;
+
+use crate::cloud::PointCloud;
+use crate::geometry::greedy_nms;
+use crate::model::{Fpn, FpnBatch, FpnConfig, ModelError, ModelFiles, ModelManifest, PreparedCloud, Provenance};
+use crate::pipeline::{build_graph, sample_cloud};
+
+use super::{DetectError, DetectOptions, Detector, Keypoint, Keypoints, StageTimings};
+
+/// Most points a single cloud may carry into detection (a full KITTI scan holds ~125,000).
+pub const DEFAULT_MAX_POINTS: usize = 2_000_000;
+
+/// The USIP network as a [`Detector`].
+#[derive(Debug)]
+pub struct UsipDetector {
+    fpn: Fpn,
+    manifest: ModelManifest,
+    device: Device,
+}
+
+impl UsipDetector {
+    /// Loads a model directory onto the default compute device (BURN_DEVICE overrides it).
+    pub fn load(dir: &std::path::Path) -> Result<Self, ModelError> {
+        let device = Device::default();
+        let (fpn, manifest) = ModelFiles::new(dir).load(&device)?;
+        Ok(Self { fpn, manifest, device })
+    }
+
+    /// A randomly initialised network (tests, benchmarks); the seed fixes the weights.
+    pub fn random(config: FpnConfig, seed: u64) -> Self {
+        let device = Device::default();
+        device.seed(seed);
+        let fpn = Fpn::new(&config, &device);
+        let manifest = ModelManifest {
+            format: crate::model::MANIFEST_FORMAT,
+            name: format!("random-{}", config.name),
+            version: "0.0.0".into(),
+            config,
+            provenance: Provenance::default(),
+            weights_sha256: String::new(),
+        };
+        Self { fpn, manifest, device }
+    }
+
+    pub fn from_parts(fpn: Fpn, manifest: ModelManifest, device: Device) -> Self {
+        Self { fpn, manifest, device }
+    }
+
+    pub fn manifest(&self) -> &ModelManifest {
+        &self.manifest
+    }
+
+    pub fn config(&self) -> &FpnConfig {
+        &self.manifest.config
+    }
+
+    /// Fewest raw points a cloud must have: one per node.
+    pub fn min_points(&self) -> usize {
+        self.manifest.config.nodes
+    }
+
+    /// CPU stages for one cloud: validation, sampling, normals, FPS, grouping.
+    pub fn prepare(
+        &self,
+        cloud: &PointCloud,
+        options: &DetectOptions,
+    ) -> Result<(PreparedCloud, StageTimings), DetectError> {
+        let config = &self.manifest.config;
+        options.validate(config.nodes)?;
+        cloud.check_size(self.min_points(), DEFAULT_MAX_POINTS)?;
+        cloud.check_finite()?;
+        let mut rng = Pcg64Mcg::seed_from_u64(options.seed);
+        let (sampled, [t_sample, t_normals]) = sample_cloud(
+            cloud,
+            config.voxel,
+            config.points,
+            config.normal_neighbors,
+            &mut rng,
+        );
+        if sampled.source_points < config.nodes {
+            return Err(DetectError::TooFewAfterVoxel {
+                got: sampled.source_points,
+                min: config.nodes,
+                voxel: config.voxel,
+            });
+        }
+        let (prepared, [t_fps, t_group]) = build_graph(&sampled, config, &mut rng, |_| {});
+        Ok((
+            prepared,
+            StageTimings {
+                preprocess: t_sample,
+                normals: t_normals,
+                sampling: t_fps,
+                grouping: t_group,
+                ..Default::default()
+            },
+        ))
+    }
+
+    /// Network forward over prepared clouds in one batch: per cloud, M (keypoint, sigma).
+    pub fn propose(&self, prepared: &[&PreparedCloud]) -> Result<Vec<Vec<Keypoint>>, DetectError> {
+        let batch = FpnBatch::new(prepared, &self.device);
+        let out = self.fpn.forward(&batch);
+        let kp = read_f32(out.keypoints)?;
+        let sg = read_f32(out.sigmas)?;
+        let m = batch.nodes;
+        Ok((0..prepared.len())
+            .map(|b| {
+                (0..m)
+                    .map(|j| {
+                        let r = b * m + j;
+                        Keypoint {
+                            position: [kp[3 * r], kp[3 * r + 1], kp[3 * r + 2]],
+                            sigma: sg[r],
+                        }
+                    })
+                    .collect()
+            })
+            .collect())
+    }
+}
+
+/// Sorts proposals by sigma, then applies the threshold, NMS and the count.
+pub fn select_keypoints(mut proposals: Vec<Keypoint>, options: &DetectOptions) -> Vec<Keypoint> {
+    proposals.sort_by(|a, b| a.sigma.total_cmp(&b.sigma));
+    if let Some(t) = options.sigma_threshold {
+        proposals.retain(|k| k.sigma < t);
+    }
+    let mut kept = greedy_nms(&proposals, options.nms_radius);
+    kept.truncate(options.keypoint_count);
+    kept
+}
+
+fn read_f32(t: burn::tensor::Tensor<2>) -> Result<Vec<f32>, DetectError> {
+    t.into_data()
+        .convert::<f32>()
+        .try_into_vec::<f32>()
+        .map_err(|e| DetectError::Inference(format!("{e:?}")))
+}
+
+impl Detector for UsipDetector {
+    fn name(&self) -> &str {
+        "usip"
+    }
+
+    fn max_keypoints(&self) -> usize {
+        self.manifest.config.nodes
+    }
+
+    fn detect(&self, cloud: &PointCloud, options: &DetectOptions) -> Result<Keypoints, DetectError> {
+        self.detect_batch(&[cloud], std::slice::from_ref(options))
+            .pop()
+            .expect("one result per cloud")
+    }
+
+    fn detect_batch(
+        &self,
+        clouds: &[&PointCloud],
+        options: &[DetectOptions],
+    ) -> Vec<Result<Keypoints, DetectError>> {
+        let prepared: Vec<Result<(PreparedCloud, StageTimings), DetectError>> = clouds
+            .par_iter()
+            .zip(options.par_iter())
+            .map(|(c, o)| self.prepare(c, o))
+            .collect();
+        let ok: Vec<&PreparedCloud> = prepared.iter().filter_map(|r| r.as_ref().ok().map(|p| &p.0)).collect();
+        if ok.is_empty() {
+            return prepared.into_iter().map(|r| r.map(|_| unreachable!())).collect();
+        }
+        let t0 = Instant::now();
+        let proposals = self.propose(&ok);
+        let network = t0.elapsed().as_secs_f64();
+        let mut proposals = match proposals {
+            Ok(p) => p.into_iter(),
+            Err(e) => return prepared.iter().map(|_| Err(e.clone())).collect(),
+        };
+        prepared
+            .into_iter()
+            .zip(options)
+            .map(|(r, o)| {
+                let (_, mut timings) = r?;
+                let props = proposals.next().expect("one proposal set per prepared cloud");
+                let t1 = Instant::now();
+                let count = props.len();
+                let points = select_keypoints(props, o);
+                timings.network = network;
+                timings.select = t1.elapsed().as_secs_f64();
+                Ok(Keypoints {
+                    points,
+                    proposals: count,
+                    timings,
+                })
+            })
+            .collect()
+    }
+}

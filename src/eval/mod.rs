@@ -1,0 +1,5 @@
+//! Repeatability evaluation.
+
+mod repeatability;
+
+pub use repeatability::relative_repeatability;

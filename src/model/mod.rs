@@ -1,0 +1,15 @@
+//! The Feature Proposal Network in burn, its configuration and its model files.
+
+mod config;
+mod file;
+mod fpn;
+mod input;
+mod mlp;
+mod segment;
+
+pub use config::FpnConfig;
+pub use file::{MANIFEST_FORMAT, ModelError, ModelFiles, ModelManifest, Provenance, default_model_dir};
+pub use fpn::{Fpn, FpnOutput, SIGMA_FLOOR};
+pub use input::{FpnBatch, PreparedCloud};
+pub use mlp::Mlp;
+pub use segment::segment_max;

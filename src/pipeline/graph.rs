@@ -1,0 +1,99 @@
+use rand::Rng;
+use rand::seq::index::sample;
+
+use crate::geometry::{farthest_point_sampling, group_points, knn_indices};
+use crate::model::{FpnConfig, PreparedCloud};
+
+use super::SampledCloud;
+
+/// Nodes by FPS over a random 1/`fps_subset` of the points, every point grouped to its nearest
+/// node, clusters replaced by their means, and the K nearest means of each mean.
+/// `node_jitter` perturbs node positions before grouping (training augmentation).
+/// Returns the prepared cloud and the seconds spent (sampling, grouping).
+pub fn build_graph(
+    cloud: &SampledCloud,
+    config: &FpnConfig,
+    rng: &mut impl Rng,
+    mut node_jitter: impl FnMut(&mut [f32; 3]),
+) -> (PreparedCloud, [f64; 2]) {
+    let t0 = std::time::Instant::now();
+    let n = cloud.points.len();
+    let m = config.nodes;
+    let subset_len = (n / config.fps_subset.max(1)).max(m.min(n));
+    let mut subset = sample(rng, n, subset_len).into_vec();
+    subset.sort_unstable();
+    let subset_points: Vec<[f32; 3]> = subset.iter().map(|&i| cloud.points[i]).collect();
+    let start = rng.random_range(0..subset_points.len());
+    let node_idx: Vec<usize> = farthest_point_sampling(&subset_points, m, start)
+        .into_iter()
+        .map(|i| subset[i])
+        .collect();
+    let mut nodes: Vec<[f32; 3]> = node_idx.iter().map(|&i| cloud.points[i]).collect();
+    nodes.iter_mut().for_each(&mut node_jitter);
+    let t1 = std::time::Instant::now();
+
+    let mut grouping = group_points(&cloud.points, &nodes);
+    fill_empty_clusters(&mut grouping.assignment, &node_idx, m);
+    let means = cluster_means(&cloud.points, &grouping.assignment, &nodes);
+    let neighbors: Vec<u32> = knn_indices(&means, config.knn)
+        .into_iter()
+        .flatten()
+        .map(|i| i as u32)
+        .collect();
+    let mut features = Vec::with_capacity(n * 7);
+    for i in 0..n {
+        let (p, c) = (cloud.points[i], means[grouping.assignment[i]]);
+        features.extend_from_slice(&[p[0] - c[0], p[1] - c[1], p[2] - c[2]]);
+        features.extend_from_slice(&cloud.normals[i]);
+        features.push(cloud.curvature[i]);
+    }
+    let t2 = std::time::Instant::now();
+    let prepared = PreparedCloud {
+        points: cloud.points.clone(),
+        features,
+        segment: grouping.assignment.iter().map(|&a| a as u32).collect(),
+        means,
+        neighbors,
+        knn: config.knn,
+    };
+    (prepared, [(t1 - t0).as_secs_f64(), (t2 - t1).as_secs_f64()])
+}
+
+/// A node left without points (duplicate nodes, or a jittered node) takes back the point it was
+/// sampled from, provided that point's cluster keeps another member, so max pooling never sees
+/// an empty cluster. With fewer distinct points than nodes a cluster may stay empty; the
+/// network's pooling then yields -inf there, so callers require enough distinct points.
+fn fill_empty_clusters(assignment: &mut [usize], node_idx: &[usize], m: usize) {
+    let mut counts = vec![0usize; m];
+    for &a in assignment.iter() {
+        counts[a] += 1;
+    }
+    for (j, &src) in node_idx.iter().enumerate() {
+        if counts[j] == 0 && counts[assignment[src]] > 1 {
+            counts[assignment[src]] -= 1;
+            assignment[src] = j;
+            counts[j] = 1;
+        }
+    }
+}
+
+fn cluster_means(points: &[[f32; 3]], assignment: &[usize], nodes: &[[f32; 3]]) -> Vec<[f32; 3]> {
+    let mut sums = vec![[0.0f64; 4]; nodes.len()];
+    for (p, &a) in points.iter().zip(assignment) {
+        let s = &mut sums[a];
+        s[0] += p[0] as f64;
+        s[1] += p[1] as f64;
+        s[2] += p[2] as f64;
+        s[3] += 1.0;
+    }
+    sums.iter()
+        .zip(nodes)
+        .map(|(s, node)| {
+            if s[3] == 0.0 {
+                *node
+            } else {
+                [(s[0] / s[3]) as f32, (s[1] / s[3]) as f32, (s[2] / s[3]) as f32]
+            }
+        })
+        .collect()
+}

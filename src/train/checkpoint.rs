@@ -1,0 +1,64 @@
+use std::path::{Path, PathBuf};
+
+use anyhow::Context;
+use burn::module::Module;
+use burn::optim::ModuleOptimizer;
+use burn::tensor::{Bytes, Device};
+use serde::{Deserialize, Serialize};
+
+use crate::model::Fpn;
+
+use super::TrainSettings;
+
+/// What a checkpoint records beside the weights and the optimiser state.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct CheckpointState {
+    /// Steps completed.
+    pub step: u64,
+    /// Training seconds so far, over all resumed runs.
+    pub elapsed: f64,
+    pub settings: TrainSettings,
+}
+
+/// `DIR/checkpoint/{model.bpk, optim.bpk, state.json}`, each replaced atomically; state.json is
+/// written last, so a checkpoint is complete whenever its state file exists.
+pub struct Checkpoint {
+    dir: PathBuf,
+}
+
+impl Checkpoint {
+    pub fn new(out: &Path) -> Self {
+        Self { dir: out.join("checkpoint") }
+    }
+
+    pub fn exists(&self) -> bool {
+        self.dir.join("state.json").is_file()
+    }
+
+    pub fn save(&self, fpn: &Fpn, optim: &ModuleOptimizer, state: &CheckpointState) -> anyhow::Result<()> {
+        std::fs::create_dir_all(&self.dir)?;
+        let model = fpn.clone().into_record().into_bytes().map_err(|e| anyhow::anyhow!("{e:?}"))?;
+        write_atomic(&self.dir.join("model.bpk"), &model)?;
+        let opt = optim.into_bytes().map_err(|e| anyhow::anyhow!("{e:?}"))?;
+        write_atomic(&self.dir.join("optim.bpk"), &opt)?;
+        write_atomic(&self.dir.join("state.json"), &serde_json::to_vec_pretty(state)?)?;
+        Ok(())
+    }
+
+    pub fn load(&self, device: &Device, optim: ModuleOptimizer) -> anyhow::Result<(Fpn, ModuleOptimizer, CheckpointState)> {
+        let state: CheckpointState = serde_json::from_slice(&std::fs::read(self.dir.join("state.json"))?)
+            .context("reading checkpoint state")?;
+        let model = Bytes::from_bytes_vec(std::fs::read(self.dir.join("model.bpk"))?);
+        let record = burn::store::ModuleRecord::from_bytes(model).map_err(|e| anyhow::anyhow!("{e:?}"))?;
+        let fpn = Fpn::new(&state.settings.fpn, device)
+            .try_load_record(record)
+            .map_err(|e| anyhow::anyhow!("checkpoint weights: {e:?}"))?;
+        let opt = Bytes::from_bytes_vec(std::fs::read(self.dir.join("optim.bpk"))?);
+        let optim = optim.from_bytes(opt).map_err(|e| anyhow::anyhow!("checkpoint optimiser: {e:?}"))?;
+        Ok((fpn, optim, state))
+    }
+}
+
+fn write_atomic(path: &Path, bytes: &[u8]) -> anyhow::Result<()> {
+    crate::atomic_file::write_atomic(path, bytes).with_context(|| format!("writing {}", path.display()))
+}

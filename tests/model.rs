@@ -1,0 +1,200 @@
+//! The FPN, its model files and the USIP detector, end to end on the CPU.
+
+use std::path::PathBuf;
+
+use burn::tensor::{Device, Int, Tensor, TensorData};
+use rand::{Rng, SeedableRng};
+use rand_pcg::Pcg64Mcg;
+use usip::cloud::{self, PointCloud};
+use usip::detect::{DetectError, DetectOptions, Detector, UsipDetector};
+use usip::model::{Fpn, FpnBatch, FpnConfig, ModelError, ModelFiles, Provenance, segment_max};
+use usip::pipeline::{SampledCloud, build_graph, sample_cloud};
+
+fn kitti(name: &str) -> Option<PathBuf> {
+    let p = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../shared/data/kitti-real").join(name);
+    if p.is_file() {
+        Some(p)
+    } else {
+        eprintln!("skipping: {} is absent", p.display());
+        None
+    }
+}
+
+/// A street-like synthetic scene: ground, two walls and some boxes.
+fn scene(n: usize, seed: u64) -> PointCloud {
+    let mut rng = Pcg64Mcg::seed_from_u64(seed);
+    let pts = (0..n)
+        .map(|i| match i % 4 {
+            0 => [rng.random_range(-20.0..20.0), rng.random_range(-8.0..8.0), -1.7],
+            1 => [rng.random_range(-20.0..20.0), 8.0, rng.random_range(-1.7..4.0)],
+            2 => [rng.random_range(-20.0..20.0), -8.0, rng.random_range(-1.7..4.0)],
+            _ => {
+                let c = [(i % 7) as f32 * 4.0 - 12.0, (i % 3) as f32 * 3.0 - 3.0];
+                [c[0] + rng.random_range(-1.0..1.0), c[1] + rng.random_range(-0.8..0.8), rng.random_range(-1.7..0.0)]
+            }
+        })
+        .collect();
+    PointCloud::new(pts)
+}
+
+fn sampled(config: &FpnConfig, seed: u64) -> SampledCloud {
+    let mut rng = Pcg64Mcg::seed_from_u64(seed);
+    sample_cloud(&scene(4000, seed), config.voxel, config.points, config.normal_neighbors, &mut rng).0
+}
+
+fn to_vec(t: Tensor<2>) -> Vec<f32> {
+    t.into_data().convert::<f32>().try_into_vec().unwrap()
+}
+
+#[test]
+fn fpn_is_translation_equivariant() {
+    let config = FpnConfig::tiny();
+    let device = Device::flex();
+    device.seed(1);
+    let fpn = Fpn::new(&config, &device);
+    let base = sampled(&config, 3);
+    let t = [13.5f32, -7.25, 2.0];
+    let mut moved = base.clone();
+    moved.points.iter_mut().for_each(|p| (0..3).for_each(|d| p[d] += t[d]));
+
+    let (a, _) = build_graph(&base, &config, &mut Pcg64Mcg::seed_from_u64(9), |_| {});
+    let (b, _) = build_graph(&moved, &config, &mut Pcg64Mcg::seed_from_u64(9), |_| {});
+    assert_eq!(a.segment, b.segment, "grouping must not depend on the translation");
+    let oa = fpn.forward(&FpnBatch::new(&[&a], &device));
+    let ob = fpn.forward(&FpnBatch::new(&[&b], &device));
+    let (ka, kb) = (to_vec(oa.keypoints), to_vec(ob.keypoints));
+    for (i, (x, y)) in ka.iter().zip(&kb).enumerate() {
+        assert!((y - x - t[i % 3]).abs() < 2e-3, "keypoint coord {i}: {x} + {} != {y}", t[i % 3]);
+    }
+    for (x, y) in to_vec(oa.sigmas).iter().zip(to_vec(ob.sigmas)) {
+        assert!((x - y).abs() < 1e-4 * x.abs().max(1.0), "sigma {x} vs {y}");
+        assert!(*x > 0.0);
+    }
+}
+
+#[test]
+fn segment_max_values_and_gradient_go_only_to_the_max() {
+    let device = Device::flex().autodiff();
+    let x = Tensor::<2>::from_data(TensorData::new(vec![1.0f32, -2.0, 3.0, 5.0, -1.0, 4.0, 0.5, 0.25], [4, 2]), &device)
+        .require_grad();
+    let seg = Tensor::<1, Int>::from_data(TensorData::new(vec![0i32, 0, 1, 1], [4]), &device);
+    let out = segment_max(x.clone(), &seg, 2);
+    assert_eq!(to_vec(out.clone()), vec![3.0, 5.0, 0.5, 4.0]);
+    let weights = Tensor::<2>::from_data(TensorData::new(vec![1.0f32, 10.0, 100.0, 1000.0], [2, 2]), &device);
+    let grads = (out * weights).sum().backward();
+    let g = to_vec(x.grad(&grads).unwrap().into());
+    assert_eq!(g, vec![0.0, 0.0, 1.0, 10.0, 0.0, 1000.0, 100.0, 0.0]);
+}
+
+#[test]
+fn batch_of_clouds_equals_single_forwards() {
+    let config = FpnConfig::tiny();
+    let detector = UsipDetector::random(config.clone(), 5);
+    let clouds: Vec<PointCloud> = (0..3).map(|s| scene(3000, 20 + s)).collect();
+    let opts: Vec<DetectOptions> = (0..3)
+        .map(|s| DetectOptions { keypoint_count: 32, seed: s, ..Default::default() })
+        .collect();
+    let refs: Vec<&PointCloud> = clouds.iter().collect();
+    let batched = detector.detect_batch(&refs, &opts);
+    for ((c, o), b) in clouds.iter().zip(&opts).zip(batched) {
+        let single = detector.detect(c, o).unwrap();
+        let b = b.unwrap();
+        assert_eq!(single.points, b.points, "batched result differs from single");
+        assert_eq!(b.points.len(), 32);
+        assert!(b.points.windows(2).all(|w| w[0].sigma <= w[1].sigma));
+    }
+    // same seed, bitwise same keypoints; another seed, other keypoints
+    let again = detector.detect(&clouds[0], &opts[0]).unwrap();
+    assert_eq!(again.points, detector.detect(&clouds[0], &opts[0]).unwrap().points);
+    let other = detector.detect(&clouds[0], &opts[1]).unwrap();
+    assert_ne!(again.points, other.points);
+}
+
+#[test]
+fn options_and_clouds_are_validated() {
+    let detector = UsipDetector::random(FpnConfig::tiny(), 1);
+    let cloud = scene(3000, 1);
+    let opt = |k, t, r| DetectOptions { keypoint_count: k, sigma_threshold: t, nms_radius: r, seed: 0 };
+    assert!(matches!(detector.detect(&cloud, &opt(0, None, 0.0)), Err(DetectError::KeypointCount { got: 0, max: 64 })));
+    assert!(matches!(detector.detect(&cloud, &opt(65, None, 0.0)), Err(DetectError::KeypointCount { .. })));
+    assert!(matches!(detector.detect(&cloud, &opt(8, Some(f32::NAN), 0.0)), Err(DetectError::SigmaThreshold { .. })));
+    assert!(matches!(detector.detect(&cloud, &opt(8, Some(-1.0), 0.0)), Err(DetectError::SigmaThreshold { .. })));
+    assert!(matches!(detector.detect(&cloud, &opt(8, None, -0.5)), Err(DetectError::NmsRadius { .. })));
+    let few = PointCloud::new(cloud.points[..10].to_vec());
+    assert!(matches!(
+        detector.detect(&few, &opt(8, None, 0.0)),
+        Err(DetectError::Cloud(cloud::CloudError::TooFewPoints { got: 10, min: 64 }))
+    ));
+    let mut bad = cloud.clone();
+    bad.points[77][1] = f32::NAN;
+    assert!(matches!(
+        detector.detect(&bad, &opt(8, None, 0.0)),
+        Err(DetectError::Cloud(cloud::CloudError::NonFinite { index: 77 }))
+    ));
+    // the threshold keeps only sigmas below it; NMS spreads the keypoints out
+    let all = detector.detect(&cloud, &opt(64, None, 0.0)).unwrap();
+    let t = all.points[20].sigma;
+    let below = detector.detect(&cloud, &opt(64, Some(t), 0.0)).unwrap();
+    assert!(below.points.iter().all(|k| k.sigma < t) && below.points.len() <= 20);
+    assert_eq!(below.proposals, 64);
+    let spread = detector.detect(&cloud, &opt(64, None, 3.0)).unwrap();
+    for (i, a) in spread.points.iter().enumerate() {
+        for b in &spread.points[i + 1..] {
+            assert!(usip::geometry::dist2(&a.position, &b.position) >= 9.0);
+        }
+    }
+}
+
+#[test]
+fn model_files_round_trip_and_refuse_damage() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = FpnConfig::tiny();
+    let device = Device::flex();
+    device.seed(4);
+    let fpn = Fpn::new(&config, &device);
+    let files = ModelFiles::new(dir.path().join("m"));
+    let manifest = files.save(&fpn, "test", "1.0.0", &config, Provenance::default()).unwrap();
+    let (loaded, read) = files.load(&device).unwrap();
+    assert_eq!(read, manifest);
+    let prepared = build_graph(&sampled(&config, 2), &config, &mut Pcg64Mcg::seed_from_u64(1), |_| {}).0;
+    let batch = FpnBatch::new(&[&prepared], &device);
+    assert_eq!(to_vec(fpn.forward(&batch).keypoints), to_vec(loaded.forward(&batch).keypoints));
+
+    let weights = std::fs::read(files.weights_path()).unwrap();
+    // truncated
+    std::fs::write(files.weights_path(), &weights[..weights.len() / 2]).unwrap();
+    assert!(matches!(files.load(&device), Err(ModelError::Checksum { .. })));
+    // corrupt
+    let mut flipped = weights.clone();
+    flipped[weights.len() / 3] ^= 0x40;
+    std::fs::write(files.weights_path(), &flipped).unwrap();
+    assert!(matches!(files.load(&device), Err(ModelError::Checksum { .. })));
+    // weights of another configuration, with a consistent checksum
+    std::fs::write(files.weights_path(), &weights).unwrap();
+    let mut other = manifest.clone();
+    other.config = FpnConfig::small();
+    std::fs::write(files.manifest_path(), serde_json::to_vec(&other).unwrap()).unwrap();
+    let err = files.load(&device).unwrap_err();
+    assert!(matches!(err, ModelError::Mismatch { .. }), "{err}");
+    // malformed manifest, missing directory
+    std::fs::write(files.manifest_path(), b"{ not json").unwrap();
+    assert!(matches!(files.load(&device), Err(ModelError::Manifest { .. })));
+    assert!(matches!(ModelFiles::new(dir.path().join("absent")).load(&device), Err(ModelError::Missing(_))));
+}
+
+#[test]
+fn paper_configuration_detects_on_a_real_kitti_scan() {
+    let Some(path) = kitti("000000.bin") else { return };
+    let cloud = cloud::read(&path).unwrap();
+    let detector = UsipDetector::random(FpnConfig::paper(), 7);
+    let kps = detector.detect(&cloud, &DetectOptions::default()).unwrap();
+    assert_eq!(kps.points.len(), 128);
+    assert_eq!(kps.proposals, 512);
+    assert!(kps.points.iter().all(|k| k.sigma.is_finite() && k.sigma > 0.0));
+    let (lo, hi) = cloud.bounds().unwrap();
+    for k in &kps.points {
+        for d in 0..3 {
+            assert!(k.position[d] >= lo[d] - 1.0 && k.position[d] <= hi[d] + 1.0);
+        }
+    }
+}
