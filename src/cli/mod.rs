@@ -1,5 +1,8 @@
 //! The `usip` command line: one file per subcommand.
 
+mod sim_compare;
+mod simulate;
+
 use clap::{Parser, Subcommand};
 
 /// USIP keypoint detector for 3D lidar point clouds.
@@ -11,10 +14,18 @@ pub struct Cli {
 }
 
 #[derive(Debug, Subcommand)]
-pub enum Command {}
+pub enum Command {
+    /// Simulate KITTI-style lidar sequences (or time the simulator with --bench).
+    Simulate(simulate::SimulateArgs),
+    /// Compare simulated scans with real KITTI scans: statistics and a bird's-eye PNG.
+    SimCompare(sim_compare::SimCompareArgs),
+}
 
 impl Command {
     pub fn run(self) -> anyhow::Result<()> {
-        match self {}
+        match self {
+            Command::Simulate(a) => a.run(),
+            Command::SimCompare(a) => a.run(),
+        }
     }
 }

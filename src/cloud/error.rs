@@ -14,9 +14,15 @@ pub enum CloudError {
     #[error("{points} points but {values} per-point values")]
     LengthMismatch { points: usize, values: usize },
     #[error("unsupported {format} variant: {detail}")]
-    Unsupported { format: &'static str, detail: String },
+    Unsupported {
+        format: &'static str,
+        detail: String,
+    },
     #[error("malformed {format}: {detail}")]
-    Malformed { format: &'static str, detail: String },
+    Malformed {
+        format: &'static str,
+        detail: String,
+    },
     #[error("unknown point cloud file type for {path}: expected .bin, .pcd or .ply")]
     UnknownExtension { path: String },
     #[error("cannot read {path}: {reason}")]

@@ -3,7 +3,10 @@
 use super::{CloudError, PointCloud};
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum PcdEncoding { Ascii, Binary }
+pub enum PcdEncoding {
+    Ascii,
+    Binary,
+}
 
 pub fn from_bytes(_bytes: &[u8]) -> Result<PointCloud, CloudError> {
     Err(CloudError::Unsupported {

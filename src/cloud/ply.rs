@@ -3,7 +3,10 @@
 use super::{CloudError, PointCloud};
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum PlyEncoding { Ascii, BinaryLittleEndian }
+pub enum PlyEncoding {
+    Ascii,
+    BinaryLittleEndian,
+}
 
 pub fn from_bytes(_bytes: &[u8]) -> Result<PointCloud, CloudError> {
     Err(CloudError::Unsupported {

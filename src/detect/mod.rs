@@ -18,7 +18,8 @@ pub trait Detector: Send + Sync {
     /// Largest keypoint count this detector accepts (M for the network).
     fn max_keypoints(&self) -> usize;
 
-    fn detect(&self, cloud: &PointCloud, options: &DetectOptions) -> Result<Keypoints, DetectError>;
+    fn detect(&self, cloud: &PointCloud, options: &DetectOptions)
+    -> Result<Keypoints, DetectError>;
 
     /// One result per cloud, in order; one bad cloud does not fail the rest.
     fn detect_batch(

@@ -91,10 +91,20 @@ mod tests {
         let mut rng = Pcg64Mcg::seed_from_u64(3);
         for n in [500usize, 20_000] {
             let pts: Vec<[f32; 3]> = (0..n)
-                .map(|_| [rng.random_range(-50.0..50.0), rng.random_range(-50.0..50.0), rng.random_range(-3.0..3.0)])
+                .map(|_| {
+                    [
+                        rng.random_range(-50.0..50.0),
+                        rng.random_range(-50.0..50.0),
+                        rng.random_range(-3.0..3.0),
+                    ]
+                })
                 .collect();
             let m = if n > 1000 { 24 } else { 64 };
-            assert_eq!(farthest_point_sampling(&pts, m, 7), brute_force(&pts, m, 7), "n={n}");
+            assert_eq!(
+                farthest_point_sampling(&pts, m, 7),
+                brute_force(&pts, m, 7),
+                "n={n}"
+            );
         }
     }
 

@@ -76,7 +76,13 @@ mod tests {
     fn every_point_goes_once_to_its_true_nearest_node() {
         let mut rng = Pcg64Mcg::seed_from_u64(11);
         let pts: Vec<[f32; 3]> = (0..3000)
-            .map(|_| [rng.random_range(-20.0..20.0), rng.random_range(-20.0..20.0), rng.random_range(-2.0..2.0)])
+            .map(|_| {
+                [
+                    rng.random_range(-20.0..20.0),
+                    rng.random_range(-20.0..20.0),
+                    rng.random_range(-2.0..2.0),
+                ]
+            })
             .collect();
         let nodes: Vec<[f32; 3]> = pts.iter().step_by(37).copied().collect();
         let g = group_points(&pts, &nodes);
@@ -85,7 +91,10 @@ mod tests {
         let members = g.members();
         assert_eq!(members.iter().map(Vec::len).sum::<usize>(), pts.len());
         for (p, &a) in pts.iter().zip(&g.assignment) {
-            let best = nodes.iter().map(|n| dist2(p, n)).fold(f32::INFINITY, f32::min);
+            let best = nodes
+                .iter()
+                .map(|n| dist2(p, n))
+                .fold(f32::INFINITY, f32::min);
             assert_eq!(dist2(p, &nodes[a]), best);
         }
         for (m, mean) in members.iter().zip(&g.means) {

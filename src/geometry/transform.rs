@@ -49,7 +49,9 @@ impl Rigid {
             u1.sqrt() * (tau * u3).cos(),
         );
         Self::new(
-            *UnitQuaternion::from_quaternion(q).to_rotation_matrix().matrix(),
+            *UnitQuaternion::from_quaternion(q)
+                .to_rotation_matrix()
+                .matrix(),
             Vector3::zeros(),
         )
     }
@@ -65,9 +67,18 @@ impl Rigid {
     pub fn to_3x4(&self) -> [f64; 12] {
         let (r, t) = (&self.rotation, &self.translation);
         [
-            r[(0, 0)], r[(0, 1)], r[(0, 2)], t.x,
-            r[(1, 0)], r[(1, 1)], r[(1, 2)], t.y,
-            r[(2, 0)], r[(2, 1)], r[(2, 2)], t.z,
+            r[(0, 0)],
+            r[(0, 1)],
+            r[(0, 2)],
+            t.x,
+            r[(1, 0)],
+            r[(1, 1)],
+            r[(1, 2)],
+            t.y,
+            r[(2, 0)],
+            r[(2, 1)],
+            r[(2, 2)],
+            t.z,
         ]
     }
 
@@ -85,8 +96,8 @@ impl Rigid {
     }
 
     pub fn apply(&self, p: &[f32; 3]) -> [f32; 3] {
-        let v = self.rotation * Vector3::new(p[0] as f64, p[1] as f64, p[2] as f64)
-            + self.translation;
+        let v =
+            self.rotation * Vector3::new(p[0] as f64, p[1] as f64, p[2] as f64) + self.translation;
         [v.x as f32, v.y as f32, v.z as f32]
     }
 

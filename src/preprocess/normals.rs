@@ -23,7 +23,10 @@ pub fn estimate_normals(points: &[[f32; 3]], k: usize, viewpoint: [f32; 3]) -> V
     points
         .par_iter()
         .map(|p| {
-            let nn = tree.query(p).nearest_n::<SquaredEuclidean<f32>>(k).execute();
+            let nn = tree
+                .query(p)
+                .nearest_n::<SquaredEuclidean<f32>>(k)
+                .execute();
             let nbrs = nn.iter().map(|r| points[r.item as usize]);
             pca_normal(*p, nbrs, viewpoint)
         })
@@ -53,7 +56,10 @@ fn pca_normal(
         .eigenvalues
         .iter()
         .enumerate()
-        .fold((0, f64::INFINITY), |b, (i, &v)| if v < b.1 { (i, v) } else { b });
+        .fold(
+            (0, f64::INFINITY),
+            |b, (i, &v)| if v < b.1 { (i, v) } else { b },
+        );
     let sum: f64 = eig.eigenvalues.iter().map(|v| v.max(0.0)).sum();
     let curvature = if sum > 0.0 {
         (eig.eigenvalues[imin].max(0.0) / sum) as f32

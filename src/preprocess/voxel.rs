@@ -31,7 +31,13 @@ pub fn voxel_downsample(cloud: &PointCloud, voxel: f32) -> PointCloud {
     }
     let points = sums
         .iter()
-        .map(|s| [(s[0] / s[4]) as f32, (s[1] / s[4]) as f32, (s[2] / s[4]) as f32])
+        .map(|s| {
+            [
+                (s[0] / s[4]) as f32,
+                (s[1] / s[4]) as f32,
+                (s[2] / s[4]) as f32,
+            ]
+        })
         .collect();
     let intensity = cloud
         .intensity
