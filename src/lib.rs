@@ -11,4 +11,5 @@ pub mod kitti;
 pub mod model;
 pub mod pipeline;
 pub mod preprocess;
+pub mod sim;
 pub mod train;

@@ -35,6 +35,9 @@ pub fn sgemm_gflops(m: usize, k: usize, n: usize, repeats: usize) -> f64 {
         }
         best = best.min(t.elapsed().as_secs_f64());
     }
-    assert!((c[0] - 0.5 * k as f32).abs() < 1e-3 * k as f32, "gemm gave a wrong product");
+    assert!(
+        (c[0] - 0.5 * k as f32).abs() < 1e-3 * k as f32,
+        "gemm gave a wrong product"
+    );
     2.0 * (m * k * n) as f64 / best / 1e9
 }

@@ -41,12 +41,16 @@ impl BenchArgs {
         let detector = match &self.model {
             Some(dir) => UsipDetector::load(dir)?,
             None => UsipDetector::random(
-                FpnConfig::by_name(&self.config).with_context(|| format!("unknown config {}", self.config))?,
+                FpnConfig::by_name(&self.config)
+                    .with_context(|| format!("unknown config {}", self.config))?,
                 1,
             ),
         };
         let config = detector.config().clone();
-        let options = DetectOptions { keypoint_count: self.keypoints.min(config.nodes), ..Default::default() };
+        let options = DetectOptions {
+            keypoint_count: self.keypoints.min(config.nodes),
+            ..Default::default()
+        };
         println!(
             "cloud {} ({} points) -> {} points, {} nodes, K {}, config {}, {} threads",
             path.display(),
@@ -61,7 +65,13 @@ impl BenchArgs {
         let mut stages: [Vec<f64>; 7] = Default::default();
         for i in 0..=self.repeat {
             let t = Instant::now();
-            let (prepared, timings) = detector.prepare(&scan, &DetectOptions { seed: i as u64, ..options })?;
+            let (prepared, timings) = detector.prepare(
+                &scan,
+                &DetectOptions {
+                    seed: i as u64,
+                    ..options
+                },
+            )?;
             let t_net = Instant::now();
             let proposals = detector.propose(&[&prepared])?.pop().unwrap();
             let network = t_net.elapsed().as_secs_f64();
@@ -71,7 +81,15 @@ impl BenchArgs {
             let total = t.elapsed().as_secs_f64();
             assert_eq!(kps.len(), options.keypoint_count);
             if i > 0 {
-                let v = [timings.preprocess, timings.normals, timings.sampling, timings.grouping, network, select, total];
+                let v = [
+                    timings.preprocess,
+                    timings.normals,
+                    timings.sampling,
+                    timings.grouping,
+                    network,
+                    select,
+                    total,
+                ];
                 for (s, x) in stages.iter_mut().zip(v) {
                     s.push(x);
                 }
@@ -83,9 +101,17 @@ impl BenchArgs {
         let sgemm_layer = sgemm_gflops(config.points, 128, 128, 5);
         let bound = flops / (sgemm * 1e9);
         println!("\n| stage | median ms |\n|---|---|");
-        for (name, v) in ["preprocess (voxel + subsample)", "normals", "FPS", "grouping + kNN", "network", "selection", "end to end"]
-            .iter()
-            .zip(&med)
+        for (name, v) in [
+            "preprocess (voxel + subsample)",
+            "normals",
+            "FPS",
+            "grouping + kNN",
+            "network",
+            "selection",
+            "end to end",
+        ]
+        .iter()
+        .zip(&med)
         {
             println!("| {name} | {:.2} |", v * 1e3);
         }
@@ -106,7 +132,12 @@ impl BenchArgs {
         if self.batch > 1 {
             let clouds: Vec<PointCloud> = vec![scan.clone(); self.batch];
             let refs: Vec<&PointCloud> = clouds.iter().collect();
-            let opts: Vec<DetectOptions> = (0..self.batch).map(|i| DetectOptions { seed: i as u64, ..options }).collect();
+            let opts: Vec<DetectOptions> = (0..self.batch)
+                .map(|i| DetectOptions {
+                    seed: i as u64,
+                    ..options
+                })
+                .collect();
             detector.detect_batch(&refs, &opts);
             let (mut single, mut batched) = (Vec::new(), Vec::new());
             for _ in 0..3 {

@@ -47,7 +47,8 @@ pub enum OutputFormat {
 impl DetectArgs {
     pub fn run(self) -> anyhow::Result<()> {
         let dir = self.model.clone().unwrap_or_else(default_model_dir);
-        let detector = UsipDetector::load(&dir).with_context(|| format!("loading model {}", dir.display()))?;
+        let detector =
+            UsipDetector::load(&dir).with_context(|| format!("loading model {}", dir.display()))?;
         let options = DetectOptions {
             keypoint_count: self.keypoints,
             sigma_threshold: self.sigma_threshold,
@@ -110,7 +111,10 @@ fn encode(file: &Path, kps: &Keypoints, format: OutputFormat) -> anyhow::Result<
         OutputFormat::Csv => {
             let mut s = String::from("x,y,z,sigma\n");
             for k in &kps.points {
-                s += &format!("{},{},{},{}\n", k.position[0], k.position[1], k.position[2], k.sigma);
+                s += &format!(
+                    "{},{},{},{}\n",
+                    k.position[0], k.position[1], k.position[2], k.sigma
+                );
             }
             s.into_bytes()
         }

@@ -2,6 +2,8 @@
 
 mod bench;
 mod detect;
+mod sim_compare;
+mod simulate;
 mod train;
 
 use clap::{Parser, Subcommand};
@@ -19,6 +21,10 @@ pub enum Command {
     Detect(detect::DetectArgs),
     Train(train::TrainArgs),
     Bench(bench::BenchArgs),
+    /// Simulate KITTI-style lidar sequences (or time the simulator with --bench).
+    Simulate(simulate::SimulateArgs),
+    /// Compare simulated scans with real KITTI scans: statistics and a bird's-eye PNG.
+    SimCompare(sim_compare::SimCompareArgs),
 }
 
 impl Command {
@@ -27,6 +33,8 @@ impl Command {
             Command::Detect(a) => a.run(),
             Command::Train(a) => a.run(),
             Command::Bench(a) => a.run(),
+            Command::Simulate(a) => a.run(),
+            Command::SimCompare(a) => a.run(),
         }
     }
 }

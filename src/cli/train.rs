@@ -62,7 +62,8 @@ impl TrainArgs {
         let fpn = match FpnConfig::by_name(&self.config) {
             Some(c) => c,
             None => serde_json::from_slice(
-                &std::fs::read(&self.config).with_context(|| format!("reading config {}", self.config))?,
+                &std::fs::read(&self.config)
+                    .with_context(|| format!("reading config {}", self.config))?,
             )
             .with_context(|| format!("parsing config {}", self.config))?,
         };
@@ -71,9 +72,16 @@ impl TrainArgs {
             fpn,
             batch: self.batch,
             steps: self.steps,
-            lr: LrSchedule { initial: self.lr, halve_every: self.lr_halve_every, min: 1e-5 },
+            lr: LrSchedule {
+                initial: self.lr,
+                halve_every: self.lr_halve_every,
+                min: 1e-5,
+            },
             lambda: self.lambda,
-            augment: Augment { rotation: self.rotation, ..Default::default() },
+            augment: Augment {
+                rotation: self.rotation,
+                ..Default::default()
+            },
             seed: self.seed,
             validate_every: self.validate_every,
             validate_keypoints: 64,

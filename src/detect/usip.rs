@@ -7,7 +7,9 @@ use rayon::prelude::*;
 
 use crate::cloud::PointCloud;
 use crate::geometry::greedy_nms;
-use crate::model::{Fpn, FpnBatch, FpnConfig, ModelError, ModelFiles, ModelManifest, PreparedCloud, Provenance};
+use crate::model::{
+    Fpn, FpnBatch, FpnConfig, ModelError, ModelFiles, ModelManifest, PreparedCloud, Provenance,
+};
 use crate::pipeline::{build_graph, sample_cloud};
 
 use super::{DetectError, DetectOptions, Detector, Keypoint, Keypoints, StageTimings};
@@ -28,7 +30,11 @@ impl UsipDetector {
     pub fn load(dir: &std::path::Path) -> Result<Self, ModelError> {
         let device = Device::default();
         let (fpn, manifest) = ModelFiles::new(dir).load(&device)?;
-        Ok(Self { fpn, manifest, device })
+        Ok(Self {
+            fpn,
+            manifest,
+            device,
+        })
     }
 
     /// A randomly initialised network (tests, benchmarks); the seed fixes the weights.
@@ -44,11 +50,19 @@ impl UsipDetector {
             provenance: Provenance::default(),
             weights_sha256: String::new(),
         };
-        Self { fpn, manifest, device }
+        Self {
+            fpn,
+            manifest,
+            device,
+        }
     }
 
     pub fn from_parts(fpn: Fpn, manifest: ModelManifest, device: Device) -> Self {
-        Self { fpn, manifest, device }
+        Self {
+            fpn,
+            manifest,
+            device,
+        }
     }
 
     pub fn manifest(&self) -> &ModelManifest {
@@ -152,7 +166,11 @@ impl Detector for UsipDetector {
         self.manifest.config.nodes
     }
 
-    fn detect(&self, cloud: &PointCloud, options: &DetectOptions) -> Result<Keypoints, DetectError> {
+    fn detect(
+        &self,
+        cloud: &PointCloud,
+        options: &DetectOptions,
+    ) -> Result<Keypoints, DetectError> {
         self.detect_batch(&[cloud], std::slice::from_ref(options))
             .pop()
             .expect("one result per cloud")
@@ -168,9 +186,15 @@ impl Detector for UsipDetector {
             .zip(options.par_iter())
             .map(|(c, o)| self.prepare(c, o))
             .collect();
-        let ok: Vec<&PreparedCloud> = prepared.iter().filter_map(|r| r.as_ref().ok().map(|p| &p.0)).collect();
+        let ok: Vec<&PreparedCloud> = prepared
+            .iter()
+            .filter_map(|r| r.as_ref().ok().map(|p| &p.0))
+            .collect();
         if ok.is_empty() {
-            return prepared.into_iter().map(|r| r.map(|_| unreachable!())).collect();
+            return prepared
+                .into_iter()
+                .map(|r| r.map(|_| unreachable!()))
+                .collect();
         }
         let t0 = Instant::now();
         let proposals = self.propose(&ok);
@@ -184,7 +208,9 @@ impl Detector for UsipDetector {
             .zip(options)
             .map(|(r, o)| {
                 let (_, mut timings) = r?;
-                let props = proposals.next().expect("one proposal set per prepared cloud");
+                let props = proposals
+                    .next()
+                    .expect("one proposal set per prepared cloud");
                 let t1 = Instant::now();
                 let count = props.len();
                 let points = select_keypoints(props, o);

@@ -39,7 +39,11 @@ mod tests {
         let mut rng = Pcg64Mcg::seed_from_u64(5);
         let mut kps: Vec<Keypoint> = (0..400)
             .map(|_| Keypoint {
-                position: [rng.random_range(0.0..10.0), rng.random_range(0.0..10.0), 0.0],
+                position: [
+                    rng.random_range(0.0..10.0),
+                    rng.random_range(0.0..10.0),
+                    0.0,
+                ],
                 sigma: rng.random_range(0.0..1.0),
             })
             .collect();
@@ -53,7 +57,10 @@ mod tests {
         }
         // every suppressed keypoint has a kept, more stable one within the radius
         for k in &kps {
-            assert!(kept.iter().any(|c| c.sigma <= k.sigma && dist2(&c.position, &k.position) < 1.0 || c == k));
+            assert!(
+                kept.iter()
+                    .any(|c| c.sigma <= k.sigma && dist2(&c.position, &k.position) < 1.0 || c == k)
+            );
         }
         assert_eq!(greedy_nms(&kps, 0.0).len(), kps.len());
     }

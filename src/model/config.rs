@@ -116,7 +116,10 @@ impl FpnConfig {
                 self.knn, self.nodes
             ));
         }
-        if self.points < self.nodes || self.fps_subset == 0 || self.points / self.fps_subset < self.nodes {
+        if self.points < self.nodes
+            || self.fps_subset == 0
+            || self.points / self.fps_subset < self.nodes
+        {
             return Err(format!(
                 "points / fps_subset ({} / {}) must be at least nodes ({})",
                 self.points, self.fps_subset, self.nodes
@@ -149,7 +152,8 @@ impl FpnConfig {
         let knn1_first = m * (p2 as u64) * self.knn1[0] as u64 + m * k * 3 * self.knn1[0] as u64;
         let knn1_rest = m * k * chain(self.knn1[0], &self.knn1[1..]);
         // First layer after the max: the max half once per node.
-        let knn2_first = m * (k1 as u64) * self.knn2[0] as u64 + m * k * (k1 as u64) * self.knn2[0] as u64;
+        let knn2_first =
+            m * (k1 as u64) * self.knn2[0] as u64 + m * k * (k1 as u64) * self.knn2[0] as u64;
         let knn2_rest = m * k * chain(self.knn2[0], &self.knn2[1..]);
         let mut head_widths = self.head.clone();
         head_widths.push(4);

@@ -47,7 +47,9 @@ pub enum ModelError {
     Io { path: PathBuf, reason: String },
     #[error("manifest {path} is not valid: {reason}")]
     Manifest { path: PathBuf, reason: String },
-    #[error("weights {path} are corrupt or truncated: sha256 {actual} does not match the manifest's {expected}")]
+    #[error(
+        "weights {path} are corrupt or truncated: sha256 {actual} does not match the manifest's {expected}"
+    )]
     Checksum {
         path: PathBuf,
         expected: String,
@@ -134,10 +136,13 @@ impl ModelFiles {
                 got: manifest.format,
             });
         }
-        manifest.config.validate().map_err(|reason| ModelError::Config {
-            path: path.clone(),
-            reason,
-        })?;
+        manifest
+            .config
+            .validate()
+            .map_err(|reason| ModelError::Config {
+                path: path.clone(),
+                reason,
+            })?;
         Ok(manifest)
     }
 
@@ -159,8 +164,9 @@ impl ModelFiles {
             config: manifest.config.name.clone(),
             reason,
         };
-        let record = burn::store::ModuleRecord::from_bytes(burn::tensor::Bytes::from_bytes_vec(bytes))
-            .map_err(|e| mismatch(e.to_string()))?;
+        let record =
+            burn::store::ModuleRecord::from_bytes(burn::tensor::Bytes::from_bytes_vec(bytes))
+                .map_err(|e| mismatch(e.to_string()))?;
         let fpn = Fpn::new(&manifest.config, device)
             .try_load_record(record)
             .map_err(|e| mismatch(e.to_string()))?;

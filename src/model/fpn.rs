@@ -104,7 +104,9 @@ impl Fpn {
 /// [R, C] -> [R*k, C], each row repeated k times in place.
 fn repeat_rows(x: Tensor<2>, k: usize) -> Tensor<2> {
     let [r, c] = x.dims();
-    x.unsqueeze_dim::<3>(1).expand([r, k, c]).reshape([r * k, c])
+    x.unsqueeze_dim::<3>(1)
+        .expand([r, k, c])
+        .reshape([r * k, c])
 }
 
 /// [R*k, C] -> [R, C], max over each row's k neighbours.

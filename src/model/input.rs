@@ -50,7 +50,10 @@ impl FpnBatch {
         let mut means: Vec<f32> = Vec::with_capacity(clouds.len() * m * 3);
         let mut neighbors = Vec::with_capacity(clouds.len() * m * k);
         for (b, c) in clouds.iter().enumerate() {
-            assert!(c.nodes() == m && c.knn == k, "clouds of one batch share M and K");
+            assert!(
+                c.nodes() == m && c.knn == k,
+                "clouds of one batch share M and K"
+            );
             let base = (b * m) as i32;
             features.extend_from_slice(&c.features);
             segment.extend(c.segment.iter().map(|&s| base + s as i32));

@@ -22,7 +22,11 @@ impl Mlp {
         for (i, &w) in widths.iter().enumerate() {
             linears.push(LinearConfig::new(c, w).init(device));
             if !(plain_last && i + 1 == widths.len()) {
-                norms.push(BatchNormConfig::new(w).with_momentum(BN_MOMENTUM).init(device));
+                norms.push(
+                    BatchNormConfig::new(w)
+                        .with_momentum(BN_MOMENTUM)
+                        .init(device),
+                );
             }
             c = w;
         }

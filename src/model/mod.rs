@@ -8,7 +8,9 @@ mod mlp;
 mod segment;
 
 pub use config::FpnConfig;
-pub use file::{MANIFEST_FORMAT, ModelError, ModelFiles, ModelManifest, Provenance, default_model_dir};
+pub use file::{
+    MANIFEST_FORMAT, ModelError, ModelFiles, ModelManifest, Provenance, default_model_dir,
+};
 pub use fpn::{Fpn, FpnOutput, SIGMA_FLOOR};
 pub use input::{FpnBatch, PreparedCloud};
 pub use mlp::Mlp;

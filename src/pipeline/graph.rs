@@ -92,7 +92,11 @@ fn cluster_means(points: &[[f32; 3]], assignment: &[usize], nodes: &[[f32; 3]]) 
             if s[3] == 0.0 {
                 *node
             } else {
-                [(s[0] / s[3]) as f32, (s[1] / s[3]) as f32, (s[2] / s[3]) as f32]
+                [
+                    (s[0] / s[3]) as f32,
+                    (s[1] / s[3]) as f32,
+                    (s[2] / s[3]) as f32,
+                ]
             }
         })
         .collect()

@@ -44,8 +44,5 @@ pub fn sample_cloud(
         curvature: normals.iter().map(|n| n.curvature).collect(),
         source_points: source.len(),
     };
-    (
-        sampled,
-        [(t1 - t0).as_secs_f64(), (t2 - t1).as_secs_f64()],
-    )
+    (sampled, [(t1 - t0).as_secs_f64(), (t2 - t1).as_secs_f64()])
 }

@@ -44,9 +44,15 @@ impl ScanSet {
             }
         }
         if train.is_empty() {
-            bail!("no training scans under {} (expected sequences/NN/velodyne/*.bin)", seq_dir.display());
+            bail!(
+                "no training scans under {} (expected sequences/NN/velodyne/*.bin)",
+                seq_dir.display()
+            );
         }
-        Ok(Self { train, validation: val })
+        Ok(Self {
+            train,
+            validation: val,
+        })
     }
 }
 
@@ -62,13 +68,23 @@ pub fn batch_for_step(
 ) -> anyhow::Result<Vec<TrainPair>> {
     let mut rng = Pcg64Mcg::seed_from_u64(seed ^ step.wrapping_mul(0x9E37_79B9_7F4A_7C15));
     let picks: Vec<(PathBuf, u64)> = (0..batch)
-        .map(|_| (scans[rng.random_range(0..scans.len())].clone(), rng.random()))
+        .map(|_| {
+            (
+                scans[rng.random_range(0..scans.len())].clone(),
+                rng.random(),
+            )
+        })
         .collect();
     picks
         .par_iter()
         .map(|(path, s)| {
             let scan = cloud::read(path).with_context(|| format!("reading {}", path.display()))?;
-            Ok(make_pair(&scan, config, aug, &mut Pcg64Mcg::seed_from_u64(*s)))
+            Ok(make_pair(
+                &scan,
+                config,
+                aug,
+                &mut Pcg64Mcg::seed_from_u64(*s),
+            ))
         })
         .collect()
 }

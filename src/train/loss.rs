@@ -12,15 +12,25 @@ pub struct LossTerms {
 pub fn pairwise_distances(a: Tensor<3>, b: Tensor<3>) -> Tensor<3> {
     let [bs, m, _] = a.dims();
     let p = b.dims()[1];
-    let diff = a.unsqueeze_dim::<4>(2).expand([bs, m, p, 3]) - b.unsqueeze_dim::<4>(1).expand([bs, m, p, 3]);
+    let diff = a.unsqueeze_dim::<4>(2).expand([bs, m, p, 3])
+        - b.unsqueeze_dim::<4>(1).expand([bs, m, p, 3]);
     // The tiny floor keeps sqrt's gradient finite at a zero distance.
-    (diff.clone() * diff).sum_dim(3).reshape([bs, m, p]).add_scalar(1e-12).sqrt()
+    (diff.clone() * diff)
+        .sum_dim(3)
+        .reshape([bs, m, p])
+        .add_scalar(1e-12)
+        .sqrt()
 }
 
 /// One direction of the probabilistic chamfer loss (paper Eq. 6): for each keypoint i of `q`,
 /// its nearest keypoint j of `q2` gives d_ij and sigma_ij = (sigma_i + sigma2_j) / 2, and the term
 /// ln(sigma_ij) + d_ij / sigma_ij; the mean over batch and keypoints.
-pub fn chamfer_direction(q: Tensor<3>, sigma: Tensor<2>, q2: Tensor<3>, sigma2: Tensor<2>) -> Tensor<1> {
+pub fn chamfer_direction(
+    q: Tensor<3>,
+    sigma: Tensor<2>,
+    q2: Tensor<3>,
+    sigma2: Tensor<2>,
+) -> Tensor<1> {
     let [bs, m, _] = q.dims();
     let d = pairwise_distances(q, q2);
     // argmin on detached distances; gather keeps the gradient to the chosen distance exact
@@ -32,8 +42,14 @@ pub fn chamfer_direction(q: Tensor<3>, sigma: Tensor<2>, q2: Tensor<3>, sigma2: 
 }
 
 /// The symmetric probabilistic chamfer loss: both directions' means added.
-pub fn probabilistic_chamfer(q: Tensor<3>, sigma: Tensor<2>, q2: Tensor<3>, sigma2: Tensor<2>) -> Tensor<1> {
-    chamfer_direction(q.clone(), sigma.clone(), q2.clone(), sigma2.clone()) + chamfer_direction(q2, sigma2, q, sigma)
+pub fn probabilistic_chamfer(
+    q: Tensor<3>,
+    sigma: Tensor<2>,
+    q2: Tensor<3>,
+    sigma2: Tensor<2>,
+) -> Tensor<1> {
+    chamfer_direction(q.clone(), sigma.clone(), q2.clone(), sigma2.clone())
+        + chamfer_direction(q2, sigma2, q, sigma)
 }
 
 /// Point-to-point loss (paper Eq. 7): the mean distance from each keypoint [B, M, 3] to the input
@@ -41,7 +57,11 @@ pub fn probabilistic_chamfer(q: Tensor<3>, sigma: Tensor<2>, q2: Tensor<3>, sigm
 /// flows only through the keypoint, which is exact for a piecewise-constant nearest choice).
 pub fn point_to_point(q: Tensor<3>, nearest_points: Tensor<3>) -> Tensor<1> {
     let diff = q - nearest_points;
-    (diff.clone() * diff).sum_dim(2).add_scalar(1e-12).sqrt().mean()
+    (diff.clone() * diff)
+        .sum_dim(2)
+        .add_scalar(1e-12)
+        .sqrt()
+        .mean()
 }
 
 /// One cloud's proposals in its own frame, with the input point nearest to each.
@@ -57,7 +77,12 @@ pub struct Proposals {
 
 /// L = L_c + lambda (L_p(first) + L_p(second)); the chamfer term compares the first cloud's
 /// keypoints with `second_in_first`, the second's keypoints mapped into the first's frame.
-pub fn usip_loss(first: &Proposals, second: &Proposals, second_in_first: Tensor<3>, lambda: f32) -> LossTerms {
+pub fn usip_loss(
+    first: &Proposals,
+    second: &Proposals,
+    second_in_first: Tensor<3>,
+    lambda: f32,
+) -> LossTerms {
     let chamfer = probabilistic_chamfer(
         first.keypoints.clone(),
         first.sigmas.clone(),
@@ -85,7 +110,10 @@ mod tests {
         Tensor::from_data(TensorData::new(v.to_vec(), shape), device)
     }
     fn scalar(t: Tensor<1>) -> f64 {
-        t.into_data().convert::<f64>().try_into_vec::<f64>().unwrap()[0]
+        t.into_data()
+            .convert::<f64>()
+            .try_into_vec::<f64>()
+            .unwrap()[0]
     }
 
     /// Two keypoints per cloud, worked by hand.
@@ -121,7 +149,12 @@ mod tests {
         let q = t3(&[0.0, 0.0, 0.0], [1, 1, 3], &dev);
         let q2 = t3(&[d, 0.0, 0.0], [1, 1, 3], &dev);
         let term = |s: f32| {
-            scalar(chamfer_direction(q.clone(), t2(&[s], [1, 1], &dev), q2.clone(), t2(&[s], [1, 1], &dev)))
+            scalar(chamfer_direction(
+                q.clone(),
+                t2(&[s], [1, 1], &dev),
+                q2.clone(),
+                t2(&[s], [1, 1], &dev),
+            ))
         };
         let at = term(d);
         for s in [0.3, 0.5, 0.65, 0.69, 0.71, 0.8, 1.2, 3.0] {
@@ -153,22 +186,42 @@ mod tests {
         let s = t2(&sv, [1, 3], &dev).require_grad();
         let total = total_of(q.clone(), s.clone());
         let grads = total.backward();
-        let gq: Vec<f32> = q.grad(&grads).unwrap().into_data().convert::<f32>().try_into_vec().unwrap();
-        let gs: Vec<f32> = s.grad(&grads).unwrap().into_data().convert::<f32>().try_into_vec().unwrap();
+        let gq: Vec<f32> = q
+            .grad(&grads)
+            .unwrap()
+            .into_data()
+            .convert::<f32>()
+            .try_into_vec()
+            .unwrap();
+        let gs: Vec<f32> = s
+            .grad(&grads)
+            .unwrap()
+            .into_data()
+            .convert::<f32>()
+            .try_into_vec()
+            .unwrap();
         let h = 1e-3f32;
         for i in 0..qv.len() {
             let (mut a, mut b) = (qv.clone(), qv.clone());
             a[i] += h;
             b[i] -= h;
             let fd = (scalar(loss(&a, &sv)) - scalar(loss(&b, &sv))) / (2.0 * h as f64);
-            assert!((fd - gq[i] as f64).abs() < 2e-3, "dq[{i}]: fd {fd} vs {}", gq[i]);
+            assert!(
+                (fd - gq[i] as f64).abs() < 2e-3,
+                "dq[{i}]: fd {fd} vs {}",
+                gq[i]
+            );
         }
         for i in 0..sv.len() {
             let (mut a, mut b) = (sv.clone(), sv.clone());
             a[i] += h;
             b[i] -= h;
             let fd = (scalar(loss(&qv, &a)) - scalar(loss(&qv, &b))) / (2.0 * h as f64);
-            assert!((fd - gs[i] as f64).abs() < 2e-3, "ds[{i}]: fd {fd} vs {}", gs[i]);
+            assert!(
+                (fd - gs[i] as f64).abs() < 2e-3,
+                "ds[{i}]: fd {fd} vs {}",
+                gs[i]
+            );
         }
     }
 }

@@ -8,7 +8,9 @@ use crate::model::{FpnConfig, PreparedCloud};
 use crate::pipeline::{SampledCloud, build_graph, sample_cloud};
 
 /// How training pairs are rotated.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize, clap::ValueEnum)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize, clap::ValueEnum,
+)]
 pub enum Rotation {
     /// Yaw about the up axis only (lidar on a vehicle).
     Yaw,
@@ -59,10 +61,20 @@ pub struct TrainPair {
 
 impl TrainPair {
     /// For each keypoint, the nearest of the cloud's input points.
-    pub fn nearest_inputs(cloud: &PreparedCloud, tree: &ImmutableKdTree<f32, 3>, keypoints: &[[f32; 3]]) -> Vec<[f32; 3]> {
+    pub fn nearest_inputs(
+        cloud: &PreparedCloud,
+        tree: &ImmutableKdTree<f32, 3>,
+        keypoints: &[[f32; 3]],
+    ) -> Vec<[f32; 3]> {
         keypoints
             .iter()
-            .map(|q| cloud.points[tree.query(q).nearest_one::<SquaredEuclidean<f32>>().execute().item as usize])
+            .map(|q| {
+                cloud.points[tree
+                    .query(q)
+                    .nearest_one::<SquaredEuclidean<f32>>()
+                    .execute()
+                    .item as usize]
+            })
             .collect()
     }
 }
@@ -70,13 +82,31 @@ impl TrainPair {
 /// Builds a pair from one scan: two independent subsamplings (own normals, own FPS); a shared
 /// rotation and scale; a further rotation and shift of the second; jitter on points, normals,
 /// curvature and nodes.
-pub fn make_pair(scan: &PointCloud, config: &FpnConfig, aug: &Augment, rng: &mut impl Rng) -> TrainPair {
-    let (mut a, _) = sample_cloud(scan, config.voxel, config.points, config.normal_neighbors, rng);
-    let (mut b, _) = sample_cloud(scan, config.voxel, config.points, config.normal_neighbors, rng);
+pub fn make_pair(
+    scan: &PointCloud,
+    config: &FpnConfig,
+    aug: &Augment,
+    rng: &mut impl Rng,
+) -> TrainPair {
+    let (mut a, _) = sample_cloud(
+        scan,
+        config.voxel,
+        config.points,
+        config.normal_neighbors,
+        rng,
+    );
+    let (mut b, _) = sample_cloud(
+        scan,
+        config.voxel,
+        config.points,
+        config.normal_neighbors,
+        rng,
+    );
     let shared = rotation(aug.rotation, rng);
     let scale = rng.random_range(aug.scale.0..aug.scale.1);
     let mut second = rotation(aug.rotation, rng);
-    second.translation = nalgebra::Vector3::from_fn(|_, _| rng.random_range(-aug.shift..aug.shift) as f64);
+    second.translation =
+        nalgebra::Vector3::from_fn(|_, _| rng.random_range(-aug.shift..aug.shift) as f64);
     transform(&mut a, &shared, scale);
     transform(&mut b, &shared, scale);
     transform(&mut b, &second, 1.0);
@@ -94,7 +124,8 @@ pub fn make_pair(scan: &PointCloud, config: &FpnConfig, aug: &Augment, rng: &mut
     };
     let first = graph(&a, rng);
     let second_cloud = graph(&b, rng);
-    let tree = |c: &PreparedCloud| ImmutableKdTree::new_from_slice(&c.points).expect("non-empty cloud");
+    let tree =
+        |c: &PreparedCloud| ImmutableKdTree::new_from_slice(&c.points).expect("non-empty cloud");
     TrainPair {
         first_tree: tree(&first),
         second_tree: tree(&second_cloud),
@@ -130,7 +161,13 @@ fn transform(c: &mut SampledCloud, t: &Rigid, scale: f32) {
 /// Gaussian noise clipped to +-clip, as the reference's jitter.
 fn clipped(sigma: f32, clip: f32) -> impl Fn(&mut rand_pcg::Pcg64Mcg) -> f32 {
     let normal = Normal::new(0.0f32, sigma.max(1e-12)).expect("valid sigma");
-    move |rng| if sigma == 0.0 { 0.0 } else { normal.sample(rng).clamp(-clip, clip) }
+    move |rng| {
+        if sigma == 0.0 {
+            0.0
+        } else {
+            normal.sample(rng).clamp(-clip, clip)
+        }
+    }
 }
 
 fn jitter(c: &mut SampledCloud, aug: &Augment, rng: &mut impl Rng) {
@@ -160,7 +197,13 @@ mod tests {
     fn known_transform_maps_first_frame_to_second() {
         let mut rng = Pcg64Mcg::seed_from_u64(4);
         let pts: Vec<[f32; 3]> = (0..3000)
-            .map(|_| [rng.random_range(-10.0..10.0), rng.random_range(-10.0..10.0), rng.random_range(-2.0..2.0)])
+            .map(|_| {
+                [
+                    rng.random_range(-10.0..10.0),
+                    rng.random_range(-10.0..10.0),
+                    rng.random_range(-2.0..2.0),
+                ]
+            })
             .collect();
         let scan = PointCloud::new(pts);
         let config = FpnConfig::tiny();
@@ -181,14 +224,21 @@ mod tests {
         let mut exact = 0;
         for p in &pair.second.points {
             let q = inv.apply(p);
-            let d = tree.query(&q).nearest_one::<SquaredEuclidean<f32>>().execute().distance;
+            let d = tree
+                .query(&q)
+                .nearest_one::<SquaredEuclidean<f32>>()
+                .execute()
+                .distance;
             if d < 1e-8 {
                 exact += 1;
             }
         }
         // both clouds hold all 3000 scan points when N = 1024 < 3000? they hold 1024 of them:
         // the expected overlap of two independent 1024-subsets of 3000 is about 350
-        assert!(exact > 250, "only {exact} points mapped onto the first cloud");
+        assert!(
+            exact > 250,
+            "only {exact} points mapped onto the first cloud"
+        );
         assert_eq!(pair.first.points.len(), config.points);
         assert_eq!(pair.first.means.len(), config.nodes);
     }

@@ -20,7 +20,11 @@ mod tests {
 
     #[test]
     fn halves_and_floors() {
-        let s = LrSchedule { initial: 1e-3, halve_every: 100, min: 1e-5 };
+        let s = LrSchedule {
+            initial: 1e-3,
+            halve_every: 100,
+            min: 1e-5,
+        };
         assert_eq!(s.at(0), 1e-3);
         assert_eq!(s.at(99), 1e-3);
         assert_eq!(s.at(100), 5e-4);

@@ -27,25 +27,43 @@ pub fn train_step(
     device: &Device,
 ) -> (Fpn, StepStats) {
     let b = pairs.len();
-    let clouds: Vec<&PreparedCloud> = pairs.iter().map(|p| &p.first).chain(pairs.iter().map(|p| &p.second)).collect();
+    let clouds: Vec<&PreparedCloud> = pairs
+        .iter()
+        .map(|p| &p.first)
+        .chain(pairs.iter().map(|p| &p.second))
+        .collect();
     let m = clouds[0].nodes();
     let out = fpn.forward(&FpnBatch::new(&clouds, device));
     let q = out.keypoints.reshape([2 * b, m, 3]);
     let s = out.sigmas.reshape([2 * b, m]);
 
     // Nearest input points, found on the CPU from the detached keypoints.
-    let q_host: Vec<f32> = q.clone().detach().into_data().convert::<f32>().try_into_vec().expect("f32 keypoints");
+    let q_host: Vec<f32> = q
+        .clone()
+        .detach()
+        .into_data()
+        .convert::<f32>()
+        .try_into_vec()
+        .expect("f32 keypoints");
     let mut near = Vec::with_capacity(2 * b * m * 3);
     for (c, cloud) in clouds.iter().enumerate() {
         let pair = &pairs[c % b];
-        let tree = if c < b { &pair.first_tree } else { &pair.second_tree };
+        let tree = if c < b {
+            &pair.first_tree
+        } else {
+            &pair.second_tree
+        };
         let kps: Vec<[f32; 3]> = (0..m)
             .map(|j| {
                 let r = (c * m + j) * 3;
                 [q_host[r], q_host[r + 1], q_host[r + 2]]
             })
             .collect();
-        near.extend(TrainPair::nearest_inputs(cloud, tree, &kps).into_iter().flatten());
+        near.extend(
+            TrainPair::nearest_inputs(cloud, tree, &kps)
+                .into_iter()
+                .flatten(),
+        );
     }
     let near = Tensor::<3>::from_data(TensorData::new(near, [2 * b, m, 3]), device);
 
@@ -76,7 +94,12 @@ pub fn train_step(
     };
     let second_in_first = (second.keypoints.clone() - trans).matmul(rot);
     let terms = usip_loss(&first, &second, second_in_first, lambda);
-    let read = |t: Tensor<1>| t.into_data().convert::<f64>().try_into_vec::<f64>().expect("scalar")[0];
+    let read = |t: Tensor<1>| {
+        t.into_data()
+            .convert::<f64>()
+            .try_into_vec::<f64>()
+            .expect("scalar")[0]
+    };
     let stats = StepStats {
         loss: read(terms.total.clone().detach()),
         chamfer: read(terms.chamfer.detach()),

@@ -10,11 +10,11 @@ use indicatif::{ProgressBar, ProgressStyle};
 
 use crate::cloud;
 use crate::detect::UsipDetector;
-use crate::model::{Fpn, ModelFiles, ModelManifest, Provenance, MANIFEST_FORMAT};
+use crate::model::{Fpn, MANIFEST_FORMAT, ModelFiles, ModelManifest, Provenance};
 
 use super::{
-    Checkpoint, CheckpointState, ScanSet, StepStats, TrainSettings, prefetch, train_step, validation_pairs,
-    validation_repeatability,
+    Checkpoint, CheckpointState, ScanSet, StepStats, TrainSettings, prefetch, train_step,
+    validation_pairs, validation_repeatability,
 };
 
 /// A training run's inputs besides its settings.
@@ -41,12 +41,18 @@ pub fn train(run: &TrainRun) -> anyhow::Result<ModelManifest> {
     let (mut fpn, mut optim, start, mut elapsed) = if run.resume && checkpoint.exists() {
         let (fpn, optim, state) = checkpoint.load(&device, optim)?;
         if state.settings != run.settings {
-            bail!("--resume with other settings than the checkpoint's: {:?}", state.settings);
+            bail!(
+                "--resume with other settings than the checkpoint's: {:?}",
+                state.settings
+            );
         }
         (fpn, optim, state.step, state.elapsed)
     } else {
         if checkpoint.exists() {
-            bail!("{} holds a checkpoint; pass --resume or choose another --out", run.out.display());
+            bail!(
+                "{} holds a checkpoint; pass --resume or choose another --out",
+                run.out.display()
+            );
         }
         device.seed(run.settings.seed);
         (Fpn::new(&run.settings.fpn, &device), optim, 0, 0.0)
@@ -69,11 +75,21 @@ pub fn train(run: &TrainRun) -> anyhow::Result<ModelManifest> {
 
     let bar = ProgressBar::new(s.steps).with_position(start);
     bar.set_style(
-        ProgressStyle::with_template("{elapsed_precise} [{bar:30}] {pos}/{len} {per_sec} eta {eta} {msg}")
-            .unwrap()
-            .progress_chars("=> "),
+        ProgressStyle::with_template(
+            "{elapsed_precise} [{bar:30}] {pos}/{len} {per_sec} eta {eta} {msg}",
+        )
+        .unwrap()
+        .progress_chars("=> "),
     );
-    let batches = prefetch(scans.train.clone(), s.fpn.clone(), s.augment.clone(), s.batch, s.seed, start..s.steps, 2);
+    let batches = prefetch(
+        scans.train.clone(),
+        s.fpn.clone(),
+        s.augment.clone(),
+        s.batch,
+        s.seed,
+        start..s.steps,
+        2,
+    );
     let mut last_checkpoint = Instant::now();
     let mut session_start = Instant::now();
     let mut recent = StepStats::default();
@@ -84,7 +100,10 @@ pub fn train(run: &TrainRun) -> anyhow::Result<ModelManifest> {
         let (next, stats) = train_step(fpn, &mut optim, &pairs, lr, s.lambda, &device);
         fpn = next;
         if !stats.loss.is_finite() {
-            bail!("loss became {} at step {step}; last checkpoint kept", stats.loss);
+            bail!(
+                "loss became {} at step {step}; last checkpoint kept",
+                stats.loss
+            );
         }
         recent = ema(recent, stats, step == start);
         let done = step + 1;
@@ -95,7 +114,12 @@ pub fn train(run: &TrainRun) -> anyhow::Result<ModelManifest> {
         });
         if (s.validate_every > 0 && done % s.validate_every == 0) || done == s.steps {
             let detector = detector_of(&fpn, run);
-            let r = validation_repeatability(&detector, &val_pairs, s.validate_keypoints, s.validate_epsilon);
+            let r = validation_repeatability(
+                &detector,
+                &val_pairs,
+                s.validate_keypoints,
+                s.validate_epsilon,
+            );
             record["val_repeatability"] = r.into();
             last_val = Some(r);
         }
@@ -112,7 +136,15 @@ pub fn train(run: &TrainRun) -> anyhow::Result<ModelManifest> {
         if last_checkpoint.elapsed() >= run.checkpoint_every || done == s.steps {
             elapsed += session_start.elapsed().as_secs_f64();
             session_start = Instant::now();
-            checkpoint.save(&fpn, &optim, &CheckpointState { step: done, elapsed, settings: s.clone() })?;
+            checkpoint.save(
+                &fpn,
+                &optim,
+                &CheckpointState {
+                    step: done,
+                    elapsed,
+                    settings: s.clone(),
+                },
+            )?;
             last_checkpoint = Instant::now();
         }
     }
@@ -129,7 +161,13 @@ pub fn train(run: &TrainRun) -> anyhow::Result<ModelManifest> {
             "validation_repeatability": last_val, "settings": s,
         }),
     };
-    let manifest = ModelFiles::new(&run.out).save(&fpn.valid(), &run.model_name, env!("CARGO_PKG_VERSION"), &s.fpn, provenance)?;
+    let manifest = ModelFiles::new(&run.out).save(
+        &fpn.valid(),
+        &run.model_name,
+        env!("CARGO_PKG_VERSION"),
+        &s.fpn,
+        provenance,
+    )?;
     Ok(manifest)
 }
 
