@@ -13,10 +13,27 @@ pub enum CloudError {
     TooManyPoints { got: usize, max: usize },
     #[error("{points} points but {values} per-point values")]
     LengthMismatch { points: usize, values: usize },
+    #[error("{format} file has no {field}")]
+    MissingField {
+        format: &'static str,
+        field: &'static str,
+    },
+    #[error("{format} header declares {declared} points but the data holds {found}")]
+    CountMismatch {
+        format: &'static str,
+        declared: usize,
+        found: usize,
+    },
     #[error("unsupported {format} variant: {detail}")]
-    Unsupported { format: &'static str, detail: String },
+    Unsupported {
+        format: &'static str,
+        detail: String,
+    },
     #[error("malformed {format}: {detail}")]
-    Malformed { format: &'static str, detail: String },
+    Malformed {
+        format: &'static str,
+        detail: String,
+    },
     #[error("unknown point cloud file type for {path}: expected .bin, .pcd or .ply")]
     UnknownExtension { path: String },
     #[error("cannot read {path}: {reason}")]

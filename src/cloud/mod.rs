@@ -2,9 +2,12 @@
 
 mod error;
 pub mod kitti_bin;
+mod layout;
 pub mod pcd;
 pub mod ply;
 mod point_cloud;
+#[cfg(test)]
+mod test_clouds;
 
 pub use error::CloudError;
 pub use point_cloud::PointCloud;
@@ -74,4 +77,65 @@ pub fn write(cloud: &PointCloud, path: &Path) -> Result<(), CloudError> {
         path: path.display().to_string(),
         reason: e.to_string(),
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_non_finite_coordinate_is_named_by_index() {
+        let ascii = b"FIELDS x y z\nPOINTS 3\nDATA ascii\n1 2 3\n4 5 6\n7 nan 9\n";
+        assert_eq!(
+            from_bytes(ascii, CloudFormat::Pcd),
+            Err(CloudError::NonFinite { index: 2 })
+        );
+        let mut cloud = PointCloud::new(vec![[0.0; 3]; 4]);
+        cloud.points[1][2] = f32::NEG_INFINITY;
+        for format in [CloudFormat::KittiBin, CloudFormat::Pcd, CloudFormat::Ply] {
+            let bytes = to_bytes(&cloud, format);
+            assert_eq!(
+                from_bytes(&bytes, format),
+                Err(CloudError::NonFinite { index: 1 })
+            );
+        }
+    }
+
+    #[test]
+    fn a_kitti_bin_of_17_bytes_is_a_record_length_error() {
+        assert_eq!(
+            from_bytes(&[0u8; 17], CloudFormat::KittiBin),
+            Err(CloudError::RecordLength {
+                len: 17,
+                record: 16
+            })
+        );
+    }
+
+    #[test]
+    fn a_real_kitti_scan_survives_pcd_and_ply() {
+        let scan =
+            Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/kitti-real/000000.bin");
+        if !scan.exists() {
+            println!("skipped: {} is absent", scan.display());
+            return;
+        }
+        let cloud = read(&scan).unwrap();
+        assert!(cloud.len() > 100_000, "{} points", cloud.len());
+        let dir = tempfile::tempdir().unwrap();
+        for name in ["scan.pcd", "scan.ply"] {
+            let path = dir.path().join(name);
+            write(&cloud, &path).unwrap();
+            assert_eq!(read(&path).unwrap(), cloud, "{name} (binary)");
+        }
+        let ascii = [
+            ("ascii.pcd", pcd::to_bytes(&cloud, pcd::PcdEncoding::Ascii)),
+            ("ascii.ply", ply::to_bytes(&cloud, ply::PlyEncoding::Ascii)),
+        ];
+        for (name, bytes) in ascii {
+            let path = dir.path().join(name);
+            std::fs::write(&path, bytes).unwrap();
+            assert_eq!(read(&path).unwrap(), cloud, "{name}");
+        }
+    }
 }
