@@ -40,10 +40,20 @@ pub fn train(run: &TrainRun) -> anyhow::Result<ModelManifest> {
     let optim = AdamConfig::new().init();
     let (mut fpn, mut optim, start, mut elapsed) = if run.resume && checkpoint.exists() {
         let (fpn, optim, state) = checkpoint.load(&device, optim)?;
-        if state.settings != run.settings {
+        // Only the step count may change on resume (to extend a finished run).
+        let mut expected = state.settings.clone();
+        expected.steps = run.settings.steps;
+        if expected != run.settings {
             bail!(
-                "--resume with other settings than the checkpoint's: {:?}",
-                state.settings
+                "--resume with other settings than the checkpoint's:\n checkpoint {}\n now        {}",
+                serde_json::to_string(&expected)?,
+                serde_json::to_string(&run.settings)?
+            );
+        }
+        if state.step >= run.settings.steps {
+            bail!(
+                "the checkpoint is already at step {}; pass a larger --steps",
+                state.step
             );
         }
         (fpn, optim, state.step, state.elapsed)

@@ -1,0 +1,128 @@
+//! The `usip` binary's subcommands, run as a user would.
+
+use std::path::PathBuf;
+use std::process::Command;
+
+use burn::tensor::Device;
+use usip::cloud::{self, CloudFormat, PointCloud};
+use usip::model::{Fpn, FpnConfig, ModelFiles, Provenance};
+
+fn usip() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_usip"))
+}
+
+fn tiny_model(dir: &std::path::Path) -> PathBuf {
+    let config = FpnConfig::tiny();
+    let device = Device::flex();
+    device.seed(3);
+    let path = dir.join("model");
+    ModelFiles::new(&path)
+        .save(
+            &Fpn::new(&config, &device),
+            "tiny-test",
+            "0.0.1",
+            &config,
+            Provenance::default(),
+        )
+        .unwrap();
+    path
+}
+
+#[test]
+fn detect_writes_every_format_and_reports_bad_files() {
+    let dir = tempfile::tempdir().unwrap();
+    let model = tiny_model(dir.path());
+    let pts: Vec<[f32; 3]> = (0..3000)
+        .map(|i| {
+            let a = i as f32 * 0.37;
+            [
+                a.cos() * (5.0 + (i % 17) as f32),
+                a.sin() * (5.0 + (i % 13) as f32),
+                (i % 11) as f32 * 0.2 - 1.7,
+            ]
+        })
+        .collect();
+    let scan = PointCloud::new(pts);
+    let bin = dir.path().join("scan.bin");
+    let pcd = dir.path().join("scan.pcd");
+    std::fs::write(&bin, cloud::to_bytes(&scan, CloudFormat::KittiBin)).unwrap();
+    std::fs::write(&pcd, cloud::to_bytes(&scan, CloudFormat::Pcd)).unwrap();
+
+    let out = usip()
+        .args(["detect", "--keypoints", "16", "--model"])
+        .arg(&model)
+        .arg(&bin)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let json: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let kps = json["keypoints"].as_array().unwrap();
+    assert_eq!(kps.len(), 16);
+    let sigmas: Vec<f64> = kps.iter().map(|k| k[3].as_f64().unwrap()).collect();
+    assert!(sigmas.windows(2).all(|w| w[0] <= w[1]));
+
+    // the same cloud as PCD gives the same keypoints
+    let out_dir = dir.path().join("out");
+    for format in ["json", "csv", "ply"] {
+        let st = usip()
+            .args(["detect", "--keypoints", "16", "--format", format, "--out"])
+            .arg(&out_dir)
+            .arg("--model")
+            .arg(&model)
+            .arg(&pcd)
+            .status()
+            .unwrap();
+        assert!(st.success());
+    }
+    let again: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out_dir.join("scan.keypoints.json")).unwrap())
+            .unwrap();
+    assert_eq!(again["keypoints"], json["keypoints"]);
+    let csv = std::fs::read_to_string(out_dir.join("scan.keypoints.csv")).unwrap();
+    assert_eq!(csv.lines().count(), 17);
+    let ply = cloud::read(&out_dir.join("scan.keypoints.ply")).unwrap();
+    assert_eq!(ply.len(), 16);
+
+    // a truncated file fails with a message naming the problem, and a non-zero exit
+    let bad = dir.path().join("bad.bin");
+    std::fs::write(&bad, [0u8; 17]).unwrap();
+    let out = usip()
+        .args(["detect", "--keypoints", "16", "--model"])
+        .arg(&model)
+        .arg(&bad)
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("not a multiple of the 16-byte record"),
+        "{err}"
+    );
+    // keypoints above M are refused before any file is read
+    let out = usip()
+        .args(["detect", "--keypoints", "65", "--model"])
+        .arg(&model)
+        .arg(&bin)
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("keypoint_count must be in 1..=64"));
+    // a missing model is a clear error
+    let out = usip()
+        .args([
+            "detect",
+            "--keypoints",
+            "16",
+            "--model",
+            "/nonexistent/model",
+        ])
+        .arg(&bin)
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("not found"));
+}
