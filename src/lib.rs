@@ -10,6 +10,7 @@ pub mod geometry;
 pub mod kitti;
 pub mod model;
 pub mod pipeline;
+pub mod plot;
 pub mod preprocess;
 pub mod sim;
 pub mod train;

@@ -1,6 +1,7 @@
 //! Unsupervised training of the FPN with the probabilistic chamfer and point-to-point losses.
 
 mod checkpoint;
+mod curves;
 mod data;
 pub mod loss;
 mod pairs;
@@ -10,6 +11,7 @@ mod trainer;
 mod validate;
 
 pub use checkpoint::{Checkpoint, CheckpointState};
+pub use curves::write_loss_curves;
 pub use data::{ScanSet, batch_for_step, prefetch};
 pub use pairs::{Augment, Rotation, TrainPair, make_pair};
 pub use schedule::LrSchedule;

@@ -14,7 +14,7 @@ use crate::model::{Fpn, MANIFEST_FORMAT, ModelFiles, ModelManifest, Provenance};
 
 use super::{
     Checkpoint, CheckpointState, ScanSet, StepStats, TrainSettings, prefetch, train_step,
-    validation_pairs, validation_repeatability,
+    validation_pairs, validation_repeatability, write_loss_curves,
 };
 
 /// A training run's inputs besides its settings.
@@ -156,6 +156,11 @@ pub fn train(run: &TrainRun) -> anyhow::Result<ModelManifest> {
                 },
             )?;
             last_checkpoint = Instant::now();
+            log.flush()?;
+            // a plotting failure (no font, odd values) must not stop a training run
+            if let Err(e) = write_loss_curves(&run.out) {
+                bar.println(format!("loss curves not drawn: {e:#}"));
+            }
         }
     }
     bar.finish();
