@@ -190,10 +190,11 @@ impl Detector for UsipDetector {
             .iter()
             .filter_map(|r| r.as_ref().ok().map(|p| &p.0))
             .collect();
+        // Every cloud refused: nothing to run, each keeps its own error.
         if ok.is_empty() {
             return prepared
                 .into_iter()
-                .map(|r| r.map(|_| unreachable!()))
+                .map(|r| r.map(|_| Keypoints::default()))
                 .collect();
         }
         let t0 = Instant::now();
