@@ -69,7 +69,9 @@ fn written_files_read_back_exactly_and_same_seed_same_bytes() {
     assert_eq!(cam, camera_poses(&seq.trajectory.poses, &calib));
     // The reader's Velodyne poses reproduce the drive's relative motion.
     let v = read.poses.as_ref().unwrap();
-    let rel_true = seq.trajectory.poses[0].inverse().compose(&seq.trajectory.poses[2]);
+    let rel_true = seq.trajectory.poses[0]
+        .inverse()
+        .compose(&seq.trajectory.poses[2]);
     let rel_read = v[0].inverse().compose(&v[2]);
     assert!((rel_true.translation - rel_read.translation).norm() < 1e-9);
     assert!((rel_true.rotation - rel_read.rotation).norm() < 1e-9);
@@ -99,7 +101,10 @@ fn overlap(a: &[[f32; 3]], b: &[[f32; 3]]) -> (f32, f32) {
             .map(|r| Vector3::from(b[r.item as usize]))
             .collect();
         let mean = pts.iter().sum::<Vector3<f32>>() / pts.len() as f32;
-        let cov: Matrix3<f32> = pts.iter().map(|q| (q - mean) * (q - mean).transpose()).sum();
+        let cov: Matrix3<f32> = pts
+            .iter()
+            .map(|q| (q - mean) * (q - mean).transpose())
+            .sum();
         let eig = cov.symmetric_eigen();
         let i = eig.eigenvalues.imin();
         let n = eig.eigenvectors.column(i);
@@ -148,7 +153,10 @@ fn two_frames_overlap_on_static_structure() {
     let moved = (poses[2].translation - poses[0].translation).norm();
     assert!(moved > 1.0, "the vehicle moved {moved} m");
     let (nn, plane) = overlap(&a, &b);
-    eprintln!("median NN {nn:.4} m, median point-to-plane {plane:.4} m over {} points", a.len());
+    eprintln!(
+        "median NN {nn:.4} m, median point-to-plane {plane:.4} m over {} points",
+        a.len()
+    );
     assert!(plane < 0.05, "median point-to-plane distance {plane}");
     assert!(nn < 0.05, "median nearest-neighbour distance {nn}");
 }

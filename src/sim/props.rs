@@ -369,7 +369,7 @@ pub fn tree(b: &mut SceneBuilder, base: V3, rng: &mut impl Rng) {
     ));
     let trunk_h = rng.random_range(1.8..4.0);
     let r = rng.random_range(0.1..0.3);
-    let crown_r: f32 = rng.random_range(1.5..4.0);
+    let crown_r: f32 = rng.random_range(1.8..4.5);
     let crown_h = crown_r * rng.random_range(0.9..1.5);
     b.add(
         Shape::upright_cylinder(base, r, trunk_h + crown_h * 0.8),

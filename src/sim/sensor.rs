@@ -37,8 +37,12 @@ pub struct SensorModel {
     pub drop_rate: f32,
     /// Range at which a white (reflectance 1) surface seen head-on reaches the detection knee.
     pub detection_range: f32,
-    /// Range over which the reported intensity falls to half.
+    /// Range at which the reported intensity has fallen to half (KITTI's falls steeply past
+    /// about 30 m: median ground reflectance 0.3 up to 30 m, 0.12 at 30-40 m, 0 beyond 40 m).
     pub intensity_range: f32,
+    /// Fraction of returns reported with intensity 0 regardless of surface (KITTI: about 5%
+    /// of near returns).
+    pub zero_rate: f32,
     /// Ego-vehicle parts (bonnet, boot) in the sensor frame that block low beams.
     pub ego: Vec<Aabb>,
 }
@@ -64,15 +68,27 @@ impl SensorModel {
             range_noise: 0.02,
             drop_rate: 0.02,
             detection_range: 70.0,
-            intensity_range: 38.0,
+            intensity_range: 32.0,
+            zero_rate: 0.05,
+            // Fitted to the azimuth sectors that are empty in every real scan's low rings:
+            // bonnet ahead (rings below -20.5 deg, +-20 deg), boot behind (below -18 deg,
+            // +-30 deg), and two thin posts of the sensor rig at -70 and -158 deg.
             ego: vec![
                 Aabb {
-                    min: V3::new(0.6, -0.85, -2.0),
-                    max: V3::new(2.6, 0.85, -0.85),
+                    min: V3::new(0.5, -0.78, -2.0),
+                    max: V3::new(2.4, 0.78, -0.9),
                 },
                 Aabb {
-                    min: V3::new(-2.4, -0.85, -2.0),
-                    max: V3::new(-0.8, 0.85, -0.75),
+                    min: V3::new(-2.3, -1.0, -2.0),
+                    max: V3::new(-0.5, 1.0, -0.75),
+                },
+                Aabb {
+                    min: V3::new(0.17, -0.85, -2.0),
+                    max: V3::new(0.37, -0.65, -0.22),
+                },
+                Aabb {
+                    min: V3::new(-0.87, -0.38, -2.0),
+                    max: V3::new(-0.79, -0.30, -0.21),
                 },
             ],
         }
@@ -136,9 +152,13 @@ impl SensorModel {
                 }
                 let p = local * r;
                 points.push([p.x, p.y, p.z]);
-                let falloff = 1.0 / (1.0 + (r / self.intensity_range).powi(3));
-                let i = refl * (0.55 + 0.45 * cos_inc) * falloff * (1.0 + 0.15 * gauss(k ^ 0xA4))
-                    + 0.025 * gauss(k ^ 0xA5);
+                let falloff = 1.0 / (1.0 + (r / self.intensity_range).powi(6));
+                let i = if unit(k ^ 0xA6) < self.zero_rate {
+                    0.0
+                } else {
+                    refl * (0.75 + 0.25 * cos_inc) * falloff * (1.0 + 0.12 * gauss(k ^ 0xA4))
+                        + 0.02 * gauss(k ^ 0xA5)
+                };
                 // KITTI stores reflectance in steps of 0.01.
                 intensity.push((i.clamp(0.0, 1.0) * 100.0).floor() / 100.0);
                 ring_of.push(ring as u8);

@@ -35,6 +35,8 @@ pub struct CrossSection {
     pub sidewalk: [f64; 2],
     /// The ego lane's offset from the centreline (negative: right of travel).
     pub lane_offset: f64,
+    /// Whether cars park along the left and right curbs.
+    pub parking: [bool; 2],
 }
 
 impl CrossSection {
@@ -85,13 +87,24 @@ impl World {
         let road = Centerline::from_pieces(&pieces, [0.0, 0.0], heading, 1.0);
         let max_slope = rng.random_range(0.005..0.04);
         let terrain = Terrain::random(&mut rng, max_slope);
-        let half_width = rng.random_range(3.4..6.8);
+        let half_width: f64 = rng.random_range(3.6..7.0);
+        let parking = [
+            half_width >= 4.2 && rng.random_bool(0.75),
+            half_width >= 4.6 && rng.random_bool(0.8),
+        ];
+        // With cars parked on the right, the ego lane is what is left of the right half.
+        let lane_offset = if parking[1] {
+            -((half_width - 2.1) / 2.0).min(2.0)
+        } else {
+            -(half_width * 0.5).min(2.0)
+        };
         let section = CrossSection {
             half_width,
             camber: 0.02 * half_width,
             curb: rng.random_range(0.1..0.17),
             sidewalk: [rng.random_range(2.1..4.5), rng.random_range(2.1..4.5)],
-            lane_offset: -(half_width * 0.5).min(2.0),
+            lane_offset,
+            parking,
         };
         let mut generator = Generator {
             b: SceneBuilder::default(),
@@ -106,6 +119,7 @@ impl World {
         for side in [1.0, -1.0] {
             generator.line_side(side, &mut rng);
             generator.parked_cars(side, &mut rng);
+            generator.backdrop(side, &mut rng);
         }
         let scene = generator.b.build();
         Self {
@@ -137,7 +151,7 @@ impl Generator<'_> {
             let u: f64 = rng.random();
             if u < 0.45 {
                 District::Urban
-            } else if u < 0.85 {
+            } else if u < 0.9 {
                 District::Residential
             } else {
                 District::Open
@@ -203,7 +217,7 @@ impl Generator<'_> {
     fn road_surface(&mut self, rng: &mut impl Rng) {
         let sec = self.section;
         let asphalt = self.b.material(Material::solid(
-            rng.random_range(0.26..0.36),
+            rng.random_range(0.33..0.41),
             SurfaceClass::Road,
         ));
         let paving = self.b.material(Material::solid(
@@ -325,7 +339,14 @@ impl Generator<'_> {
             }
         }
         let mut tris: Vec<(V3, V3, V3, u32)> = Vec::new();
-        let vertex = |x: f64, y: f64| Self::v3([x, y], self.ground([x, y]));
+        // Unpaved ground gets bumps, faded in over 2 m beyond the sidewalks.
+        let vertex = |x: f64, y: f64, d: f64| {
+            let fade = ((d - w - ws_max) / 2.0).clamp(0.0, 1.0);
+            Self::v3(
+                [x, y],
+                self.ground([x, y]) + fade * self.terrain.roughness(x, y),
+            )
+        };
         for j in 0..ny {
             for i in 0..nx {
                 let (x0, y0) = (lo[0] + i as f64 * coarse, lo[1] + j as f64 * coarse);
@@ -352,8 +373,11 @@ impl Generator<'_> {
                     && centre.distance > far
                     && mids.iter().all(|&(x, y)| dist(x, y).distance > far)
                 {
-                    let (a, b) = (vertex(x0, y0), vertex(x0 + coarse, y0));
-                    let (cc, d) = (vertex(x0 + coarse, y0 + coarse), vertex(x0, y0 + coarse));
+                    let (a, b) = (vertex(x0, y0, c[0]), vertex(x0 + coarse, y0, c[1]));
+                    let (cc, d) = (
+                        vertex(x0 + coarse, y0 + coarse, c[3]),
+                        vertex(x0, y0 + coarse, c[2]),
+                    );
                     tris.push((a, b, cc, mat));
                     tris.push((a, cc, d, mat));
                     continue;
@@ -379,8 +403,14 @@ impl Generator<'_> {
                             continue;
                         }
                         let (x, y) = (x0 + fi as f64 * FINE, y0 + fj as f64 * FINE);
-                        let (a, b) = (vertex(x, y), vertex(x + FINE, y));
-                        let (cc, d) = (vertex(x + FINE, y + FINE), vertex(x, y + FINE));
+                        let (a, b) = (
+                            vertex(x, y, fd[fj][fi]),
+                            vertex(x + FINE, y, fd[fj][fi + 1]),
+                        );
+                        let (cc, d) = (
+                            vertex(x + FINE, y + FINE, fd[fj + 1][fi + 1]),
+                            vertex(x, y + FINE, fd[fj + 1][fi]),
+                        );
                         tris.push((a, b, cc, mat));
                         tris.push((a, cc, d, mat));
                     }
@@ -468,10 +498,10 @@ impl Generator<'_> {
 
     fn urban(&mut self, side: f64, start: f64, end: f64, rng: &mut impl Rng) {
         let mut s = start;
-        let setback = if rng.random_bool(0.6) {
+        let setback = if rng.random_bool(0.35) {
             0.0
         } else {
-            rng.random_range(0.5..4.0)
+            rng.random_range(1.0..6.0)
         };
         while s < end {
             if rng.random_bool(0.12) {
@@ -492,7 +522,7 @@ impl Generator<'_> {
                 rng,
             );
             // A taller block behind, filling gaps seen by the upper lasers.
-            if rng.random_bool(0.3) {
+            if rng.random_bool(0.5) {
                 let back = setback + depth + rng.random_range(5.0..25.0);
                 let h2 = rng.random_range(10.0..28.0);
                 self.try_building(side, s + width / 2.0, back, width, 12.0, h2, false, rng);
@@ -513,7 +543,7 @@ impl Generator<'_> {
             let lot = rng.random_range(12.0..26.0);
             let sc = s + lot / 2.0;
             let width = rng.random_range(7.5..13.0f64).min(lot - 3.0);
-            let setback = rng.random_range(3.0..10.0);
+            let setback = rng.random_range(4.0..12.0);
             let depth = rng.random_range(8.0..12.0);
             self.try_building(side, sc, setback, width, depth, 0.0, true, rng);
             // Front boundary with a gap for the driveway.
@@ -535,6 +565,16 @@ impl Generator<'_> {
                 }
             }
             // Yard: trees, bushes, sometimes a car in the driveway.
+            // Back garden trees rise above the roofs.
+            for _ in 0..rng.random_range(0..3) {
+                let vv = self.frontage(side) + setback + depth + rng.random_range(2.0..10.0);
+                let p = self.place_off_road(
+                    sc + rng.random_range(-lot / 2.0..lot / 2.0),
+                    side * vv,
+                    side,
+                );
+                props::tree(&mut self.b, p.origin, rng);
+            }
             for _ in 0..rng.random_range(0..3) {
                 let vv = self.frontage(side) + rng.random_range(1.5..setback.max(2.0));
                 let p = self.place_off_road(
@@ -630,8 +670,8 @@ impl Generator<'_> {
         let w = self.section.half_width;
         let ws = self.section.sidewalk_width(side);
         let tree_spacing = match kind {
-            District::Urban if rng.random_bool(0.55) => Some(rng.random_range(7.0..14.0)),
-            District::Residential if rng.random_bool(0.5) => Some(rng.random_range(9.0..20.0)),
+            District::Urban if rng.random_bool(0.7) => Some(rng.random_range(6.0..13.0)),
+            District::Residential if rng.random_bool(0.75) => Some(rng.random_range(7.0..16.0)),
             _ => None,
         };
         if let Some(step) = tree_spacing {
@@ -677,10 +717,38 @@ impl Generator<'_> {
         }
     }
 
+    /// Trees and bushes scattered 20-90 m beyond the sidewalk, behind the first row.
+    fn backdrop(&mut self, side: f64, rng: &mut impl Rng) {
+        let f = self.frontage(side);
+        let mut s = 0.0;
+        while s < self.road.length() {
+            s += rng.random_range(10.0..28.0);
+            let p = self.place_off_road(s, side * (f + rng.random_range(20.0..70.0)), side);
+            if !self.clear_of_road(&[[p.origin.x as f64, p.origin.y as f64]], f + 4.0) {
+                continue;
+            }
+            if rng.random_bool(0.7) {
+                props::tree(&mut self.b, p.origin, rng);
+            } else {
+                props::bush(&mut self.b, p.origin, rng);
+            }
+        }
+    }
+
+    /// Heading change per metre around `s`.
+    fn curvature(&self, s: f64) -> f64 {
+        let (_, a) = self.road.at(s - 4.0);
+        let (_, b) = self.road.at(s + 4.0);
+        (a[0] * b[1] - a[1] * b[0])
+            .atan2(a[0] * b[0] + a[1] * b[1])
+            .abs()
+            / 8.0
+    }
+
     /// Parked cars along the curb where the road is wide enough.
     fn parked_cars(&mut self, side: f64, rng: &mut impl Rng) {
         let w = self.section.half_width;
-        if w < 5.0 {
+        if !self.section.parking[side_index(side)] {
             return;
         }
         let occupancy = rng.random_range(0.4..0.85);
@@ -692,7 +760,9 @@ impl Generator<'_> {
                 VehicleKind::Car
             };
             let len = if kind == VehicleKind::Van { 5.6 } else { 4.9 };
-            if self.district(side, s) != District::Open && rng.random_bool(occupancy) {
+            // No parking in turns (junction corners) or along fields.
+            let straight = self.curvature(s + len / 2.0) < 0.015;
+            if straight && self.district(side, s) != District::Open && rng.random_bool(occupancy) {
                 let v = side * (w - 1.05 + rng.random_range(-0.15..0.15));
                 let (q, yaw) = self.at(s + len / 2.0, v);
                 let z = self.terrain.height(q[0], q[1]) + self.section.road_lift(v);

@@ -2,11 +2,40 @@
 
 use rand::Rng;
 
-/// z = sum of plane waves a_i sin(k_i . p + phi_i) plus a tilt.
+/// z = sum of plane waves a_i sin(k_i . p + phi_i) plus a tilt; short waves of a centimetre
+/// or two make the road as uneven as real asphalt (which visibly wobbles the far rings).
 #[derive(Debug, Clone, PartialEq)]
 pub struct Terrain {
     waves: Vec<([f64; 2], f64, f64)>,
     tilt: [f64; 2],
+    /// Extra bumps (amplitude in metres) for unpaved ground: lawns, verges and fields.
+    rough: Vec<([f64; 2], f64, f64)>,
+}
+
+fn random_waves(
+    rng: &mut impl Rng,
+    n: usize,
+    wavelength: std::ops::Range<f64>,
+    amplitude: std::ops::Range<f64>,
+) -> Vec<([f64; 2], f64, f64)> {
+    (0..n)
+        .map(|_| {
+            let k = std::f64::consts::TAU / rng.random_range(wavelength.clone());
+            let dir: f64 = rng.random_range(0.0..std::f64::consts::TAU);
+            (
+                [k * dir.cos(), k * dir.sin()],
+                rng.random_range(amplitude.clone()),
+                rng.random_range(0.0..std::f64::consts::TAU),
+            )
+        })
+        .collect()
+}
+
+fn sum_waves(waves: &[([f64; 2], f64, f64)], x: f64, y: f64) -> f64 {
+    waves
+        .iter()
+        .map(|(k, a, phi)| a * (k[0] * x + k[1] * y + phi).sin())
+        .sum()
 }
 
 impl Terrain {
@@ -14,12 +43,14 @@ impl Terrain {
         Self {
             waves: Vec::new(),
             tilt: [0.0, 0.0],
+            rough: Vec::new(),
         }
     }
 
-    /// Waves of 150-450 m wavelength, each sloping at most `max_slope` (e.g. 0.03).
+    /// Waves of 150-450 m wavelength, each sloping at most `max_slope` (e.g. 0.03), plus
+    /// centimetre-scale unevenness.
     pub fn random(rng: &mut impl Rng, max_slope: f64) -> Self {
-        let waves = (0..3)
+        let mut waves: Vec<([f64; 2], f64, f64)> = (0..3)
             .map(|_| {
                 let lambda: f64 = rng.random_range(150.0..450.0);
                 let dir: f64 = rng.random_range(0.0..std::f64::consts::TAU);
@@ -32,21 +63,23 @@ impl Terrain {
                 )
             })
             .collect();
+        waves.extend(random_waves(rng, 4, 4.0..16.0, 0.004..0.012));
+        let rough = random_waves(rng, 5, 2.0..9.0, 0.01..0.035);
         let t = max_slope * 0.3;
         Self {
             waves,
             tilt: [rng.random_range(-t..t), rng.random_range(-t..t)],
+            rough,
         }
     }
 
+    /// Extra height of unpaved ground at a point (lawn and field bumps).
+    pub fn roughness(&self, x: f64, y: f64) -> f64 {
+        sum_waves(&self.rough, x, y)
+    }
+
     pub fn height(&self, x: f64, y: f64) -> f64 {
-        self.tilt[0] * x
-            + self.tilt[1] * y
-            + self
-                .waves
-                .iter()
-                .map(|(k, a, phi)| a * (k[0] * x + k[1] * y + phi).sin())
-                .sum::<f64>()
+        self.tilt[0] * x + self.tilt[1] * y + sum_waves(&self.waves, x, y)
     }
 
     /// Gradient (dz/dx, dz/dy).
@@ -75,7 +108,8 @@ mod tests {
             let gx = (t.height(x + h, y) - t.height(x - h, y)) / (2.0 * h);
             let gy = (t.height(x, y + h) - t.height(x, y - h)) / (2.0 * h);
             assert!((g[0] - gx).abs() < 1e-6 && (g[1] - gy).abs() < 1e-6);
-            assert!((g[0] * g[0] + g[1] * g[1]).sqrt() < 0.04 * 2.0);
+            // Long waves within 2x the bound, short ripples add at most 4 x 0.012 x 2 pi / 4.
+            assert!((g[0] * g[0] + g[1] * g[1]).sqrt() < 0.04 * 2.0 + 0.076);
         }
     }
 }

@@ -63,13 +63,21 @@ pub fn drive(world: &World, frames: usize, rng: &mut impl Rng) -> Trajectory {
     let phase = rng.random_range(0.0..std::f64::consts::TAU);
     let mut s = world.start_s;
     let mut t = 0.0;
+    // Body pitch and roll on the suspension: a slow random walk of about 0.2 degrees.
+    let (mut pitch, mut roll) = (0.0f64, 0.0f64);
+    let sway = 0.2f64.to_radians();
     let mut out = Trajectory {
         poses: Vec::with_capacity(frames),
         times: Vec::with_capacity(frames),
         s: Vec::with_capacity(frames),
     };
     for k in 0..frames {
-        out.poses.push(pose_at(world, s));
+        pitch = 0.9 * pitch + 0.44 * sway * rng.random_range(-1.0..1.0);
+        roll = 0.9 * roll + 0.44 * sway * rng.random_range(-1.0..1.0);
+        let body = nalgebra::Rotation3::from_euler_angles(roll, pitch, 0.0);
+        let road = pose_at(world, s);
+        out.poses
+            .push(Rigid::new(road.rotation * body.matrix(), road.translation));
         out.times.push(t);
         out.s.push(s);
         let wobble = 1.0 + 0.1 * (std::f64::consts::TAU * k as f64 / wobble_period + phase).sin();
