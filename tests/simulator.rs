@@ -118,11 +118,11 @@ fn overlap(a: &[[f32; 3]], b: &[[f32; 3]]) -> (f32, f32) {
 }
 
 #[test]
-fn two_frames_overlap_on_static_structure() {
+fn frames_overlap_on_static_structure() {
     let sensor = SensorModel::hdl64e();
     let spec = DatasetSpec {
         sequences: 1,
-        frames: 3,
+        frames: 5,
         seed: 7,
     };
     let dir = tempfile::tempdir().unwrap();
@@ -132,7 +132,7 @@ fn two_frames_overlap_on_static_structure() {
         .sequence("00")
         .unwrap();
     let poses = read.poses.clone().unwrap();
-    let seq = SimSequence::plan(sequence_seed(7, 0), 3);
+    let seq = SimSequence::plan(sequence_seed(7, 0), 5);
     // Static, deterministic surfaces only: no leaves, glass or screens (their returns scatter).
     let world_points = |k: usize| -> Vec<[f32; 3]> {
         let scan = seq.scan(&sensor, k);
@@ -149,9 +149,12 @@ fn two_frames_overlap_on_static_structure() {
             .map(|(p, _)| poses[k].apply(p))
             .collect()
     };
-    let (a, b) = (world_points(0), world_points(2));
-    let moved = (poses[2].translation - poses[0].translation).norm();
-    assert!(moved > 1.0, "the vehicle moved {moved} m");
+    // Frame 0 against the union of frames 1-4 (a denser reference: nearest neighbours between
+    // two single scans are limited by the ring spacing, not by the poses).
+    let a = world_points(0);
+    let b: Vec<[f32; 3]> = (1..5).flat_map(world_points).collect();
+    let moved = (poses[4].translation - poses[0].translation).norm();
+    assert!(moved > 3.0, "the vehicle moved {moved} m");
     let (nn, plane) = overlap(&a, &b);
     eprintln!(
         "median NN {nn:.4} m, median point-to-plane {plane:.4} m over {} points",

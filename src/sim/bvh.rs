@@ -61,9 +61,7 @@ impl Bvh {
         let mut t_best = t_max;
         let mut stack = [0u32; 64];
         let mut sp = 0usize;
-        if self.nodes[0].bounds.hit(ray, t_best).is_none() {
-            return None;
-        }
+        self.nodes[0].bounds.hit(ray, t_best)?;
         let mut node = 0usize;
         loop {
             let n = &self.nodes[node];
