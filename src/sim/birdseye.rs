@@ -7,7 +7,6 @@ use plotters::prelude::*;
 use crate::cloud::PointCloud;
 
 /// Where DejaVu Sans usually lives; panel titles are drawn only if it can be loaded.
-pub const FONT_PATH: &str = "/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf";
 
 /// A failure drawing the picture.
 #[derive(Debug, thiserror::Error, Clone, PartialEq)]
@@ -30,18 +29,6 @@ fn colour(z: f32) -> RGBColor {
     RGBColor((r * 255.0) as u8, (g * 255.0) as u8, (b * 255.0) as u8)
 }
 
-/// Registers DejaVu Sans with plotters if the file exists; true when text can be drawn.
-fn load_font() -> bool {
-    static LOADED: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
-    *LOADED.get_or_init(|| match std::fs::read(FONT_PATH) {
-        Ok(bytes) => {
-            let bytes: &'static [u8] = Box::leak(bytes.into_boxed_slice());
-            plotters::style::register_font("sans-serif", FontStyle::Normal, bytes).is_ok()
-        }
-        Err(_) => false,
-    })
-}
-
 /// Draws each (title, cloud) as a `size`-pixel square panel covering +-`half_extent` metres,
 /// x (forward) up the page, y (left) to the left.
 pub fn write_birdseye(
@@ -54,7 +41,7 @@ pub fn write_birdseye(
         path: path.display().to_string(),
         reason: e,
     };
-    let text = load_font();
+    let text = crate::plot::ensure_font();
     let width = size * panels.len().max(1) as u32;
     let root = BitMapBackend::new(path, (width, size)).into_drawing_area();
     root.fill(&BLACK).map_err(|e| err(e.to_string()))?;
