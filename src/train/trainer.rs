@@ -50,9 +50,11 @@ pub fn train(run: &TrainRun) -> anyhow::Result<ModelManifest> {
                 serde_json::to_string(&run.settings)?
             );
         }
-        if state.step >= run.settings.steps {
+        // --steps equal to the checkpoint's step exports that checkpoint as the model.
+        if state.step > run.settings.steps {
             bail!(
-                "the checkpoint is already at step {}; pass a larger --steps",
+                "the checkpoint is already at step {}; pass --steps {} or more",
+                state.step,
                 state.step
             );
         }
@@ -164,6 +166,18 @@ pub fn train(run: &TrainRun) -> anyhow::Result<ModelManifest> {
         }
     }
     bar.finish();
+    if last_val.is_none() {
+        let detector = detector_of(&fpn, run);
+        last_val = Some(validation_repeatability(
+            &detector,
+            &val_pairs,
+            s.validate_keypoints,
+            s.validate_epsilon,
+        ));
+    }
+    if let Err(e) = write_loss_curves(&run.out) {
+        eprintln!("loss curves not drawn: {e:#}");
+    }
     let provenance = Provenance {
         command: run.command.clone(),
         data: run.data.display().to_string(),
