@@ -120,4 +120,9 @@ fn resume_continues_exactly_and_the_model_is_written() {
         })
         .collect();
     assert_eq!(steps, vec![1, 2, 3, 4]);
+    // --steps equal to the checkpoint's exports it unchanged; fewer steps are refused
+    let before = weights(&split);
+    train(&run(&data, &split, 4, true)).unwrap();
+    assert_eq!(weights(&split), before);
+    assert!(train(&run(&data, &split, 3, true)).is_err());
 }
