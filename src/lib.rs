@@ -6,3 +6,4 @@ pub mod detect;
 pub mod geometry;
 pub mod kitti;
 pub mod preprocess;
+pub mod serve;

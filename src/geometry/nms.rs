@@ -1,4 +1,4 @@
-use kiddo::{KdTree, SquaredEuclidean};
+use kiddo::{MutableKdTree, SquaredEuclidean};
 
 use crate::detect::Keypoint;
 
@@ -9,7 +9,7 @@ pub fn greedy_nms(sorted: &[Keypoint], radius: f32) -> Vec<Keypoint> {
         return sorted.to_vec();
     }
     let r2 = radius * radius;
-    let mut kept_tree: KdTree<f32, 3> = KdTree::default();
+    let mut kept_tree: MutableKdTree<f32, 3> = MutableKdTree::default();
     let mut kept = Vec::new();
     for kp in sorted {
         let blocked = kept_tree.size() > 0
@@ -20,7 +20,7 @@ pub fn greedy_nms(sorted: &[Keypoint], radius: f32) -> Vec<Keypoint> {
                 .distance
                 < r2;
         if !blocked {
-            kept_tree.add(&kp.position, kept.len() as u64).ok();
+            kept_tree.add(&kp.position, kept.len() as u32).ok();
             kept.push(*kp);
         }
     }
@@ -39,7 +39,11 @@ mod tests {
         let mut rng = Pcg64Mcg::seed_from_u64(5);
         let mut kps: Vec<Keypoint> = (0..400)
             .map(|_| Keypoint {
-                position: [rng.random_range(0.0..10.0), rng.random_range(0.0..10.0), 0.0],
+                position: [
+                    rng.random_range(0.0..10.0),
+                    rng.random_range(0.0..10.0),
+                    0.0,
+                ],
                 sigma: rng.random_range(0.0..1.0),
             })
             .collect();
@@ -53,7 +57,10 @@ mod tests {
         }
         // every suppressed keypoint has a kept, more stable one within the radius
         for k in &kps {
-            assert!(kept.iter().any(|c| c.sigma <= k.sigma && dist2(&c.position, &k.position) < 1.0 || c == k));
+            assert!(
+                kept.iter()
+                    .any(|c| c.sigma <= k.sigma && dist2(&c.position, &k.position) < 1.0 || c == k)
+            );
         }
         assert_eq!(greedy_nms(&kps, 0.0).len(), kps.len());
     }

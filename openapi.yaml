@@ -1,0 +1,368 @@
+openapi: 3.0.3
+info:
+  title: USIP keypoint detection API
+  version: "1"
+  description: |
+    Stable interest points (USIP, Li and Lee, ICCV 2019) for 3D lidar point clouds.
+    The same engine also serves gRPC (`usip.v1.KeypointDetector`, proto/usip/v1/detector.proto).
+
+    Every error answers with an `Error` body; `error` names the field and the limit, and
+    `error_type` (also in the `x-usip-error-type` header) is a stable reason.
+    When an API key is configured, `/v1/*` requires `Authorization: Bearer <key>`;
+    health, metrics and this document stay open.
+    Every response carries `x-request-id` (the request's own, or a generated UUID).
+servers:
+  - url: http://localhost:8080
+paths:
+  /v1/detect:
+    post:
+      summary: Detect keypoints in one cloud
+      description: |
+        Either the raw cloud as packed little-endian float32 records (`application/octet-stream`,
+        e.g. a KITTI Velodyne `.bin` as is, with options as query parameters) or JSON.
+      security:
+        - {}
+        - bearer: []
+      parameters:
+        - $ref: "#/components/parameters/RequestTimeout"
+        - name: keypoints
+          in: query
+          description: Keypoints to return, 1..=max_keypoints (GET /v1/model). Octet-stream only.
+          schema: { type: integer, minimum: 1, default: 128 }
+        - name: sigma_threshold
+          in: query
+          description: Keep only keypoints with sigma strictly below this (> 0). Octet-stream only.
+          schema: { type: number, exclusiveMinimum: true, minimum: 0 }
+        - name: nms_radius
+          in: query
+          description: Greedy NMS radius in metres; 0 turns NMS off. Octet-stream only.
+          schema: { type: number, minimum: 0, default: 0 }
+        - name: seed
+          in: query
+          description: Seeds the model's subsampling; equal inputs and seeds give equal keypoints. Octet-stream only.
+          schema: { type: integer, minimum: 0, default: 0 }
+        - name: layout
+          in: query
+          description: "Record layout: xyz (12 bytes a point) or xyzi (16 bytes, KITTI .bin). Octet-stream only."
+          schema: { type: string, enum: [xyz, xyzi], default: xyzi }
+      requestBody:
+        required: true
+        content:
+          application/octet-stream:
+            schema: { type: string, format: binary }
+          application/json:
+            schema: { $ref: "#/components/schemas/DetectRequest" }
+      responses:
+        "200":
+          description: Keypoints, most stable first
+          content:
+            application/json:
+              schema: { $ref: "#/components/schemas/DetectResponse" }
+        "400": { $ref: "#/components/responses/BadRequest" }
+        "401": { $ref: "#/components/responses/Unauthorized" }
+        "408": { $ref: "#/components/responses/BodyTimeout" }
+        "413": { $ref: "#/components/responses/TooLarge" }
+        "415": { $ref: "#/components/responses/UnsupportedMediaType" }
+        "422": { $ref: "#/components/responses/Unprocessable" }
+        "429": { $ref: "#/components/responses/Overloaded" }
+        "500": { $ref: "#/components/responses/Internal" }
+        "503": { $ref: "#/components/responses/Unavailable" }
+        "504": { $ref: "#/components/responses/DeadlineExceeded" }
+  /v1/detect/batch:
+    post:
+      summary: Detect keypoints in several clouds
+      description: |
+        Up to max_batch clouds. Each result carries its own response or its own error, so one
+        bad cloud does not fail the rest; request-level problems (size, type, auth, overload)
+        fail the whole request.
+      security:
+        - {}
+        - bearer: []
+      parameters:
+        - $ref: "#/components/parameters/RequestTimeout"
+      requestBody:
+        required: true
+        content:
+          application/json:
+            schema: { $ref: "#/components/schemas/DetectBatchRequest" }
+      responses:
+        "200":
+          description: One item per request, in order
+          content:
+            application/json:
+              schema: { $ref: "#/components/schemas/DetectBatchResponse" }
+        "400": { $ref: "#/components/responses/BadRequest" }
+        "401": { $ref: "#/components/responses/Unauthorized" }
+        "408": { $ref: "#/components/responses/BodyTimeout" }
+        "413": { $ref: "#/components/responses/TooLarge" }
+        "415": { $ref: "#/components/responses/UnsupportedMediaType" }
+        "429": { $ref: "#/components/responses/Overloaded" }
+        "503": { $ref: "#/components/responses/Unavailable" }
+        "504": { $ref: "#/components/responses/DeadlineExceeded" }
+  /v1/model:
+    get:
+      summary: The served model and the server's limits
+      security:
+        - {}
+        - bearer: []
+      responses:
+        "200":
+          description: Model identity and limits
+          content:
+            application/json:
+              schema: { $ref: "#/components/schemas/ModelInfo" }
+        "401": { $ref: "#/components/responses/Unauthorized" }
+  /health/live:
+    get:
+      summary: Liveness; 200 while the process runs
+      responses:
+        "200":
+          description: Alive
+          content:
+            application/json:
+              schema: { $ref: "#/components/schemas/Health" }
+  /health/ready:
+    get:
+      summary: Readiness; 200 once the model is loaded and warmed, 503 before and from SIGTERM on
+      responses:
+        "200":
+          description: Serving
+          content:
+            application/json:
+              schema: { $ref: "#/components/schemas/Health" }
+        "503":
+          description: Starting or draining
+          content:
+            application/json:
+              schema: { $ref: "#/components/schemas/Health" }
+  /metrics:
+    get:
+      summary: Prometheus metrics (text exposition format 0.0.4)
+      responses:
+        "200":
+          description: Metrics
+          content:
+            text/plain:
+              schema: { type: string }
+  /openapi.yaml:
+    get:
+      summary: This document
+      responses:
+        "200":
+          description: OpenAPI 3 document
+          content:
+            application/yaml:
+              schema: { type: string }
+components:
+  securitySchemes:
+    bearer:
+      type: http
+      scheme: bearer
+      description: Required only when the server runs with --api-key / USIP_API_KEY.
+  parameters:
+    RequestTimeout:
+      name: x-request-timeout-ms
+      in: header
+      description: Deadline in milliseconds; past it the server answers 504 and skips the work. Default --default-deadline-ms.
+      schema: { type: integer, minimum: 1 }
+  headers:
+    RetryAfter:
+      description: Seconds to wait before retrying
+      schema: { type: integer }
+    ErrorType:
+      description: The error's stable reason, as in the body's error_type
+      schema: { type: string }
+  responses:
+    BadRequest:
+      description: "Malformed: invalid JSON, a body that is not whole records, an unknown layout, a bad query parameter or header"
+      headers:
+        x-usip-error-type: { $ref: "#/components/headers/ErrorType" }
+      content:
+        application/json:
+          schema: { $ref: "#/components/schemas/Error" }
+    Unauthorized:
+      description: Missing or wrong API key
+      headers:
+        WWW-Authenticate:
+          schema: { type: string, enum: [Bearer] }
+        x-usip-error-type: { $ref: "#/components/headers/ErrorType" }
+      content:
+        application/json:
+          schema: { $ref: "#/components/schemas/Error" }
+    BodyTimeout:
+      description: The body did not arrive within --body-timeout-ms
+      content:
+        application/json:
+          schema: { $ref: "#/components/schemas/Error" }
+    TooLarge:
+      description: Body over --max-body-bytes, a cloud over --max-points, or a batch over --max-batch
+      headers:
+        x-usip-error-type: { $ref: "#/components/headers/ErrorType" }
+      content:
+        application/json:
+          schema: { $ref: "#/components/schemas/Error" }
+    UnsupportedMediaType:
+      description: Content-Type other than application/octet-stream or application/json (batch - JSON only)
+      headers:
+        x-usip-error-type: { $ref: "#/components/headers/ErrorType" }
+      content:
+        application/json:
+          schema: { $ref: "#/components/schemas/Error" }
+    Unprocessable:
+      description: "Well-formed but invalid: empty cloud, fewer points than the model needs, NaN/Inf coordinate, keypoint count 0 or over max_keypoints, sigma_threshold not positive, negative nms_radius"
+      headers:
+        x-usip-error-type: { $ref: "#/components/headers/ErrorType" }
+      content:
+        application/json:
+          schema: { $ref: "#/components/schemas/Error" }
+    Overloaded:
+      description: More than --max-concurrent clouds in flight; shed at once
+      headers:
+        Retry-After: { $ref: "#/components/headers/RetryAfter" }
+        x-usip-error-type: { $ref: "#/components/headers/ErrorType" }
+      content:
+        application/json:
+          schema: { $ref: "#/components/schemas/Error" }
+    Internal:
+      description: The model failed on this cloud
+      content:
+        application/json:
+          schema: { $ref: "#/components/schemas/Error" }
+    Unavailable:
+      description: The model is still loading, or the server is shutting down
+      headers:
+        Retry-After: { $ref: "#/components/headers/RetryAfter" }
+        x-usip-error-type: { $ref: "#/components/headers/ErrorType" }
+      content:
+        application/json:
+          schema: { $ref: "#/components/schemas/Error" }
+    DeadlineExceeded:
+      description: The deadline passed before the answer was ready
+      headers:
+        x-usip-error-type: { $ref: "#/components/headers/ErrorType" }
+      content:
+        application/json:
+          schema: { $ref: "#/components/schemas/Error" }
+  schemas:
+    DetectOptions:
+      type: object
+      additionalProperties: false
+      properties:
+        keypoint_count: { type: integer, minimum: 1, default: 128, description: "1..=max_keypoints" }
+        sigma_threshold:
+          type: number
+          nullable: true
+          description: Keep only keypoints with sigma strictly below this (> 0); null keeps all
+        nms_radius: { type: number, minimum: 0, default: 0, description: Greedy NMS radius in metres; 0 = off }
+        seed: { type: integer, minimum: 0, default: 0 }
+    DetectRequest:
+      type: object
+      additionalProperties: false
+      required: [points]
+      properties:
+        id: { type: string, description: Echoed in the response }
+        points:
+          type: array
+          description: x, y, z in metres; at most max_points
+          items:
+            type: array
+            items: { type: number }
+            minItems: 3
+            maxItems: 3
+        options: { $ref: "#/components/schemas/DetectOptions" }
+    DetectBatchRequest:
+      type: object
+      additionalProperties: false
+      required: [requests]
+      properties:
+        requests:
+          type: array
+          description: At most max_batch clouds
+          items: { $ref: "#/components/schemas/DetectRequest" }
+    Keypoint:
+      type: object
+      required: [position, sigma]
+      properties:
+        position:
+          type: array
+          items: { type: number }
+          minItems: 3
+          maxItems: 3
+        sigma: { type: number, description: Uncertainty; smaller is more stable }
+    Timings:
+      type: object
+      description: Seconds spent in each stage
+      required: [queue, preprocess, normals, sampling, grouping, network, select]
+      properties:
+        queue: { type: number }
+        preprocess: { type: number }
+        normals: { type: number }
+        sampling: { type: number }
+        grouping: { type: number }
+        network: { type: number }
+        select: { type: number }
+    DetectResponse:
+      type: object
+      required: [keypoints, proposals, timings, model_version]
+      properties:
+        id: { type: string }
+        keypoints:
+          type: array
+          description: Sorted by ascending sigma
+          items: { $ref: "#/components/schemas/Keypoint" }
+        proposals: { type: integer, description: Candidates before the sigma threshold, NMS and the count cut }
+        timings: { $ref: "#/components/schemas/Timings" }
+        model_version: { type: string }
+    BatchItem:
+      type: object
+      description: Exactly one of response and error
+      properties:
+        id: { type: string }
+        response: { $ref: "#/components/schemas/DetectResponse" }
+        error: { $ref: "#/components/schemas/Error" }
+    DetectBatchResponse:
+      type: object
+      required: [results]
+      properties:
+        results:
+          type: array
+          items: { $ref: "#/components/schemas/BatchItem" }
+    Limits:
+      type: object
+      required: [max_points, min_points, max_keypoints, max_batch, max_batch_clouds, max_batch_points, max_body_bytes, max_concurrent, max_stream_in_flight]
+      properties:
+        max_points: { type: integer }
+        min_points: { type: integer }
+        max_keypoints: { type: integer }
+        max_batch: { type: integer }
+        max_batch_clouds: { type: integer }
+        max_batch_points: { type: integer }
+        max_body_bytes: { type: integer }
+        max_concurrent: { type: integer }
+        max_stream_in_flight: { type: integer }
+    ModelInfo:
+      type: object
+      required: [name, version, config, sha256, limits]
+      properties:
+        name: { type: string }
+        version: { type: string }
+        config: { type: object, description: The model configuration from its manifest }
+        sha256: { type: string, description: SHA-256 of the weights, hex }
+        limits: { $ref: "#/components/schemas/Limits" }
+    Health:
+      type: object
+      required: [status]
+      properties:
+        status: { type: string, enum: [alive, starting, serving, draining] }
+    Error:
+      type: object
+      required: [error, error_type, status]
+      properties:
+        error: { type: string, description: Names the field and the limit }
+        error_type:
+          type: string
+          enum: [empty_cloud, record_length, non_finite, too_few_points, too_many_points, invalid_cloud,
+                 keypoint_count, sigma_threshold, nms_radius, unknown_layout, malformed, body_too_large,
+                 body_timeout, batch_too_large, unsupported_media_type, unauthenticated, overloaded,
+                 unavailable, deadline_exceeded, internal]
+        status: { type: integer, description: The HTTP status }

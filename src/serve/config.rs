@@ -1,0 +1,111 @@
+//! `usip serve` settings: each a `--long` flag with a `USIP_...` environment variable.
+
+use std::net::SocketAddr;
+use std::path::PathBuf;
+use std::time::Duration;
+
+use super::auth::ApiKey;
+use super::limits::Limits;
+
+/// How the dynamic batcher groups requests into forward passes.
+#[derive(Debug, Clone, PartialEq, clap::Args)]
+pub struct BatchingConfig {
+    /// Most clouds in one forward pass.
+    #[arg(long, env = "USIP_MAX_BATCH_CLOUDS", default_value_t = 8)]
+    pub max_batch_clouds: usize,
+    /// Most points in one forward pass, summed over its clouds as received (a larger single cloud runs alone).
+    #[arg(long, env = "USIP_MAX_BATCH_POINTS", default_value_t = 2_000_000)]
+    pub max_batch_points: usize,
+    /// Longest an idle model waits, in microseconds, for more requests to share a pass; 0 runs at once
+    /// (requests that arrive while the model computes are batched either way).
+    #[arg(long, env = "USIP_MAX_QUEUE_DELAY_US", default_value_t = 0)]
+    pub max_queue_delay_us: u64,
+    /// Threads of the compute pool that runs the model; 0 = one per core.
+    #[arg(long, env = "USIP_COMPUTE_THREADS", default_value_t = 0)]
+    pub compute_threads: usize,
+}
+
+impl Default for BatchingConfig {
+    fn default() -> Self {
+        Self {
+            max_batch_clouds: 8,
+            max_batch_points: 2_000_000,
+            max_queue_delay_us: 0,
+            compute_threads: 0,
+        }
+    }
+}
+
+impl BatchingConfig {
+    pub fn max_queue_delay(&self) -> Duration {
+        Duration::from_micros(self.max_queue_delay_us)
+    }
+
+    pub fn validate(&self) -> Result<(), String> {
+        if self.max_batch_clouds == 0 || self.max_batch_points == 0 {
+            return Err("--max-batch-clouds and --max-batch-points must be at least 1".into());
+        }
+        Ok(())
+    }
+}
+
+/// Log line format.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum LogFormat {
+    Text,
+    Json,
+}
+
+/// Everything `usip serve` needs besides the model itself.
+#[derive(Debug, Clone, clap::Args)]
+pub struct ServeConfig {
+    /// gRPC listen address.
+    #[arg(long, env = "USIP_GRPC_ADDR", default_value = "0.0.0.0:50051")]
+    pub grpc_addr: SocketAddr,
+    /// HTTP listen address (REST API, /metrics, /health/*).
+    #[arg(long, env = "USIP_HTTP_ADDR", default_value = "0.0.0.0:8080")]
+    pub http_addr: SocketAddr,
+    /// Model file to serve; default: the shipped model.
+    #[arg(long, env = "USIP_MODEL")]
+    pub model: Option<PathBuf>,
+    #[command(flatten)]
+    pub limits: Limits,
+    #[command(flatten)]
+    pub batching: BatchingConfig,
+    /// Log format: text for people, json for log collectors.
+    #[arg(long, env = "USIP_LOG_FORMAT", value_enum, default_value_t = LogFormat::Text)]
+    pub log_format: LogFormat,
+    /// API key required as `authorization: Bearer <key>` on detection and model calls
+    /// (health, metrics and /openapi.yaml stay open); unset = no authentication.
+    #[arg(long, env = "USIP_API_KEY", hide_env_values = true)]
+    pub api_key: Option<ApiKey>,
+    /// Seconds allowed after SIGTERM/SIGINT for queued and running requests to finish.
+    #[arg(long, env = "USIP_DRAIN_TIMEOUT_S", default_value_t = 30)]
+    pub drain_timeout_s: u64,
+}
+
+impl ServeConfig {
+    /// Settings for in-process use: loopback on free ports, defaults elsewhere.
+    pub fn local() -> Self {
+        let any = SocketAddr::from(([127, 0, 0, 1], 0));
+        Self {
+            grpc_addr: any,
+            http_addr: any,
+            model: None,
+            limits: Limits::default(),
+            batching: BatchingConfig::default(),
+            log_format: LogFormat::Text,
+            api_key: None,
+            drain_timeout_s: 30,
+        }
+    }
+
+    pub fn drain_timeout(&self) -> Duration {
+        Duration::from_secs(self.drain_timeout_s)
+    }
+
+    pub fn validate(&self) -> Result<(), String> {
+        self.limits.validate()?;
+        self.batching.validate()
+    }
+}

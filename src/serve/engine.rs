@@ -1,0 +1,385 @@
+//! The inference engine: an actor that owns the detector, groups queued clouds into forward
+//! passes (dynamic batching) and runs each pass on a dedicated compute pool, never on tokio's threads.
+
+use std::collections::VecDeque;
+use std::panic::{AssertUnwindSafe, catch_unwind};
+use std::sync::Arc;
+use std::time::Duration;
+
+use tokio::sync::{mpsc, oneshot};
+use tokio::task::JoinHandle;
+use tokio::time::Instant;
+
+use crate::cloud::PointCloud;
+use crate::detect::{DetectOptions, Detector, Keypoints};
+
+use super::ServeError;
+use super::admission::Permit;
+use super::config::BatchingConfig;
+use super::metrics::Metrics;
+
+/// One cloud to detect, already checked against the limits.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Job {
+    pub cloud: PointCloud,
+    pub options: DetectOptions,
+}
+
+/// The engine's answer for one cloud.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Detection {
+    pub keypoints: Keypoints,
+    /// Seconds between submission and the start of the forward pass.
+    pub queue_seconds: f64,
+    /// Clouds that shared the forward pass.
+    pub batch_clouds: usize,
+}
+
+/// When a request must be answered.
+#[derive(Debug, Clone, Copy)]
+pub struct Deadline {
+    pub at: Instant,
+    pub budget: Duration,
+}
+
+impl Deadline {
+    pub fn after(start: Instant, budget: Duration) -> Self {
+        Self {
+            at: start + budget,
+            budget,
+        }
+    }
+
+    fn budget_ms(&self) -> u64 {
+        self.budget.as_millis().try_into().unwrap_or(u64::MAX)
+    }
+
+    /// Gives up a little before the deadline, so our DEADLINE_EXCEEDED reaches the client
+    /// before the transport's own timer (tonic's grpc-timeout) cancels the call.
+    fn reply_by(&self) -> Instant {
+        let margin =
+            (self.budget / 50).clamp(Duration::from_micros(500), Duration::from_millis(20));
+        self.at.checked_sub(margin).unwrap_or(self.at)
+    }
+}
+
+/// Counters the engine keeps about its own work.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct EngineStats {
+    /// Forward passes run.
+    pub passes: u64,
+    /// Clouds that went through a forward pass.
+    pub clouds: u64,
+    /// Largest pass so far.
+    pub largest_pass: usize,
+    /// Dropped before compute because the caller went away.
+    pub cancelled: u64,
+    /// Answered DEADLINE_EXCEEDED before compute.
+    pub expired: u64,
+}
+
+struct Entry {
+    job: Job,
+    permit: Permit,
+    enqueued: Instant,
+    deadline: Deadline,
+    reply: oneshot::Sender<Result<Detection, ServeError>>,
+    span: tracing::Span,
+}
+
+enum Command {
+    Detect(Box<Entry>),
+    Stats(oneshot::Sender<EngineStats>),
+}
+
+/// A handle to the engine actor; cheap to clone.
+#[derive(Clone)]
+pub struct Engine {
+    tx: mpsc::Sender<Command>,
+}
+
+impl Engine {
+    /// Starts the actor on the current tokio runtime and its compute pool.
+    /// `queue_capacity` should exceed the admission limit, so a submit never waits.
+    pub fn start(
+        detector: Arc<dyn Detector>,
+        batching: &BatchingConfig,
+        queue_capacity: usize,
+        metrics: Metrics,
+    ) -> Result<(Self, JoinHandle<()>), String> {
+        let threads = match batching.compute_threads {
+            0 => std::thread::available_parallelism().map_or(1, |n| n.get()),
+            n => n,
+        };
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .thread_name(|i| format!("usip-compute-{i}"))
+            .build()
+            .map_err(|e| format!("cannot start the compute pool: {e}"))?;
+        let (tx, rx) = mpsc::channel(queue_capacity.max(1));
+        let (done_tx, done_rx) = mpsc::unbounded_channel();
+        let batcher = Batcher {
+            detector,
+            pool: Arc::new(pool),
+            max_clouds: batching.max_batch_clouds.max(1),
+            max_points: batching.max_batch_points.max(1),
+            max_delay: batching.max_queue_delay(),
+            metrics,
+            stats: EngineStats::default(),
+            done_tx,
+        };
+        let handle = tokio::spawn(batcher.run(rx, done_rx));
+        Ok((Self { tx }, handle))
+    }
+
+    /// Queues one cloud and waits for its keypoints, or for the deadline.
+    pub async fn detect(
+        &self,
+        permit: Permit,
+        job: Job,
+        deadline: Deadline,
+    ) -> Result<Detection, ServeError> {
+        let (reply, rx) = oneshot::channel();
+        let entry = Entry {
+            job,
+            permit,
+            enqueued: Instant::now(),
+            deadline,
+            reply,
+            span: tracing::Span::current(),
+        };
+        self.tx
+            .send(Command::Detect(Box::new(entry)))
+            .await
+            .map_err(|_| ServeError::Unavailable("the inference engine has stopped"))?;
+        match tokio::time::timeout_at(deadline.reply_by(), rx).await {
+            Ok(Ok(result)) => result,
+            Ok(Err(_)) => Err(ServeError::Internal(
+                "the inference engine dropped the request".into(),
+            )),
+            // Dropping `rx` here tells the batcher not to compute this cloud.
+            Err(_) => Err(ServeError::DeadlineExceeded {
+                budget_ms: deadline.budget_ms(),
+                stage: "waiting for the model",
+            }),
+        }
+    }
+
+    /// Queues several clouds under one permit that covers them all; one result per job, in order.
+    pub async fn detect_many(
+        &self,
+        permit: Permit,
+        jobs: Vec<Job>,
+        deadline: Deadline,
+    ) -> Vec<Result<Detection, ServeError>> {
+        let n = jobs.len();
+        let mut rest = Some(permit);
+        let futures = jobs.into_iter().enumerate().map(|(i, job)| {
+            let own = if i + 1 < n {
+                rest.as_mut().and_then(Permit::split_one)
+            } else {
+                rest.take()
+            };
+            async move {
+                match own {
+                    Some(p) => self.detect(p, job, deadline).await,
+                    None => Err(ServeError::Internal(
+                        "batch submitted with fewer permits than clouds".into(),
+                    )),
+                }
+            }
+        });
+        let futures: Vec<_> = futures.collect();
+        futures::future::join_all(futures).await
+    }
+
+    pub async fn stats(&self) -> Option<EngineStats> {
+        let (tx, rx) = oneshot::channel();
+        self.tx.send(Command::Stats(tx)).await.ok()?;
+        rx.await.ok()
+    }
+}
+
+struct Batcher {
+    detector: Arc<dyn Detector>,
+    pool: Arc<rayon::ThreadPool>,
+    max_clouds: usize,
+    max_points: usize,
+    max_delay: Duration,
+    metrics: Metrics,
+    stats: EngineStats,
+    done_tx: mpsc::UnboundedSender<usize>,
+}
+
+impl Batcher {
+    async fn run(
+        mut self,
+        mut rx: mpsc::Receiver<Command>,
+        mut done_rx: mpsc::UnboundedReceiver<usize>,
+    ) {
+        let mut queue: VecDeque<Entry> = VecDeque::new();
+        let mut busy = false;
+        let mut open = true;
+        loop {
+            if !busy && !queue.is_empty() {
+                let now = Instant::now();
+                let oldest = queue.front().map_or(now, |e| e.enqueued);
+                if !open || oldest + self.max_delay <= now || self.batch_full(&queue) {
+                    self.prune(&mut queue, now);
+                    if !queue.is_empty() {
+                        self.dispatch(&mut queue, now);
+                        busy = true;
+                    }
+                    continue;
+                }
+            }
+            if !open && queue.is_empty() && !busy {
+                break;
+            }
+            // With the model idle and a partial batch, wake when its oldest cloud has waited long enough.
+            let wake = queue
+                .front()
+                .filter(|_| !busy)
+                .map(|e| e.enqueued + self.max_delay);
+            tokio::select! {
+                command = rx.recv(), if open => match command {
+                    Some(Command::Detect(entry)) => {
+                        self.metrics.queue_depth.inc();
+                        queue.push_back(*entry);
+                    }
+                    Some(Command::Stats(reply)) => {
+                        reply.send(self.stats).ok();
+                    }
+                    None => open = false,
+                },
+                clouds = done_rx.recv(), if busy => {
+                    busy = false;
+                    if let Some(clouds) = clouds {
+                        self.stats.passes += 1;
+                        self.stats.clouds += clouds as u64;
+                        self.stats.largest_pass = self.stats.largest_pass.max(clouds);
+                    }
+                },
+                () = tokio::time::sleep_until(wake.unwrap_or_else(Instant::now)), if wake.is_some() => {}
+            }
+        }
+    }
+
+    fn batch_full(&self, queue: &VecDeque<Entry>) -> bool {
+        let mut points = 0;
+        for (i, e) in queue.iter().enumerate() {
+            points += e.job.cloud.len();
+            if i + 1 >= self.max_clouds || points >= self.max_points {
+                return true;
+            }
+        }
+        false
+    }
+
+    /// Drops clouds nobody waits for, and answers those past their deadline, before any compute.
+    fn prune(&mut self, queue: &mut VecDeque<Entry>, now: Instant) {
+        let before = queue.len();
+        let mut kept = VecDeque::with_capacity(before);
+        for e in queue.drain(..) {
+            if e.reply.is_closed() {
+                self.stats.cancelled += 1;
+                self.metrics.fail("engine", "cancelled");
+                e.span
+                    .in_scope(|| tracing::debug!("dropped before compute: the caller went away"));
+            } else if now >= e.deadline.at {
+                self.stats.expired += 1;
+                self.metrics.fail("engine", "deadline_exceeded");
+                let budget_ms = e.deadline.budget_ms();
+                drop(e.permit);
+                e.reply
+                    .send(Err(ServeError::DeadlineExceeded {
+                        budget_ms,
+                        stage: "in the queue",
+                    }))
+                    .ok();
+            } else {
+                kept.push_back(e);
+            }
+        }
+        *queue = kept;
+        self.metrics.queue_depth.sub((before - queue.len()) as i64);
+    }
+
+    /// Takes the longest prefix of the queue within the batch limits (at least one cloud) to the pool.
+    fn dispatch(&mut self, queue: &mut VecDeque<Entry>, now: Instant) {
+        let mut points = 0;
+        let mut take = 0;
+        for e in queue.iter() {
+            let n = e.job.cloud.len();
+            if take > 0 && (take >= self.max_clouds || points + n > self.max_points) {
+                break;
+            }
+            points += n;
+            take += 1;
+        }
+        let batch: Vec<Entry> = queue.drain(..take).collect();
+        self.metrics.queue_depth.sub(take as i64);
+        self.metrics.batch_clouds.observe(take as f64);
+        for e in &batch {
+            self.metrics
+                .queue_duration
+                .observe((now - e.enqueued).as_secs_f64());
+            self.metrics.cloud_points.observe(e.job.cloud.len() as f64);
+        }
+        let detector = self.detector.clone();
+        let metrics = self.metrics.clone();
+        let done = self.done_tx.clone();
+        self.pool.spawn(move || {
+            let clouds = batch.len();
+            run_pass(detector.as_ref(), batch, now, &metrics);
+            done.send(clouds).ok();
+        });
+    }
+}
+
+/// One forward pass on a compute thread; every entry gets an answer, even if the detector panics.
+fn run_pass(detector: &dyn Detector, batch: Vec<Entry>, dispatched: Instant, metrics: &Metrics) {
+    let started = std::time::Instant::now();
+    let clouds: Vec<&PointCloud> = batch.iter().map(|e| &e.job.cloud).collect();
+    let options: Vec<DetectOptions> = batch.iter().map(|e| e.job.options).collect();
+    let results = catch_unwind(AssertUnwindSafe(|| {
+        detector.detect_batch(&clouds, &options)
+    }));
+    metrics
+        .inference_duration
+        .with_label_values(&["batch"])
+        .observe(started.elapsed().as_secs_f64());
+    let n = batch.len();
+    let results: Vec<Result<Keypoints, ServeError>> = match results {
+        Ok(r) if r.len() == n => r
+            .into_iter()
+            .map(|r| r.map_err(|e| ServeError::from_detect(e, "cloud")))
+            .collect(),
+        Ok(r) => vec![
+            Err(ServeError::Internal(format!(
+                "the detector returned {} results for {n} clouds",
+                r.len()
+            )));
+            n
+        ],
+        Err(_) => vec![Err(ServeError::Internal("the detector panicked".into())); n],
+    };
+    for (entry, result) in batch.into_iter().zip(results) {
+        let result = result.map(|keypoints| {
+            metrics.observe_stages(&keypoints.timings);
+            Detection {
+                keypoints,
+                queue_seconds: (dispatched - entry.enqueued).as_secs_f64(),
+                batch_clouds: n,
+            }
+        });
+        if let Err(e) = &result {
+            entry
+                .span
+                .in_scope(|| tracing::warn!(error = %e, "detection failed"));
+        }
+        // Free the slot before answering, so a caller that sees its answer also sees the slot free.
+        drop(entry.permit);
+        entry.reply.send(result).ok();
+    }
+}

@@ -1,0 +1,430 @@
+//! The gRPC transport (tonic): KeypointDetector, health and reflection on one listener.
+
+use std::pin::Pin;
+use std::sync::Arc;
+use std::time::Duration;
+
+use futures::{Stream, StreamExt};
+use tokio::net::TcpListener;
+use tokio::time::Instant;
+use tokio_stream::wrappers::TcpListenerStream;
+use tonic::metadata::MetadataMap;
+use tonic::service::interceptor::InterceptedService;
+use tonic::{Request, Response, Status, Streaming};
+use tower::ServiceBuilder;
+use tower_http::request_id::{MakeRequestUuid, PropagateRequestIdLayer, SetRequestIdLayer};
+use tower_http::trace::TraceLayer;
+
+use crate::detect::DetectOptions;
+
+use super::ServeError;
+use super::engine::{Detection, Job};
+use super::proto as pb;
+use super::proto::keypoint_detector_server::{KeypointDetector, KeypointDetectorServer};
+use super::state::AppState;
+use super::wire::{self, Layout};
+
+/// When a request reached the server, stamped before tonic decodes it.
+#[derive(Debug, Clone, Copy)]
+struct Arrival(Instant);
+
+/// The KeypointDetector service.
+#[derive(Clone)]
+pub struct DetectorService {
+    state: Arc<AppState>,
+}
+
+impl DetectorService {
+    pub fn new(state: Arc<AppState>) -> Self {
+        Self { state }
+    }
+
+    fn finish<T>(&self, method: &str, started: Instant, result: &Result<T, ServeError>) {
+        let code = match result {
+            Ok(_) => tonic::Code::Ok,
+            Err(e) => {
+                self.state.metrics.fail("grpc", e.reason());
+                e.grpc_code()
+            }
+        };
+        self.state.metrics.observe_request(
+            "grpc",
+            method,
+            &format!("{code:?}"),
+            started.elapsed().as_secs_f64(),
+        );
+    }
+}
+
+/// Parses a `grpc-timeout` value (`<= 8 digits><H|M|S|m|u|n>`).
+pub fn parse_grpc_timeout(value: &str) -> Option<Duration> {
+    if value.len() < 2 || value.len() > 9 || !value.is_ascii() {
+        return None;
+    }
+    let (digits, unit) = value.split_at(value.len() - 1);
+    if !digits.bytes().all(|b| b.is_ascii_digit()) {
+        return None;
+    }
+    let n: u64 = digits.parse().ok()?;
+    Some(match unit {
+        "H" => Duration::from_secs(n * 3600),
+        "M" => Duration::from_secs(n * 60),
+        "S" => Duration::from_secs(n),
+        "m" => Duration::from_millis(n),
+        "u" => Duration::from_micros(n),
+        "n" => Duration::from_nanos(n),
+        _ => return None,
+    })
+}
+
+fn grpc_timeout(md: &MetadataMap) -> Option<Duration> {
+    md.get("grpc-timeout")
+        .and_then(|v| v.to_str().ok())
+        .and_then(parse_grpc_timeout)
+}
+
+fn arrival<T>(request: &Request<T>) -> Instant {
+    request
+        .extensions()
+        .get::<Arrival>()
+        .map_or_else(Instant::now, |a| a.0)
+}
+
+fn options_from_proto(o: Option<pb::DetectOptions>) -> DetectOptions {
+    let d = DetectOptions::default();
+    match o {
+        None => d,
+        Some(o) => DetectOptions {
+            keypoint_count: o.keypoint_count.map_or(d.keypoint_count, |k| k as usize),
+            sigma_threshold: o.sigma_threshold,
+            nms_radius: o.nms_radius.unwrap_or(d.nms_radius),
+            seed: o.seed.unwrap_or(d.seed),
+        },
+    }
+}
+
+/// Decodes and checks one request's cloud and options.
+fn job_from_proto(
+    state: &AppState,
+    cloud: Option<pb::Cloud>,
+    options: Option<pb::DetectOptions>,
+) -> Result<Job, ServeError> {
+    let Some(cloud) = cloud else {
+        return Err(ServeError::EmptyCloud {
+            field: "cloud".into(),
+            min: state.model.min_points,
+        });
+    };
+    let layout = match pb::Layout::try_from(cloud.layout) {
+        Ok(pb::Layout::Xyz) => Layout::Xyz,
+        Ok(pb::Layout::Xyzi) => Layout::Xyzi,
+        _ => {
+            return Err(ServeError::UnknownLayout {
+                field: "cloud.layout".into(),
+                got: cloud.layout.to_string(),
+            });
+        }
+    };
+    let decoded = wire::decode_cloud(&cloud.data, layout, state.limits.max_points, "cloud.data")?;
+    state.job(decoded, options_from_proto(options), "cloud.data")
+}
+
+fn to_proto(id: String, d: Detection, model_version: &str) -> pb::DetectResponse {
+    let t = d.keypoints.timings;
+    pb::DetectResponse {
+        id,
+        keypoints: d
+            .keypoints
+            .points
+            .iter()
+            .map(|k| pb::Keypoint {
+                x: k.position[0],
+                y: k.position[1],
+                z: k.position[2],
+                sigma: k.sigma,
+            })
+            .collect(),
+        proposals: u32::try_from(d.keypoints.proposals).unwrap_or(u32::MAX),
+        timings: Some(pb::Timings {
+            queue: d.queue_seconds,
+            preprocess: t.preprocess,
+            normals: t.normals,
+            sampling: t.sampling,
+            grouping: t.grouping,
+            network: t.network,
+            select: t.select,
+        }),
+        model_version: model_version.to_string(),
+        error: None,
+    }
+}
+
+fn error_to_proto(id: String, e: &ServeError) -> pb::DetectResponse {
+    pb::DetectResponse {
+        id,
+        error: Some(pb::Error {
+            code: e.grpc_code() as i32,
+            message: e.to_string(),
+            reason: e.reason().to_string(),
+        }),
+        ..Default::default()
+    }
+}
+
+/// One scan of a stream: its own permit, deadline and answer (an error never ends the stream).
+async fn stream_item(service: &DetectorService, request: pb::DetectRequest) -> pb::DetectResponse {
+    let started = Instant::now();
+    let state = &service.state;
+    let deadline = state.deadline(started, None);
+    let pb::DetectRequest { id, cloud, options } = request;
+    let result = async {
+        let permit = state.admission.try_acquire(1)?;
+        let job = job_from_proto(state, cloud, options)?;
+        state.engine.detect(permit, job, deadline).await
+    }
+    .await;
+    service.finish("DetectStream", started, &result);
+    match result {
+        Ok(d) => to_proto(id, d, &state.model.version),
+        Err(e) => error_to_proto(id, &e),
+    }
+}
+
+type ResponseStream = Pin<Box<dyn Stream<Item = Result<pb::DetectResponse, Status>> + Send>>;
+
+#[tonic::async_trait]
+impl KeypointDetector for DetectorService {
+    async fn detect(
+        &self,
+        request: Request<pb::DetectRequest>,
+    ) -> Result<Response<pb::DetectResponse>, Status> {
+        let started = arrival(&request);
+        let state = &self.state;
+        let deadline = state.deadline(started, grpc_timeout(request.metadata()));
+        let result = async {
+            let permit = state.admission.try_acquire(1)?;
+            let pb::DetectRequest { id, cloud, options } = request.into_inner();
+            let job = job_from_proto(state, cloud, options)?;
+            let d = state.engine.detect(permit, job, deadline).await?;
+            Ok(to_proto(id, d, &state.model.version))
+        }
+        .await;
+        self.finish("Detect", started, &result);
+        result.map(Response::new).map_err(Status::from)
+    }
+
+    async fn detect_batch(
+        &self,
+        request: Request<pb::DetectBatchRequest>,
+    ) -> Result<Response<pb::DetectBatchResponse>, Status> {
+        let started = arrival(&request);
+        let state = &self.state;
+        let deadline = state.deadline(started, grpc_timeout(request.metadata()));
+        let result = async {
+            let mut permit = state.admission.try_acquire(1)?;
+            let requests = request.into_inner().requests;
+            if requests.len() > state.limits.max_batch {
+                return Err(ServeError::BatchTooLarge {
+                    got: requests.len(),
+                    max: state.limits.max_batch,
+                });
+            }
+            let mut ids = Vec::with_capacity(requests.len());
+            let mut refused: Vec<Option<ServeError>> = Vec::with_capacity(requests.len());
+            let mut jobs = Vec::with_capacity(requests.len());
+            for (i, r) in requests.into_iter().enumerate() {
+                ids.push(r.id);
+                match job_from_proto(state, r.cloud, r.options) {
+                    Ok(job) => {
+                        jobs.push(job);
+                        refused.push(None);
+                    }
+                    Err(e) => refused.push(Some(e.within(&format!("requests[{i}].")))),
+                }
+            }
+            let mut outcomes = Vec::new().into_iter();
+            if !jobs.is_empty() {
+                state.admission.grow(&mut permit, jobs.len() - 1)?;
+                outcomes = state
+                    .engine
+                    .detect_many(permit, jobs, deadline)
+                    .await
+                    .into_iter();
+            }
+            let results = ids
+                .into_iter()
+                .zip(refused)
+                .map(|(id, refusal)| {
+                    let outcome = match refusal {
+                        Some(e) => Err(e),
+                        None => outcomes.next().unwrap_or_else(|| {
+                            Err(ServeError::Internal("missing batch result".into()))
+                        }),
+                    };
+                    match outcome {
+                        Ok(d) => to_proto(id, d, &state.model.version),
+                        Err(e) => error_to_proto(id, &e),
+                    }
+                })
+                .collect();
+            Ok(pb::DetectBatchResponse { results })
+        }
+        .await;
+        self.finish("DetectBatch", started, &result);
+        result.map(Response::new).map_err(Status::from)
+    }
+
+    type DetectStreamStream = ResponseStream;
+
+    async fn detect_stream(
+        &self,
+        request: Request<Streaming<pb::DetectRequest>>,
+    ) -> Result<Response<Self::DetectStreamStream>, Status> {
+        self.state.admission.check_open().map_err(Status::from)?;
+        let inbound = request.into_inner();
+        let service = self.clone();
+        let in_flight = self.state.limits.max_stream_in_flight;
+        // Reads the next scan only while fewer than `in_flight` are unanswered; answers in order.
+        let out = inbound
+            .take_until(self.state.stop.wait())
+            .map(move |item| {
+                let service = service.clone();
+                async move {
+                    let request = item?;
+                    Ok(stream_item(&service, request).await)
+                }
+            })
+            .buffered(in_flight);
+        Ok(Response::new(Box::pin(out)))
+    }
+
+    async fn get_model(
+        &self,
+        request: Request<pb::GetModelRequest>,
+    ) -> Result<Response<pb::ModelInfo>, Status> {
+        let started = arrival(&request);
+        let body = self.state.model_body();
+        let l = &body.limits;
+        let info = pb::ModelInfo {
+            name: body.name.clone(),
+            version: body.version.clone(),
+            config: body.config.to_string(),
+            sha256: body.sha256.clone(),
+            limits: Some(pb::Limits {
+                max_points: l.max_points as u64,
+                min_points: l.min_points as u64,
+                max_keypoints: l.max_keypoints as u32,
+                max_batch: l.max_batch as u32,
+                max_batch_clouds: l.max_batch_clouds as u32,
+                max_batch_points: l.max_batch_points as u64,
+                max_body_bytes: l.max_body_bytes as u64,
+                max_concurrent: l.max_concurrent as u32,
+                max_stream_in_flight: l.max_stream_in_flight as u32,
+            }),
+        };
+        self.finish("GetModel", started, &Ok::<_, ServeError>(()));
+        Ok(Response::new(info))
+    }
+}
+
+/// Serves KeypointDetector (behind the API key), grpc.health.v1 and reflection v1 + v1alpha on `listener`
+/// until the server's stop signal.
+pub async fn serve(state: Arc<AppState>, listener: TcpListener) -> Result<(), String> {
+    let health = tonic_health::pb::health_server::HealthServer::new(
+        tonic_health::server::HealthService::from_health_reporter(state.readiness.reporter()),
+    );
+    let reflection = || {
+        tonic_reflection::server::Builder::configure()
+            .register_encoded_file_descriptor_set(pb::FILE_DESCRIPTOR_SET)
+            .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
+    };
+    let reflection_v1 = reflection().build_v1().map_err(|e| e.to_string())?;
+    let reflection_v1alpha = reflection().build_v1alpha().map_err(|e| e.to_string())?;
+    let auth = state.auth.clone();
+    let metrics = state.metrics.clone();
+    let check_key = move |request: Request<()>| -> Result<Request<()>, Status> {
+        match auth.check(
+            request
+                .metadata()
+                .get("authorization")
+                .map(|v| v.as_bytes()),
+        ) {
+            Ok(()) => Ok(request),
+            Err(e) => {
+                metrics.fail("grpc", e.reason());
+                Err(e.into())
+            }
+        }
+    };
+    let detector = InterceptedService::new(
+        KeypointDetectorServer::new(DetectorService::new(state.clone()))
+            .max_decoding_message_size(state.limits.max_body_bytes),
+        check_key,
+    );
+    let layers = ServiceBuilder::new()
+        .map_request(|mut r: http::Request<tonic::body::Body>| {
+            r.extensions_mut().insert(Arrival(Instant::now()));
+            r
+        })
+        .layer(SetRequestIdLayer::x_request_id(MakeRequestUuid))
+        .layer(
+            TraceLayer::new_for_grpc().make_span_with(|r: &http::Request<tonic::body::Body>| {
+                let id = r
+                    .headers()
+                    .get("x-request-id")
+                    .and_then(|v| v.to_str().ok())
+                    .unwrap_or("-");
+                tracing::info_span!("grpc", request_id = %id, method = %r.uri().path())
+            }),
+        )
+        .layer(PropagateRequestIdLayer::x_request_id());
+    tonic::transport::Server::builder()
+        .tcp_nodelay(true)
+        .max_concurrent_streams(state.limits.max_concurrent_streams)
+        .http2_keepalive_interval(Some(Duration::from_secs(30)))
+        .http2_keepalive_timeout(Some(Duration::from_secs(10)))
+        .layer(layers)
+        .add_service(health)
+        .add_service(reflection_v1)
+        .add_service(reflection_v1alpha)
+        .add_service(detector)
+        .serve_with_incoming_shutdown(TcpListenerStream::new(listener), state.stop.wait())
+        .await
+        .map_err(|e| format!("gRPC server: {e}"))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn parses_grpc_timeouts_like_the_spec() {
+        assert_eq!(parse_grpc_timeout("250m"), Some(Duration::from_millis(250)));
+        assert_eq!(parse_grpc_timeout("2S"), Some(Duration::from_secs(2)));
+        assert_eq!(parse_grpc_timeout("1H"), Some(Duration::from_secs(3600)));
+        assert_eq!(
+            parse_grpc_timeout("99999999n"),
+            Some(Duration::from_nanos(99_999_999))
+        );
+        assert_eq!(parse_grpc_timeout("123456789m"), None);
+        assert_eq!(parse_grpc_timeout("5x"), None);
+        assert_eq!(parse_grpc_timeout("m"), None);
+        assert_eq!(parse_grpc_timeout("-5m"), None);
+        assert_eq!(parse_grpc_timeout("+5m"), None);
+    }
+
+    #[test]
+    fn absent_options_take_defaults_and_present_zero_stays_zero() {
+        assert_eq!(options_from_proto(None), DetectOptions::default());
+        let o = options_from_proto(Some(pb::DetectOptions {
+            keypoint_count: Some(0),
+            sigma_threshold: Some(0.5),
+            nms_radius: None,
+            seed: Some(7),
+        }));
+        assert_eq!(o.keypoint_count, 0);
+        assert_eq!(o.sigma_threshold, Some(0.5));
+        assert_eq!(o.nms_radius, 0.0);
+        assert_eq!(o.seed, 7);
+    }
+}

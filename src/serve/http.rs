@@ -1,0 +1,440 @@
+//! The HTTP transport (axum): the REST API, health, metrics and the OpenAPI document.
+
+use std::sync::Arc;
+use std::time::Duration;
+
+use axum::body::Body;
+use axum::extract::{MatchedPath, Query, Request, State};
+use axum::middleware::{self, Next};
+use axum::response::{IntoResponse, Response};
+use axum::routing::{get, post};
+use axum::{Json, Router};
+use futures::StreamExt;
+use http::{HeaderMap, StatusCode, header};
+use serde::Deserialize;
+use tokio::net::TcpListener;
+use tokio::time::Instant;
+use tower::ServiceBuilder;
+use tower_http::request_id::{MakeRequestUuid, PropagateRequestIdLayer, SetRequestIdLayer};
+use tower_http::timeout::RequestBodyTimeoutLayer;
+use tower_http::trace::TraceLayer;
+
+use crate::cloud::PointCloud;
+use crate::detect::DetectOptions;
+
+use super::ServeError;
+use super::engine::{Detection, Job};
+use super::error::{ErrorBody, FailureReason};
+use super::health::Phase;
+use super::json;
+use super::state::AppState;
+use super::wire::{self, Layout};
+
+/// Header carrying a request's deadline in milliseconds.
+pub const DEADLINE_HEADER: &str = "x-request-timeout-ms";
+
+/// The OpenAPI document at the repository root, served as is.
+pub const OPENAPI_YAML: &str = include_str!("../../openapi.yaml");
+
+/// Options of `POST /v1/detect` with an octet-stream body.
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct BinaryParams {
+    keypoints: Option<usize>,
+    sigma_threshold: Option<f32>,
+    nms_radius: Option<f32>,
+    layout: Option<String>,
+    seed: Option<u64>,
+}
+
+impl BinaryParams {
+    fn options(&self) -> DetectOptions {
+        let d = DetectOptions::default();
+        DetectOptions {
+            keypoint_count: self.keypoints.unwrap_or(d.keypoint_count),
+            sigma_threshold: self.sigma_threshold,
+            nms_radius: self.nms_radius.unwrap_or(d.nms_radius),
+            seed: self.seed.unwrap_or(d.seed),
+        }
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum BodyKind {
+    Binary,
+    Json,
+}
+
+fn body_kind(headers: &HeaderMap, json_only: bool) -> Result<BodyKind, ServeError> {
+    let raw = headers
+        .get(header::CONTENT_TYPE)
+        .and_then(|v| v.to_str().ok())
+        .unwrap_or("");
+    let essence = raw
+        .split(';')
+        .next()
+        .unwrap_or("")
+        .trim()
+        .to_ascii_lowercase();
+    match essence.as_str() {
+        "application/json" => Ok(BodyKind::Json),
+        "application/octet-stream" if !json_only => Ok(BodyKind::Binary),
+        _ => Err(ServeError::UnsupportedMediaType {
+            got: raw.to_string(),
+            expected: if json_only {
+                "application/json"
+            } else {
+                "application/octet-stream or application/json"
+            },
+        }),
+    }
+}
+
+fn requested_deadline(headers: &HeaderMap) -> Result<Option<Duration>, ServeError> {
+    let Some(v) = headers.get(DEADLINE_HEADER) else {
+        return Ok(None);
+    };
+    v.to_str()
+        .ok()
+        .and_then(|s| s.trim().parse::<u64>().ok())
+        .filter(|ms| *ms > 0)
+        .map(|ms| Some(Duration::from_millis(ms)))
+        .ok_or_else(|| ServeError::Malformed {
+            field: DEADLINE_HEADER.into(),
+            detail: "expected a whole number of milliseconds, at least 1".into(),
+        })
+}
+
+fn is_body_timeout(e: &(dyn std::error::Error + 'static)) -> bool {
+    let mut cur = Some(e);
+    while let Some(err) = cur {
+        if err.is::<tower_http::timeout::TimeoutError>() {
+            return true;
+        }
+        cur = err.source();
+    }
+    false
+}
+
+/// Reads at most `limit` bytes: a declared length past it is refused unread, a longer stream is cut off.
+async fn read_body(
+    headers: &HeaderMap,
+    body: Body,
+    limit: usize,
+    timeout_ms: u64,
+) -> Result<Vec<u8>, ServeError> {
+    let declared = headers
+        .get(header::CONTENT_LENGTH)
+        .and_then(|v| v.to_str().ok())
+        .and_then(|s| s.parse::<u64>().ok());
+    if declared.is_some_and(|n| n > limit as u64) {
+        return Err(ServeError::BodyTooLarge { max: limit });
+    }
+    let mut out = Vec::with_capacity(declared.map_or(0, |n| n as usize));
+    let mut stream = body.into_data_stream();
+    while let Some(chunk) = stream.next().await {
+        let chunk = chunk.map_err(|e| {
+            let inner = e.into_inner();
+            if is_body_timeout(inner.as_ref()) {
+                ServeError::BodyTimeout { timeout_ms }
+            } else {
+                ServeError::Malformed {
+                    field: "body".into(),
+                    detail: format!("could not read the body: {inner}"),
+                }
+            }
+        })?;
+        if out.len() + chunk.len() > limit {
+            return Err(ServeError::BodyTooLarge { max: limit });
+        }
+        out.extend_from_slice(&chunk);
+    }
+    Ok(out)
+}
+
+fn parse_json<T: serde::de::DeserializeOwned>(bytes: &[u8]) -> Result<T, ServeError> {
+    serde_json::from_slice(bytes).map_err(|e| ServeError::Malformed {
+        field: "body".into(),
+        detail: format!("invalid JSON: {e}"),
+    })
+}
+
+fn json_job(state: &AppState, request: json::DetectRequest) -> Result<Job, ServeError> {
+    if request.points.len() > state.limits.max_points {
+        return Err(ServeError::Cloud {
+            field: "points".into(),
+            source: crate::cloud::CloudError::TooManyPoints {
+                got: request.points.len(),
+                max: state.limits.max_points,
+            },
+        });
+    }
+    state.job(PointCloud::new(request.points), request.options, "points")
+}
+
+async fn detect(State(state): State<Arc<AppState>>, request: Request) -> Response {
+    match detect_one(&state, request).await {
+        Ok(body) => Json(body).into_response(),
+        Err(e) => e.into_response(),
+    }
+}
+
+async fn detect_one(
+    state: &AppState,
+    request: Request,
+) -> Result<json::DetectResponse, ServeError> {
+    let arrived = Instant::now();
+    let permit = state.admission.try_acquire(1)?;
+    let (parts, body) = request.into_parts();
+    let deadline = state.deadline(arrived, requested_deadline(&parts.headers)?);
+    let limits = &state.limits;
+    let (id, job) = match body_kind(&parts.headers, false)? {
+        BodyKind::Binary => {
+            let Query(params) = Query::<BinaryParams>::try_from_uri(&parts.uri).map_err(|e| {
+                ServeError::Malformed {
+                    field: "query".into(),
+                    detail: e.body_text(),
+                }
+            })?;
+            let layout = match &params.layout {
+                Some(name) => Layout::parse(name, "layout")?,
+                None => Layout::Xyzi,
+            };
+            // Refuse an oversized cloud from its declared length, before reading a byte of it.
+            if let Some(len) = parts
+                .headers
+                .get(header::CONTENT_LENGTH)
+                .and_then(|v| v.to_str().ok())
+                .and_then(|s| s.parse::<usize>().ok())
+                .filter(|len| *len <= limits.max_body_bytes)
+            {
+                layout.check_len(len, limits.max_points, "body")?;
+            }
+            let bytes = read_body(
+                &parts.headers,
+                body,
+                limits.max_body_bytes,
+                limits.body_timeout_ms,
+            )
+            .await?;
+            let cloud = wire::decode_cloud(&bytes, layout, limits.max_points, "body")?;
+            (None, state.job(cloud, params.options(), "body")?)
+        }
+        BodyKind::Json => {
+            let bytes = read_body(
+                &parts.headers,
+                body,
+                limits.max_body_bytes,
+                limits.body_timeout_ms,
+            )
+            .await?;
+            let request: json::DetectRequest = parse_json(&bytes)?;
+            let id = request.id.clone();
+            (id, json_job(state, request)?)
+        }
+    };
+    let d: Detection = state.engine.detect(permit, job, deadline).await?;
+    Ok(json::DetectResponse::new(id, d, &state.model.version))
+}
+
+async fn detect_batch(State(state): State<Arc<AppState>>, request: Request) -> Response {
+    match detect_many(&state, request).await {
+        Ok(body) => Json(body).into_response(),
+        Err(e) => e.into_response(),
+    }
+}
+
+async fn detect_many(
+    state: &AppState,
+    request: Request,
+) -> Result<json::DetectBatchResponse, ServeError> {
+    let arrived = Instant::now();
+    let mut permit = state.admission.try_acquire(1)?;
+    let (parts, body) = request.into_parts();
+    let deadline = state.deadline(arrived, requested_deadline(&parts.headers)?);
+    body_kind(&parts.headers, true)?;
+    let limits = &state.limits;
+    let bytes = read_body(
+        &parts.headers,
+        body,
+        limits.max_body_bytes,
+        limits.body_timeout_ms,
+    )
+    .await?;
+    let batch: json::DetectBatchRequest = parse_json(&bytes)?;
+    if batch.requests.len() > limits.max_batch {
+        return Err(ServeError::BatchTooLarge {
+            got: batch.requests.len(),
+            max: limits.max_batch,
+        });
+    }
+    let mut ids = Vec::with_capacity(batch.requests.len());
+    let mut refused = Vec::with_capacity(batch.requests.len());
+    let mut jobs = Vec::with_capacity(batch.requests.len());
+    for (i, r) in batch.requests.into_iter().enumerate() {
+        ids.push(r.id.clone());
+        match json_job(state, r) {
+            Ok(job) => {
+                jobs.push(job);
+                refused.push(None);
+            }
+            Err(e) => refused.push(Some(e.within(&format!("requests[{i}].")))),
+        }
+    }
+    let mut outcomes = Vec::new().into_iter();
+    if !jobs.is_empty() {
+        state.admission.grow(&mut permit, jobs.len() - 1)?;
+        outcomes = state
+            .engine
+            .detect_many(permit, jobs, deadline)
+            .await
+            .into_iter();
+    }
+    let results = ids
+        .into_iter()
+        .zip(refused)
+        .map(|(id, refusal)| {
+            let outcome = match refusal {
+                Some(e) => Err(e),
+                None => outcomes
+                    .next()
+                    .unwrap_or_else(|| Err(ServeError::Internal("missing batch result".into()))),
+            };
+            match outcome {
+                Ok(d) => json::BatchItem {
+                    response: Some(json::DetectResponse::new(
+                        id.clone(),
+                        d,
+                        &state.model.version,
+                    )),
+                    id,
+                    error: None,
+                },
+                Err(e) => json::BatchItem {
+                    id,
+                    response: None,
+                    error: Some(ErrorBody::from(&e)),
+                },
+            }
+        })
+        .collect();
+    Ok(json::DetectBatchResponse { results })
+}
+
+async fn model(State(state): State<Arc<AppState>>) -> Json<json::ModelBody> {
+    Json(state.model_body())
+}
+
+async fn live() -> Json<json::HealthBody> {
+    Json(json::HealthBody {
+        status: "alive".into(),
+    })
+}
+
+async fn ready(State(state): State<Arc<AppState>>) -> Response {
+    let phase = state.readiness.phase();
+    let status = if phase == Phase::Serving {
+        StatusCode::OK
+    } else {
+        StatusCode::SERVICE_UNAVAILABLE
+    };
+    (
+        status,
+        Json(json::HealthBody {
+            status: phase.as_str().into(),
+        }),
+    )
+        .into_response()
+}
+
+async fn metrics(State(state): State<Arc<AppState>>) -> Response {
+    (
+        [(header::CONTENT_TYPE, "text/plain; version=0.0.4")],
+        state.metrics.render(),
+    )
+        .into_response()
+}
+
+async fn openapi() -> Response {
+    ([(header::CONTENT_TYPE, "application/yaml")], OPENAPI_YAML).into_response()
+}
+
+async fn require_api_key(
+    State(state): State<Arc<AppState>>,
+    request: Request,
+    next: Next,
+) -> Response {
+    match state.auth.check(
+        request
+            .headers()
+            .get(header::AUTHORIZATION)
+            .map(|v| v.as_bytes()),
+    ) {
+        Ok(()) => next.run(request).await,
+        Err(e) => e.into_response(),
+    }
+}
+
+/// Records every response in the request histogram, and failures by reason.
+async fn track(State(state): State<Arc<AppState>>, request: Request, next: Next) -> Response {
+    let started = Instant::now();
+    let method = request
+        .extensions()
+        .get::<MatchedPath>()
+        .map_or_else(|| "unmatched".to_string(), |p| p.as_str().to_string());
+    let response = next.run(request).await;
+    if let Some(FailureReason(reason)) = response.extensions().get::<FailureReason>() {
+        state.metrics.fail("http", reason);
+    }
+    state.metrics.observe_request(
+        "http",
+        &method,
+        response.status().as_str(),
+        started.elapsed().as_secs_f64(),
+    );
+    response
+}
+
+/// The HTTP API; detection and model routes sit behind the API key, health, metrics and the document do not.
+pub fn router(state: Arc<AppState>) -> Router {
+    let guarded = Router::new()
+        .route("/v1/detect", post(detect))
+        .route("/v1/detect/batch", post(detect_batch))
+        .route("/v1/model", get(model))
+        .route_layer(middleware::from_fn_with_state(
+            state.clone(),
+            require_api_key,
+        ));
+    let body_timeout = Duration::from_millis(state.limits.body_timeout_ms);
+    Router::new()
+        .merge(guarded)
+        .route("/health/live", get(live))
+        .route("/health/ready", get(ready))
+        .route("/metrics", get(metrics))
+        .route("/openapi.yaml", get(openapi))
+        .layer(middleware::from_fn_with_state(state.clone(), track))
+        .layer(
+            ServiceBuilder::new()
+                .layer(SetRequestIdLayer::x_request_id(MakeRequestUuid))
+                .layer(TraceLayer::new_for_http().make_span_with(|r: &http::Request<Body>| {
+                    let id = r
+                        .headers()
+                        .get("x-request-id")
+                        .and_then(|v| v.to_str().ok())
+                        .unwrap_or("-");
+                    tracing::info_span!("http", request_id = %id, method = %r.method(), path = %r.uri().path())
+                }))
+                .layer(PropagateRequestIdLayer::x_request_id())
+                .layer(RequestBodyTimeoutLayer::new(body_timeout)),
+        )
+        .with_state(state)
+}
+
+/// Serves the HTTP API on `listener` until the server's stop signal.
+pub async fn serve(state: Arc<AppState>, listener: TcpListener) -> Result<(), String> {
+    let stop = state.stop.wait();
+    axum::serve(listener, router(state))
+        .with_graceful_shutdown(stop)
+        .await
+        .map_err(|e| format!("HTTP server: {e}"))
+}

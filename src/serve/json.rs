@@ -1,0 +1,150 @@
+//! The HTTP API's JSON bodies (described in `openapi.yaml`).
+
+use serde::{Deserialize, Serialize};
+
+use crate::detect::{DetectOptions, Keypoint};
+
+use super::engine::Detection;
+use super::error::ErrorBody;
+use super::limits::Limits;
+use super::model_info::ModelInfo;
+
+/// `POST /v1/detect` with `application/json`, and one item of a batch.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DetectRequest {
+    /// Echoed in the response.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub id: Option<String>,
+    /// x, y, z in metres.
+    pub points: Vec<[f32; 3]>,
+    #[serde(default)]
+    pub options: DetectOptions,
+}
+
+/// `POST /v1/detect/batch`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DetectBatchRequest {
+    pub requests: Vec<DetectRequest>,
+}
+
+/// Seconds spent in each stage.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Timings {
+    pub queue: f64,
+    pub preprocess: f64,
+    pub normals: f64,
+    pub sampling: f64,
+    pub grouping: f64,
+    pub network: f64,
+    pub select: f64,
+}
+
+/// Keypoints of one cloud.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct DetectResponse {
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub id: Option<String>,
+    /// Sorted by ascending sigma.
+    pub keypoints: Vec<Keypoint>,
+    /// Candidates before the sigma threshold, NMS and the count cut.
+    pub proposals: usize,
+    pub timings: Timings,
+    pub model_version: String,
+}
+
+impl DetectResponse {
+    pub fn new(id: Option<String>, d: Detection, model_version: &str) -> Self {
+        let t = d.keypoints.timings;
+        Self {
+            id,
+            proposals: d.keypoints.proposals,
+            keypoints: d.keypoints.points,
+            timings: Timings {
+                queue: d.queue_seconds,
+                preprocess: t.preprocess,
+                normals: t.normals,
+                sampling: t.sampling,
+                grouping: t.grouping,
+                network: t.network,
+                select: t.select,
+            },
+            model_version: model_version.to_string(),
+        }
+    }
+}
+
+/// One cloud's outcome in a batch: `response` or `error`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct BatchItem {
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub id: Option<String>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub response: Option<DetectResponse>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub error: Option<ErrorBody>,
+}
+
+/// `POST /v1/detect/batch` answer: one item per request, in order.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct DetectBatchResponse {
+    pub results: Vec<BatchItem>,
+}
+
+/// The limits a client must respect.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct LimitsBody {
+    pub max_points: usize,
+    pub min_points: usize,
+    pub max_keypoints: usize,
+    pub max_batch: usize,
+    pub max_batch_clouds: usize,
+    pub max_batch_points: usize,
+    pub max_body_bytes: usize,
+    pub max_concurrent: usize,
+    pub max_stream_in_flight: usize,
+}
+
+/// `GET /v1/model`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ModelBody {
+    pub name: String,
+    pub version: String,
+    pub config: serde_json::Value,
+    pub sha256: String,
+    pub limits: LimitsBody,
+}
+
+impl ModelBody {
+    pub fn new(
+        model: &ModelInfo,
+        limits: &Limits,
+        max_batch_clouds: usize,
+        max_batch_points: usize,
+    ) -> Self {
+        Self {
+            name: model.name.clone(),
+            version: model.version.clone(),
+            config: model.config.clone(),
+            sha256: model.sha256.clone(),
+            limits: LimitsBody {
+                max_points: limits.max_points,
+                min_points: model.min_points,
+                max_keypoints: model.max_keypoints,
+                max_batch: limits.max_batch,
+                max_batch_clouds,
+                max_batch_points,
+                max_body_bytes: limits.max_body_bytes,
+                max_concurrent: limits.max_concurrent,
+                max_stream_in_flight: limits.max_stream_in_flight,
+            },
+        }
+    }
+}
+
+/// `GET /health/live` and `/health/ready`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct HealthBody {
+    pub status: String,
+}

@@ -1,0 +1,194 @@
+//! Prometheus metrics, served as text on the HTTP port's `/metrics`.
+
+use prometheus::{
+    Encoder, Histogram, HistogramOpts, HistogramVec, IntCounterVec, IntGauge, IntGaugeVec, Opts,
+    Registry, TextEncoder, exponential_buckets,
+};
+
+use crate::detect::StageTimings;
+
+use super::model_info::ModelInfo;
+
+/// Every metric the server exports, on a registry of its own (so several servers can share a process).
+#[derive(Clone)]
+pub struct Metrics {
+    registry: Registry,
+    /// Labels transport (grpc|http), method, code (gRPC code name or HTTP status).
+    pub request_duration: HistogramVec,
+    /// Time from admission to the start of the forward pass.
+    pub queue_duration: Histogram,
+    /// Labels stage: preprocess, normals, sampling, grouping, network, select (per cloud) and batch (a whole pass).
+    pub inference_duration: HistogramVec,
+    /// Clouds per forward pass; its count is the number of passes.
+    pub batch_clouds: Histogram,
+    /// Points per cloud as received.
+    pub cloud_points: Histogram,
+    /// Clouds admitted and not yet answered.
+    pub in_flight: IntGauge,
+    /// Clouds waiting in the batcher's queue.
+    pub queue_depth: IntGauge,
+    /// Labels transport (grpc|http|engine) and reason ([`super::ServeError::reason`], or `cancelled`).
+    pub failures: IntCounterVec,
+    /// Constant 1, labelled name, version and sha256 of the served model.
+    pub model_info: IntGaugeVec,
+}
+
+impl Default for Metrics {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl Metrics {
+    pub fn new() -> Self {
+        let seconds = exponential_buckets(0.0005, 2.0, 16).expect("static buckets");
+        let request_duration = HistogramVec::new(
+            HistogramOpts::new(
+                "usip_request_duration_seconds",
+                "Time from request arrival to response",
+            )
+            .buckets(seconds.clone()),
+            &["transport", "method", "code"],
+        )
+        .expect("static metric");
+        let queue_duration = Histogram::with_opts(
+            HistogramOpts::new(
+                "usip_queue_duration_seconds",
+                "Time a cloud waited in the batch queue",
+            )
+            .buckets(seconds.clone()),
+        )
+        .expect("static metric");
+        let inference_duration = HistogramVec::new(
+            HistogramOpts::new(
+                "usip_inference_duration_seconds",
+                "Time per detection stage; stage=batch is one whole forward pass",
+            )
+            .buckets(seconds),
+            &["stage"],
+        )
+        .expect("static metric");
+        let batch_clouds = Histogram::with_opts(
+            HistogramOpts::new("usip_batch_clouds", "Clouds per forward pass")
+                .buckets(exponential_buckets(1.0, 2.0, 8).expect("static buckets")),
+        )
+        .expect("static metric");
+        let cloud_points = Histogram::with_opts(
+            HistogramOpts::new("usip_cloud_points", "Points per received cloud")
+                .buckets(exponential_buckets(1024.0, 2.0, 10).expect("static buckets")),
+        )
+        .expect("static metric");
+        let in_flight = IntGauge::new(
+            "usip_requests_in_flight",
+            "Clouds admitted and not yet answered",
+        )
+        .expect("static metric");
+        let queue_depth = IntGauge::new("usip_queue_depth", "Clouds waiting in the batch queue")
+            .expect("static metric");
+        let failures = IntCounterVec::new(
+            Opts::new("usip_request_failures_total", "Failed requests by reason"),
+            &["transport", "reason"],
+        )
+        .expect("static metric");
+        let model_info = IntGaugeVec::new(
+            Opts::new("usip_model_info", "The served model (value is always 1)"),
+            &["name", "version", "sha256"],
+        )
+        .expect("static metric");
+        let registry = Registry::new();
+        for m in [
+            Box::new(request_duration.clone()) as Box<dyn prometheus::core::Collector>,
+            Box::new(queue_duration.clone()),
+            Box::new(inference_duration.clone()),
+            Box::new(batch_clouds.clone()),
+            Box::new(cloud_points.clone()),
+            Box::new(in_flight.clone()),
+            Box::new(queue_depth.clone()),
+            Box::new(failures.clone()),
+            Box::new(model_info.clone()),
+        ] {
+            registry.register(m).expect("metric names are unique");
+        }
+        Self {
+            registry,
+            request_duration,
+            queue_duration,
+            inference_duration,
+            batch_clouds,
+            cloud_points,
+            in_flight,
+            queue_depth,
+            failures,
+            model_info,
+        }
+    }
+
+    pub fn set_model(&self, model: &ModelInfo) {
+        self.model_info
+            .with_label_values(&[&model.name, &model.version, &model.sha256])
+            .set(1);
+    }
+
+    pub fn observe_request(&self, transport: &str, method: &str, code: &str, seconds: f64) {
+        self.request_duration
+            .with_label_values(&[transport, method, code])
+            .observe(seconds);
+    }
+
+    pub fn fail(&self, transport: &str, reason: &str) {
+        self.failures.with_label_values(&[transport, reason]).inc();
+    }
+
+    /// Records one cloud's stage times.
+    pub fn observe_stages(&self, t: &StageTimings) {
+        for (stage, s) in [
+            ("preprocess", t.preprocess),
+            ("normals", t.normals),
+            ("sampling", t.sampling),
+            ("grouping", t.grouping),
+            ("network", t.network),
+            ("select", t.select),
+        ] {
+            self.inference_duration
+                .with_label_values(&[stage])
+                .observe(s);
+        }
+    }
+
+    /// The Prometheus text exposition of every metric.
+    pub fn render(&self) -> String {
+        let mut out = Vec::new();
+        // Encoding our own well-formed families into a Vec cannot fail.
+        TextEncoder::new()
+            .encode(&self.registry.gather(), &mut out)
+            .ok();
+        String::from_utf8(out).unwrap_or_default()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn renders_every_family_with_labels() {
+        let m = Metrics::new();
+        m.set_model(&ModelInfo::for_tests(1, 8));
+        m.observe_request("grpc", "Detect", "OK", 0.01);
+        m.fail("http", "overloaded");
+        m.batch_clouds.observe(3.0);
+        m.observe_stages(&StageTimings::default());
+        let text = m.render();
+        for needle in [
+            "usip_request_duration_seconds_bucket{code=\"OK\",method=\"Detect\",transport=\"grpc\"",
+            "usip_request_failures_total{reason=\"overloaded\",transport=\"http\"} 1",
+            "usip_batch_clouds_count 1",
+            "usip_inference_duration_seconds_count{stage=\"network\"} 1",
+            "usip_model_info{name=\"test-echo\"",
+            "usip_requests_in_flight 0",
+            "usip_queue_depth 0",
+        ] {
+            assert!(text.contains(needle), "missing {needle} in\n{text}");
+        }
+    }
+}

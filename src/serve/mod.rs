@@ -1,0 +1,31 @@
+//! The detection service: one inference engine behind gRPC (tonic) and HTTP (axum).
+//!
+//! Split as in text-embeddings-inference: the transports (`grpc`, `http`) only translate;
+//! `admission` decides what may enter, `engine` what runs and when.
+
+pub mod admission;
+pub mod auth;
+pub mod config;
+pub mod engine;
+pub mod error;
+pub mod grpc;
+pub mod health;
+pub mod http;
+pub mod json;
+pub mod limits;
+pub mod metrics;
+pub mod model_info;
+pub mod proto;
+pub mod server;
+pub mod shutdown;
+pub mod state;
+pub mod wire;
+
+#[cfg(test)]
+mod tests;
+
+pub use config::{BatchingConfig, LogFormat, ServeConfig};
+pub use error::ServeError;
+pub use limits::Limits;
+pub use model_info::ModelInfo;
+pub use server::{Server, StartError};

@@ -1,0 +1,32 @@
+//! What the server tells clients about the model it serves.
+
+use serde::{Deserialize, Serialize};
+
+/// The served model's identity and input limits, filled from its manifest at load time.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ModelInfo {
+    pub name: String,
+    pub version: String,
+    /// The model configuration as the manifest holds it.
+    pub config: serde_json::Value,
+    /// SHA-256 of the weights file, hex.
+    pub sha256: String,
+    /// Fewest points a cloud must have for the model to run.
+    pub min_points: usize,
+    /// Most keypoints one detection can return (M).
+    pub max_keypoints: usize,
+}
+
+#[cfg(test)]
+impl ModelInfo {
+    pub(crate) fn for_tests(min_points: usize, max_keypoints: usize) -> Self {
+        Self {
+            name: "test-echo".into(),
+            version: "0.0.0-test".into(),
+            config: serde_json::json!({ "max_keypoints": max_keypoints }),
+            sha256: "0".repeat(64),
+            min_points,
+            max_keypoints,
+        }
+    }
+}

@@ -1,0 +1,65 @@
+//! What both transports share: the engine, the admission gate, limits, model and metrics.
+
+use std::sync::Arc;
+use std::time::Duration;
+
+use tokio::time::Instant;
+
+use crate::cloud::PointCloud;
+use crate::detect::DetectOptions;
+
+use super::ServeError;
+use super::admission::Admission;
+use super::auth::Auth;
+use super::config::BatchingConfig;
+use super::engine::{Deadline, Engine, Job};
+use super::health::Readiness;
+use super::json::ModelBody;
+use super::limits::Limits;
+use super::metrics::Metrics;
+use super::model_info::ModelInfo;
+use super::shutdown::Stop;
+
+/// The server's shared state; transports only translate to and from it.
+pub struct AppState {
+    pub engine: Engine,
+    pub admission: Admission,
+    pub readiness: Arc<Readiness>,
+    pub limits: Limits,
+    pub batching: BatchingConfig,
+    pub model: ModelInfo,
+    pub metrics: Metrics,
+    pub auth: Auth,
+    pub stop: Stop,
+}
+
+impl AppState {
+    /// Checks a decoded cloud and its options; `cloud_field` names the cloud in messages.
+    pub fn job(
+        &self,
+        cloud: PointCloud,
+        options: DetectOptions,
+        cloud_field: &str,
+    ) -> Result<Job, ServeError> {
+        self.limits
+            .check(&cloud, &options, &self.model, cloud_field)?;
+        Ok(Job { cloud, options })
+    }
+
+    /// The caller's deadline, or the default one when it set none.
+    pub fn deadline(&self, arrived: Instant, requested: Option<Duration>) -> Deadline {
+        Deadline::after(
+            arrived,
+            requested.unwrap_or_else(|| self.limits.default_deadline()),
+        )
+    }
+
+    pub fn model_body(&self) -> ModelBody {
+        ModelBody::new(
+            &self.model,
+            &self.limits,
+            self.batching.max_batch_clouds,
+            self.batching.max_batch_points,
+        )
+    }
+}

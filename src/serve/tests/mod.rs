@@ -1,0 +1,7 @@
+//! In-process tests over real loopback sockets, with a tonic client and reqwest.
+
+mod batching;
+mod errors;
+mod fixture;
+mod lifecycle;
+mod stream;

@@ -1,0 +1,193 @@
+//! Clouds on the wire: packed little-endian float32 records, checked against the limits before allocating.
+
+use std::str::FromStr;
+
+use crate::cloud::{CloudError, PointCloud, kitti_bin};
+
+use super::ServeError;
+
+/// How the floats of one point are laid out.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Layout {
+    /// x, y, z.
+    Xyz,
+    /// x, y, z, intensity: a KITTI Velodyne `.bin` as is.
+    Xyzi,
+}
+
+impl Layout {
+    pub fn record_bytes(self) -> usize {
+        match self {
+            Self::Xyz => 12,
+            Self::Xyzi => kitti_bin::RECORD_BYTES,
+        }
+    }
+
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::Xyz => "xyz",
+            Self::Xyzi => "xyzi",
+        }
+    }
+
+    /// Parses a name (`xyz`, `xyzi`, any case), naming `field` when it is unknown.
+    pub fn parse(s: &str, field: &str) -> Result<Self, ServeError> {
+        s.parse().map_err(|()| ServeError::UnknownLayout {
+            field: field.to_string(),
+            got: s.to_string(),
+        })
+    }
+
+    /// Checks a byte length: whole records, and no more points than `max_points`. Returns the point count.
+    pub fn check_len(
+        self,
+        len: usize,
+        max_points: usize,
+        field: &str,
+    ) -> Result<usize, ServeError> {
+        let record = self.record_bytes();
+        if len % record != 0 {
+            return Err(ServeError::Cloud {
+                field: field.to_string(),
+                source: CloudError::RecordLength { len, record },
+            });
+        }
+        let n = len / record;
+        if n > max_points {
+            return Err(ServeError::Cloud {
+                field: field.to_string(),
+                source: CloudError::TooManyPoints {
+                    got: n,
+                    max: max_points,
+                },
+            });
+        }
+        Ok(n)
+    }
+}
+
+impl FromStr for Layout {
+    type Err = ();
+
+    fn from_str(s: &str) -> Result<Self, ()> {
+        match s.to_ascii_lowercase().as_str() {
+            "xyz" => Ok(Self::Xyz),
+            "xyzi" => Ok(Self::Xyzi),
+            _ => Err(()),
+        }
+    }
+}
+
+/// Decodes packed records into a cloud; sizes are checked before any allocation, coordinates after.
+pub fn decode_cloud(
+    bytes: &[u8],
+    layout: Layout,
+    max_points: usize,
+    field: &str,
+) -> Result<PointCloud, ServeError> {
+    let n = layout.check_len(bytes.len(), max_points, field)?;
+    let cloud = match layout {
+        Layout::Xyzi => kitti_bin::from_bytes(bytes).map_err(|source| ServeError::Cloud {
+            field: field.to_string(),
+            source,
+        })?,
+        Layout::Xyz => {
+            let mut points = Vec::with_capacity(n);
+            for rec in bytes.chunks_exact(12) {
+                let f = |i: usize| {
+                    f32::from_le_bytes([rec[4 * i], rec[4 * i + 1], rec[4 * i + 2], rec[4 * i + 3]])
+                };
+                points.push([f(0), f(1), f(2)]);
+            }
+            PointCloud::new(points)
+        }
+    };
+    cloud.check_finite().map_err(|source| ServeError::Cloud {
+        field: field.to_string(),
+        source,
+    })?;
+    Ok(cloud)
+}
+
+/// Encodes a cloud as packed records; XYZI writes intensity 0 where the cloud has none.
+pub fn encode_cloud(cloud: &PointCloud, layout: Layout) -> Vec<u8> {
+    match layout {
+        Layout::Xyzi => kitti_bin::to_bytes(cloud),
+        Layout::Xyz => {
+            let mut out = Vec::with_capacity(cloud.len() * 12);
+            for p in &cloud.points {
+                for v in p {
+                    out.extend_from_slice(&v.to_le_bytes());
+                }
+            }
+            out
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn round_trips_both_layouts() {
+        let cloud =
+            PointCloud::with_intensity(vec![[1.0, -2.5, 3.25], [0.0, 1e-3, -7.0]], vec![0.5, 0.25])
+                .unwrap();
+        let xyzi = encode_cloud(&cloud, Layout::Xyzi);
+        assert_eq!(xyzi.len(), 32);
+        assert_eq!(decode_cloud(&xyzi, Layout::Xyzi, 2, "b").unwrap(), cloud);
+        let xyz = encode_cloud(&cloud, Layout::Xyz);
+        assert_eq!(xyz.len(), 24);
+        // Hand-computed: 1.0f32 little-endian is 00 00 80 3f.
+        assert_eq!(&xyz[0..4], &[0, 0, 0x80, 0x3f]);
+        let back = decode_cloud(&xyz, Layout::Xyz, 2, "b").unwrap();
+        assert_eq!(back.points, cloud.points);
+        assert_eq!(back.intensity, None);
+    }
+
+    #[test]
+    fn refuses_bad_sizes_before_allocating() {
+        assert_eq!(
+            decode_cloud(&[0; 13], Layout::Xyz, 10, "body").unwrap_err(),
+            ServeError::Cloud {
+                field: "body".into(),
+                source: CloudError::RecordLength {
+                    len: 13,
+                    record: 12
+                }
+            }
+        );
+        // A claimed length far past the limit is refused from the length alone.
+        assert_eq!(
+            Layout::Xyzi
+                .check_len(16 << 30, 200_000, "body")
+                .unwrap_err()
+                .reason(),
+            "too_many_points"
+        );
+        assert_eq!(
+            decode_cloud(&[0; 48], Layout::Xyzi, 2, "body")
+                .unwrap_err()
+                .reason(),
+            "too_many_points"
+        );
+        assert!(decode_cloud(&[], Layout::Xyz, 2, "b").unwrap().is_empty());
+    }
+
+    #[test]
+    fn refuses_non_finite_and_unknown_layouts() {
+        let mut bytes = encode_cloud(&PointCloud::new(vec![[0.0; 3]; 3]), Layout::Xyz);
+        bytes[12 + 4..12 + 8].copy_from_slice(&f32::INFINITY.to_le_bytes());
+        let e = decode_cloud(&bytes, Layout::Xyz, 10, "cloud.data").unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            "cloud.data: point 1 has a non-finite coordinate (NaN or Inf)"
+        );
+        assert_eq!(Layout::parse("XYZI", "layout").unwrap(), Layout::Xyzi);
+        assert_eq!(
+            Layout::parse("rgb", "layout").unwrap_err().reason(),
+            "unknown_layout"
+        );
+    }
+}
