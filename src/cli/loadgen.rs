@@ -16,10 +16,10 @@ use serde::Serialize;
 use tokio_stream::wrappers::ReceiverStream;
 use tonic::transport::Channel;
 
-use crate::cloud::PointCloud;
-use crate::detect::{DetectOptions, Detector};
-use crate::serve::proto as pb;
-use crate::serve::proto::keypoint_detector_client::KeypointDetectorClient;
+use usip::cloud::PointCloud;
+use usip::detect::{DetectOptions, Detector};
+use usip::serve::proto as pb;
+use usip::serve::proto::keypoint_detector_client::KeypointDetectorClient;
 
 /// What drives the load.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum, Serialize)]
@@ -36,10 +36,18 @@ pub enum Mode {
 #[derive(Debug, clap::Args)]
 pub struct LoadgenArgs {
     /// gRPC endpoint of the server.
-    #[arg(long, env = "USIP_LOADGEN_GRPC", default_value = "http://127.0.0.1:50051")]
+    #[arg(
+        long,
+        env = "USIP_LOADGEN_GRPC",
+        default_value = "http://127.0.0.1:50051"
+    )]
     pub grpc: String,
     /// HTTP base URL of the server.
-    #[arg(long, env = "USIP_LOADGEN_HTTP", default_value = "http://127.0.0.1:8080")]
+    #[arg(
+        long,
+        env = "USIP_LOADGEN_HTTP",
+        default_value = "http://127.0.0.1:8080"
+    )]
     pub http: String,
     /// Folder of KITTI Velodyne `.bin` scans, sent as is (XYZI).
     #[arg(long, default_value = "../shared/data/kitti-real")]
@@ -60,11 +68,19 @@ pub struct LoadgenArgs {
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
     /// Modes to run, in this order at each level.
-    #[arg(long, value_enum, value_delimiter = ',', default_value = "in-process,grpc-unary,grpc-stream,http")]
+    #[arg(
+        long,
+        value_enum,
+        value_delimiter = ',',
+        default_value = "in-process,grpc-unary,grpc-stream,http"
+    )]
     pub modes: Vec<Mode>,
-    /// Model file for the in-process baseline; default: the shipped model.
+    /// Model directory for the in-process baseline (the server's model); default: the shipped model.
     #[arg(long, env = "USIP_MODEL")]
     pub model: Option<PathBuf>,
+    /// Random network of this built-in configuration for the baseline, as `usip serve --random-config`.
+    #[arg(long, conflicts_with = "model")]
+    pub random_config: Option<String>,
     /// API key of the server, if it requires one.
     #[arg(long, env = "USIP_API_KEY", hide_env_values = true)]
     pub api_key: Option<String>,
@@ -96,10 +112,14 @@ fn load_scans(dir: &Path) -> anyhow::Result<Vec<Scan>> {
         .into_iter()
         .map(|p| {
             let bytes = std::fs::read(&p).with_context(|| format!("reading {}", p.display()))?;
-            let cloud = crate::cloud::from_bytes(&bytes, crate::cloud::CloudFormat::KittiBin)
+            let cloud = usip::cloud::from_bytes(&bytes, usip::cloud::CloudFormat::KittiBin)
                 .with_context(|| format!("parsing {}", p.display()))?;
             Ok(Scan {
-                name: p.file_name().unwrap_or_default().to_string_lossy().into_owned(),
+                name: p
+                    .file_name()
+                    .unwrap_or_default()
+                    .to_string_lossy()
+                    .into_owned(),
                 bytes: Bytes::from(bytes),
                 cloud,
             })
@@ -150,7 +170,11 @@ impl Recorder {
     fn record(&self, started: Instant, result: Result<(), String>) {
         let ms = started.elapsed().as_secs_f64() * 1e3;
         match result {
-            Ok(()) => self.latencies.lock().unwrap_or_else(|e| e.into_inner()).push(ms),
+            Ok(()) => self
+                .latencies
+                .lock()
+                .unwrap_or_else(|e| e.into_inner())
+                .push(ms),
             Err(e) => {
                 self.errors.fetch_add(1, Ordering::Relaxed);
                 self.first_error
@@ -162,7 +186,10 @@ impl Recorder {
     }
 
     fn finish(self, mode: Mode, concurrency: usize, seconds: f64) -> RunStats {
-        let mut l = self.latencies.into_inner().unwrap_or_else(|e| e.into_inner());
+        let mut l = self
+            .latencies
+            .into_inner()
+            .unwrap_or_else(|e| e.into_inner());
         l.sort_by(f64::total_cmp);
         let q = |p: f64| {
             if l.is_empty() {
@@ -176,7 +203,10 @@ impl Recorder {
             concurrency,
             requests: self.total,
             errors: self.errors.into_inner(),
-            first_error: self.first_error.into_inner().unwrap_or_else(|e| e.into_inner()),
+            first_error: self
+                .first_error
+                .into_inner()
+                .unwrap_or_else(|e| e.into_inner()),
             seconds,
             throughput: l.len() as f64 / seconds,
             p50_ms: q(0.50),
@@ -228,7 +258,11 @@ impl Target {
             return Err(e.message.clone());
         }
         if r.keypoints.len() != self.options.keypoint_count {
-            return Err(format!("{} keypoints, asked {}", r.keypoints.len(), self.options.keypoint_count));
+            return Err(format!(
+                "{} keypoints, asked {}",
+                r.keypoints.len(),
+                self.options.keypoint_count
+            ));
         }
         Ok(())
     }
@@ -258,7 +292,9 @@ impl Target {
         while let Some(i) = rec.take() {
             let started = Instant::now();
             let result = async {
-                tx.send(self.proto_request(i)).await.map_err(|e| e.to_string())?;
+                tx.send(self.proto_request(i))
+                    .await
+                    .map_err(|e| e.to_string())?;
                 match responses.message().await {
                     Ok(Some(r)) => self.check(&r),
                     Ok(None) => Err("stream ended".to_string()),
@@ -286,13 +322,22 @@ impl Target {
         let req = req
             .body(Full::new(scan.bytes.clone()))
             .map_err(|e| e.to_string())?;
-        let resp = self.http_client.request(req).await.map_err(|e| e.to_string())?;
+        let resp = self
+            .http_client
+            .request(req)
+            .await
+            .map_err(|e| e.to_string())?;
         let status = resp.status();
-        let body = resp.into_body().collect().await.map_err(|e| e.to_string())?.to_bytes();
+        let body = resp
+            .into_body()
+            .collect()
+            .await
+            .map_err(|e| e.to_string())?
+            .to_bytes();
         if !status.is_success() {
             return Err(format!("{status}: {}", String::from_utf8_lossy(&body)));
         }
-        let parsed: crate::serve::json::DetectResponse =
+        let parsed: usip::serve::json::DetectResponse =
             serde_json::from_slice(&body).map_err(|e| e.to_string())?;
         if parsed.keypoints.len() != self.options.keypoint_count {
             return Err(format!("{} keypoints", parsed.keypoints.len()));
@@ -401,13 +446,17 @@ pub fn run(args: LoadgenArgs) -> anyhow::Result<()> {
         bail!("--concurrency levels must be at least 1");
     }
     let detector = if args.modes.contains(&Mode::InProcess) {
-        Some(super::serve::load_model(args.model.as_deref())?.0)
+        Some(super::serve::load_model(args.model.as_deref(), args.random_config.as_deref())?.0)
     } else {
         None
     };
     let runtime = tokio::runtime::Runtime::new()?;
     runtime.block_on(async move {
-        let grpc = if args.modes.iter().any(|m| matches!(m, Mode::GrpcUnary | Mode::GrpcStream)) {
+        let grpc = if args
+            .modes
+            .iter()
+            .any(|m| matches!(m, Mode::GrpcUnary | Mode::GrpcStream))
+        {
             let channel = Channel::from_shared(args.grpc.clone())?
                 .tcp_nodelay(true)
                 .connect()
@@ -459,7 +508,16 @@ pub fn run(args: LoadgenArgs) -> anyhow::Result<()> {
         );
         println!(
             "{:<12} {:>5} {:>8} {:>7} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9}",
-            "mode", "conc", "requests", "errors", "req/s", "p50 ms", "p95 ms", "p99 ms", "vs local", "p50 +ms"
+            "mode",
+            "conc",
+            "requests",
+            "errors",
+            "req/s",
+            "p50 ms",
+            "p95 ms",
+            "p99 ms",
+            "vs local",
+            "p50 +ms"
         );
         let mut runs = Vec::new();
         for &c in &args.concurrency {

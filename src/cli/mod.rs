@@ -1,5 +1,13 @@
 //! The `usip` command line: one file per subcommand.
 
+mod bench;
+mod detect;
+mod loadgen;
+mod serve;
+mod sim_compare;
+mod simulate;
+mod train;
+
 use clap::{Parser, Subcommand};
 
 /// USIP keypoint detector for 3D lidar point clouds.
@@ -11,10 +19,29 @@ pub struct Cli {
 }
 
 #[derive(Debug, Subcommand)]
-pub enum Command {}
+pub enum Command {
+    Detect(detect::DetectArgs),
+    Train(train::TrainArgs),
+    Bench(bench::BenchArgs),
+    /// Simulate KITTI-style lidar sequences (or time the simulator with --bench).
+    Simulate(simulate::SimulateArgs),
+    /// Compare simulated scans with real KITTI scans: statistics and a bird's-eye PNG.
+    SimCompare(sim_compare::SimCompareArgs),
+    Serve(serve::ServeArgs),
+    /// Drive a running server with real KITTI scans beside in-process detection; report throughput and latency.
+    Loadgen(loadgen::LoadgenArgs),
+}
 
 impl Command {
     pub fn run(self) -> anyhow::Result<()> {
-        match self {}
+        match self {
+            Command::Detect(a) => a.run(),
+            Command::Train(a) => a.run(),
+            Command::Bench(a) => a.run(),
+            Command::Simulate(a) => a.run(),
+            Command::SimCompare(a) => a.run(),
+            Command::Serve(a) => a.run(),
+            Command::Loadgen(a) => loadgen::run(a),
+        }
     }
 }

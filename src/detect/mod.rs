@@ -3,10 +3,12 @@
 mod error;
 mod keypoints;
 mod options;
+mod usip;
 
 pub use error::DetectError;
 pub use keypoints::{Keypoint, Keypoints, StageTimings};
 pub use options::DetectOptions;
+pub use usip::{DEFAULT_MAX_POINTS, UsipDetector, select_keypoints};
 
 use crate::cloud::PointCloud;
 
@@ -18,7 +20,8 @@ pub trait Detector: Send + Sync {
     /// Largest keypoint count this detector accepts (M for the network).
     fn max_keypoints(&self) -> usize;
 
-    fn detect(&self, cloud: &PointCloud, options: &DetectOptions) -> Result<Keypoints, DetectError>;
+    fn detect(&self, cloud: &PointCloud, options: &DetectOptions)
+    -> Result<Keypoints, DetectError>;
 
     /// One result per cloud, in order; one bad cloud does not fail the rest.
     fn detect_batch(

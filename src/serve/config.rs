@@ -65,7 +65,7 @@ pub struct ServeConfig {
     /// HTTP listen address (REST API, /metrics, /health/*).
     #[arg(long, env = "USIP_HTTP_ADDR", default_value = "0.0.0.0:8080")]
     pub http_addr: SocketAddr,
-    /// Model file to serve; default: the shipped model.
+    /// Model directory (manifest.json + weights.bpk) to serve; default: the shipped model.
     #[arg(long, env = "USIP_MODEL")]
     pub model: Option<PathBuf>,
     #[command(flatten)]

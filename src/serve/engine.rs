@@ -57,8 +57,8 @@ impl Deadline {
     /// Gives up a little before the deadline, so our DEADLINE_EXCEEDED reaches the client
     /// before the transport's own timer (tonic's grpc-timeout) cancels the call.
     fn reply_by(&self) -> Instant {
-        let margin =
-            (self.budget / 50).clamp(Duration::from_micros(500), Duration::from_millis(20));
+        // A tenth of the budget (1..=100 ms), so even a busy machine answers first.
+        let margin = (self.budget / 10).clamp(Duration::from_millis(1), Duration::from_millis(100));
         self.at.checked_sub(margin).unwrap_or(self.at)
     }
 }

@@ -66,6 +66,7 @@ impl ServeError {
                 DetectError::KeypointCount { .. } => "keypoint_count",
                 DetectError::SigmaThreshold { .. } => "sigma_threshold",
                 DetectError::NmsRadius { .. } => "nms_radius",
+                DetectError::TooFewAfterVoxel { .. } => "too_few_points",
                 DetectError::Cloud(_) => "invalid_cloud",
                 DetectError::Inference(_) => "internal",
             },
@@ -164,6 +165,10 @@ impl ServeError {
                 source,
             },
             DetectError::Inference(reason) => Self::Internal(reason),
+            source @ DetectError::TooFewAfterVoxel { .. } => Self::Options {
+                field: field.to_string(),
+                source,
+            },
             source => Self::Options {
                 field: "options".to_string(),
                 source,

@@ -46,7 +46,7 @@ impl Layout {
         field: &str,
     ) -> Result<usize, ServeError> {
         let record = self.record_bytes();
-        if len % record != 0 {
+        if !len.is_multiple_of(record) {
             return Err(ServeError::Cloud {
                 field: field.to_string(),
                 source: CloudError::RecordLength { len, record },

@@ -12,8 +12,8 @@ use crate::serve::wire::{Layout, encode_cloud};
 fn options(i: u64) -> pb::DetectOptions {
     pb::DetectOptions {
         keypoint_count: Some(4 + i as u32),
-        sigma_threshold: (i % 2 == 0).then_some(0.8),
-        nms_radius: Some(if i % 3 == 0 { 1.5 } else { 0.0 }),
+        sigma_threshold: i.is_multiple_of(2).then_some(0.8),
+        nms_radius: Some(if i.is_multiple_of(3) { 1.5 } else { 0.0 }),
         seed: Some(i),
     }
 }
@@ -73,8 +73,8 @@ async fn concurrent_requests_share_passes_and_match_single_results() {
         // And equal to in-process detection of the same cloud.
         let o = DetectOptions {
             keypoint_count: 4 + i as usize,
-            sigma_threshold: (i % 2 == 0).then_some(0.8),
-            nms_radius: if i % 3 == 0 { 1.5 } else { 0.0 },
+            sigma_threshold: i.is_multiple_of(2).then_some(0.8),
+            nms_radius: if i.is_multiple_of(3) { 1.5 } else { 0.0 },
             seed: i,
         };
         let direct = f

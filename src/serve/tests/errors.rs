@@ -10,6 +10,19 @@ use crate::serve::error::{ERROR_TYPE_HEADER, ErrorBody};
 use crate::serve::proto as pb;
 use crate::serve::wire::{Layout, encode_cloud};
 
+/// Name, request, expected code, reason, and what the message must contain.
+type GrpcCase<'a> = (&'a str, pb::DetectRequest, Code, &'a str, Vec<&'a str>);
+/// Name, path, content type, body, expected status, reason, and what the message must contain.
+type HttpCase<'a> = (
+    &'a str,
+    &'a str,
+    &'a str,
+    Vec<u8>,
+    StatusCode,
+    &'a str,
+    Vec<&'a str>,
+);
+
 fn check_status(s: &tonic::Status, code: Code, reason: &str, needles: &[&str]) {
     assert_eq!(s.code(), code, "{s:?}");
     if !reason.is_empty() {
@@ -51,7 +64,7 @@ async fn grpc_error_table() {
     let mut inf = xyz(20);
     inf[7 * 12..7 * 12 + 4].copy_from_slice(&f32::NEG_INFINITY.to_le_bytes());
     let max_k = MAX_KEYPOINTS.to_string();
-    let cases: Vec<(&str, pb::DetectRequest, Code, &str, Vec<&str>)> = vec![
+    let cases: Vec<GrpcCase> = vec![
         (
             "empty",
             raw(pb::Layout::Xyz, vec![]),
@@ -266,7 +279,7 @@ async fn http_error_table() {
     let points_json = |n: usize| {
         serde_json::to_vec(&serde_json::json!({ "points": cloud(n, 3).points })).unwrap()
     };
-    let cases: Vec<(&str, &str, &str, Vec<u8>, StatusCode, &str, Vec<&str>)> = vec![
+    let cases: Vec<HttpCase> = vec![
         ("empty", "/v1/detect", octet, vec![], StatusCode::UNPROCESSABLE_ENTITY, "empty_cloud", vec!["body:", "empty", "8 points"]),
         ("empty json", "/v1/detect", json, br#"{"points": []}"#.to_vec(), StatusCode::UNPROCESSABLE_ENTITY, "empty_cloud", vec!["points:", "empty"]),
         ("too few", "/v1/detect", octet, bin(5), StatusCode::UNPROCESSABLE_ENTITY, "too_few_points", vec!["body:", "5 points", "8 required"]),

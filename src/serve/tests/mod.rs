@@ -4,4 +4,5 @@ mod batching;
 mod errors;
 mod fixture;
 mod lifecycle;
+mod real_model;
 mod stream;

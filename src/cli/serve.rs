@@ -1,0 +1,84 @@
+use std::path::Path;
+use std::sync::Arc;
+
+use anyhow::Context;
+use clap::Args;
+
+use usip::detect::{Detector, UsipDetector};
+use usip::model::{FpnConfig, default_model_dir};
+use usip::serve::{LogFormat, ModelInfo, ServeConfig, Server};
+
+/// Serve the detector over gRPC and HTTP until SIGTERM or SIGINT, then drain and exit 0.
+#[derive(Debug, Args)]
+pub struct ServeArgs {
+    #[command(flatten)]
+    pub config: ServeConfig,
+    /// Serve a randomly initialised network of this built-in configuration (paper, small, tiny)
+    /// instead of a model directory: for benchmarks and smoke tests only.
+    #[arg(long, conflicts_with = "model")]
+    pub random_config: Option<String>,
+}
+
+/// Loads the model directory (default: the shipped model), or builds a random network of
+/// `random_config` with a fixed seed, and describes it for clients.
+pub fn load_model(
+    model: Option<&Path>,
+    random_config: Option<&str>,
+) -> anyhow::Result<(Arc<dyn Detector>, ModelInfo)> {
+    let detector = match random_config {
+        Some(name) => UsipDetector::random(
+            FpnConfig::by_name(name).with_context(|| format!("unknown config {name}"))?,
+            1,
+        ),
+        None => {
+            let dir = model.map_or_else(default_model_dir, Path::to_path_buf);
+            UsipDetector::load(&dir).with_context(|| format!("loading model {}", dir.display()))?
+        }
+    };
+    let m = detector.manifest();
+    let info = ModelInfo {
+        name: m.name.clone(),
+        version: m.version.clone(),
+        config: serde_json::to_value(&m.config).context("model config as JSON")?,
+        sha256: m.weights_sha256.clone(),
+        min_points: detector.min_points(),
+        max_keypoints: detector.max_keypoints(),
+    };
+    Ok((Arc::new(detector), info))
+}
+
+fn init_logs(format: LogFormat) {
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
+    let builder = tracing_subscriber::fmt().with_env_filter(filter);
+    match format {
+        LogFormat::Json => builder.json().with_current_span(true).init(),
+        LogFormat::Text => builder.init(),
+    }
+}
+
+impl ServeArgs {
+    pub fn run(self) -> anyhow::Result<()> {
+        init_logs(self.config.log_format);
+        // ApiKey's Debug is redacted, so the whole configuration can be logged.
+        tracing::info!(config = ?self.config, "starting");
+        let (detector, info) =
+            load_model(self.config.model.as_deref(), self.random_config.as_deref())?;
+        tracing::info!(name = %info.name, version = %info.version, sha256 = %info.sha256, "model loaded");
+        let runtime = tokio::runtime::Builder::new_multi_thread()
+            .enable_all()
+            .thread_name("usip-io")
+            .build()?;
+        runtime.block_on(async {
+            let server = Server::start(&self.config, detector, info).await?;
+            let report = server.run_until_signal().await?;
+            if report.left_over > 0 {
+                tracing::warn!(
+                    left_over = report.left_over,
+                    "drain timeout cut in-flight work short"
+                );
+            }
+            anyhow::Ok(())
+        })
+    }
+}
