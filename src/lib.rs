@@ -12,5 +12,6 @@ pub mod model;
 pub mod pipeline;
 pub mod plot;
 pub mod preprocess;
+pub mod serve;
 pub mod sim;
 pub mod train;

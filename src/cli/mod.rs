@@ -2,6 +2,8 @@
 
 mod bench;
 mod detect;
+mod loadgen;
+mod serve;
 mod sim_compare;
 mod simulate;
 mod train;
@@ -25,6 +27,9 @@ pub enum Command {
     Simulate(simulate::SimulateArgs),
     /// Compare simulated scans with real KITTI scans: statistics and a bird's-eye PNG.
     SimCompare(sim_compare::SimCompareArgs),
+    Serve(serve::ServeArgs),
+    /// Drive a running server with real KITTI scans beside in-process detection; report throughput and latency.
+    Loadgen(loadgen::LoadgenArgs),
 }
 
 impl Command {
@@ -35,6 +40,8 @@ impl Command {
             Command::Bench(a) => a.run(),
             Command::Simulate(a) => a.run(),
             Command::SimCompare(a) => a.run(),
+            Command::Serve(a) => a.run(),
+            Command::Loadgen(a) => loadgen::run(a),
         }
     }
 }
