@@ -180,7 +180,7 @@ pub fn train(run: &TrainRun) -> anyhow::Result<ModelManifest> {
     }
     let provenance = Provenance {
         command: run.command.clone(),
-        data: run.data.display().to_string(),
+        data: dataset_description(&run.data),
         data_seed: s.seed,
         steps: s.steps,
         wall_seconds: elapsed,
@@ -212,6 +212,18 @@ fn detector_of(fpn: &Fpn, run: &TrainRun) -> UsipDetector {
         weights_sha256: String::new(),
     };
     UsipDetector::from_parts(valid, manifest, device)
+}
+
+/// The data path, with the command that made it when the dataset's README records one
+/// (`usip simulate` writes "Made by `...`").
+fn dataset_description(root: &std::path::Path) -> String {
+    let made_by = std::fs::read_to_string(root.join("README.md"))
+        .ok()
+        .and_then(|t| t.lines().find(|l| l.starts_with("Made by")).map(str::to_owned));
+    match made_by {
+        Some(line) => format!("{} ({})", root.display(), line.trim_end_matches('.')),
+        None => root.display().to_string(),
+    }
 }
 
 /// Exponential moving average of the step statistics, for a steady progress line.
