@@ -1,8 +1,10 @@
 //! USIP: unsupervised stable interest point detection for 3D lidar point clouds
 //! (Li and Lee, ICCV 2019), with the service that serves it.
 
+pub mod classical;
 pub mod cloud;
 pub mod detect;
+pub mod eval;
 pub mod geometry;
 pub mod kitti;
 pub mod preprocess;

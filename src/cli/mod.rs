@@ -1,5 +1,8 @@
 //! The `usip` command line: one file per subcommand.
 
+mod eval;
+mod render;
+
 use clap::{Parser, Subcommand};
 
 /// USIP keypoint detector for 3D lidar point clouds.
@@ -11,10 +14,16 @@ pub struct Cli {
 }
 
 #[derive(Debug, Subcommand)]
-pub enum Command {}
+pub enum Command {
+    Eval(eval::EvalArgs),
+    Render(render::RenderArgs),
+}
 
 impl Command {
     pub fn run(self) -> anyhow::Result<()> {
-        match self {}
+        match self {
+            Command::Eval(args) => args.run(),
+            Command::Render(args) => args.run(),
+        }
     }
 }

@@ -1,4 +1,4 @@
-use kiddo::{KdTree, SquaredEuclidean};
+use kiddo::{MutableKdTree, SquaredEuclidean};
 
 use crate::detect::Keypoint;
 
@@ -9,7 +9,7 @@ pub fn greedy_nms(sorted: &[Keypoint], radius: f32) -> Vec<Keypoint> {
         return sorted.to_vec();
     }
     let r2 = radius * radius;
-    let mut kept_tree: KdTree<f32, 3> = KdTree::default();
+    let mut kept_tree: MutableKdTree<f32, 3> = MutableKdTree::default();
     let mut kept = Vec::new();
     for kp in sorted {
         let blocked = kept_tree.size() > 0
@@ -20,7 +20,7 @@ pub fn greedy_nms(sorted: &[Keypoint], radius: f32) -> Vec<Keypoint> {
                 .distance
                 < r2;
         if !blocked {
-            kept_tree.add(&kp.position, kept.len() as u64).ok();
+            kept_tree.add(&kp.position, kept.len() as u32).ok();
             kept.push(*kp);
         }
     }

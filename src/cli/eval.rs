@@ -1,0 +1,95 @@
+use std::path::PathBuf;
+
+use anyhow::{Context, Result};
+use clap::Args;
+use indicatif::{ProgressBar, ProgressStyle};
+
+use usip::classical::ClassicalConfig;
+use usip::eval::{EvalConfig, detector_by_name, evaluate, read_pairs_file, write_plots};
+
+/// Measure keypoint repeatability on scan pairs with known poses (paper Eq. 9, Fig. 4-6,
+/// Table 4) and write a Markdown table, JSON and PNG/SVG plots.
+#[derive(Debug, Args)]
+pub struct EvalArgs {
+    /// Pairs file: per line `first second fitness rmse` and the 3x4 matrix (row by row) mapping
+    /// first-scan points into the second scan's frame; scan paths relative to the file.
+    #[arg(long, env = "USIP_EVAL_PAIRS")]
+    pub pairs: PathBuf,
+    /// Detectors to compare, comma separated: usip, iss, harris3d, sift3d, random, random-raw.
+    #[arg(
+        long,
+        env = "USIP_EVAL_DETECTORS",
+        value_delimiter = ',',
+        default_value = "iss,harris3d,sift3d,random,random-raw"
+    )]
+    pub detectors: Vec<String>,
+    /// USIP model file for the usip detector.
+    #[arg(long, env = "USIP_MODEL")]
+    pub model: Option<PathBuf>,
+    /// Keypoint counts of the repeatability-vs-k sweep.
+    #[arg(long, value_delimiter = ',', default_value = "4,8,16,32,64,128,256,512")]
+    pub keypoints: Vec<usize>,
+    /// A keypoint repeats when the other cloud has one within this many metres.
+    #[arg(long, default_value_t = 0.5)]
+    pub epsilon: f32,
+    /// Standard deviations (m) of the Gaussian noise sweep.
+    #[arg(long, value_delimiter = ',', default_value = "0,0.1,0.2,0.3,0.4,0.5,0.6")]
+    pub noise: Vec<f32>,
+    /// Downsampling factors alpha (N / alpha points kept).
+    #[arg(long, value_delimiter = ',', default_value = "1,2,4,8,16")]
+    pub downsample: Vec<usize>,
+    /// Keypoint count of the noise and downsampling sweeps and of the timing.
+    #[arg(long, default_value_t = 128)]
+    pub sweep_keypoints: usize,
+    /// Seeds the pair yaws, subsampling, noise and detectors.
+    #[arg(long, env = "USIP_EVAL_SEED", default_value_t = 0)]
+    pub seed: u64,
+    /// Evaluate only the first this many pairs.
+    #[arg(long)]
+    pub max_pairs: Option<usize>,
+    /// Time each detector on at most this many distinct clouds.
+    #[arg(long, default_value_t = 10)]
+    pub timing_clouds: usize,
+    /// Output folder for repeatability.md, repeatability.json and the plots.
+    #[arg(long, env = "USIP_EVAL_OUT", default_value = "eval-out")]
+    pub out: PathBuf,
+}
+
+impl EvalArgs {
+    pub fn run(self) -> Result<()> {
+        let detectors = self
+            .detectors
+            .iter()
+            .map(|n| detector_by_name(n.trim(), self.model.as_deref()))
+            .collect::<Result<Vec<_>, _>>()?;
+        let mut pairs = read_pairs_file(&self.pairs)?;
+        if let Some(m) = self.max_pairs {
+            pairs.truncate(m);
+        }
+        let config = EvalConfig {
+            keypoints: self.keypoints,
+            epsilon: self.epsilon,
+            noise: self.noise,
+            downsample: self.downsample,
+            sweep_keypoints: self.sweep_keypoints,
+            seed: self.seed,
+            classical: ClassicalConfig::default(),
+            timing_clouds: self.timing_clouds,
+        };
+        let bar = ProgressBar::new((pairs.len() * detectors.len() + detectors.len()) as u64);
+        bar.set_style(
+            ProgressStyle::with_template("{elapsed_precise} [{bar:40}] {pos}/{len} pair x detector, eta {eta}")
+                .context("progress template")?
+                .progress_chars("=> "),
+        );
+        let report = evaluate(&pairs, &detectors, &config, &|| bar.inc(1))?;
+        bar.finish_and_clear();
+        let mut written = report.write_tables(&self.out)?;
+        written.extend(write_plots(&report, &self.out)?);
+        print!("{}", report.to_markdown());
+        for p in written {
+            eprintln!("wrote {}", p.display());
+        }
+        Ok(())
+    }
+}

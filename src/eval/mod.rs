@@ -1,0 +1,29 @@
+//! Repeatability evaluation of keypoint detectors on scan pairs with known relative poses, as
+//! in the paper (Eq. 9, Fig. 4-6, Table 4): sweeps over the keypoint count, point noise and
+//! downsampling, timing per cloud, and the tables, plots and bird's-eye renderings showing them.
+
+mod birdseye;
+mod error;
+mod font;
+mod pairs_file;
+mod perturb;
+mod plot;
+mod protocol;
+mod registry;
+mod repeatability;
+mod report;
+mod seeds;
+mod timing;
+
+pub use birdseye::{Panel, render_birdseye};
+pub use error::EvalError;
+pub use font::{FONT_PATH, text_available};
+pub use pairs_file::read_pairs_file;
+pub use perturb::{add_gaussian_noise, downsample_by};
+pub use plot::{write_plots, write_plots_with};
+pub use protocol::{EvalConfig, evaluate, pair_yaw};
+pub use registry::{DETECTOR_NAMES, detector_by_name};
+pub use repeatability::{PairRepeatability, pair_repeatability, relative_repeatability};
+pub use report::{Curve, CurvePoint, EvalReport, PAPER_SECONDS, Timing};
+pub use seeds::derive_seed;
+pub use timing::median;

@@ -1,0 +1,151 @@
+use std::path::{Path, PathBuf};
+
+use plotters::coord::Shift;
+use plotters::prelude::*;
+
+use super::EvalError;
+use super::font::text_available;
+use super::report::{Curve, EvalReport};
+
+/// One figure in the style of the paper's Fig. 4-6: repeatability against a sweep, a line
+/// with markers per detector.
+struct Figure<'a> {
+    stem: &'a str,
+    title: &'a str,
+    x_label: &'a str,
+    curves: &'a [Curve],
+    /// Plot x on a log2 axis (keypoint counts 4 ... 512).
+    log2_x: bool,
+}
+
+const SIZE: (u32, u32) = (800, 560);
+
+/// Writes the three figures as PNG and SVG into `dir`; text (titles, axes, legend) only when
+/// the font is available, so a machine without it still gets the curves.
+pub fn write_plots(report: &EvalReport, dir: &Path) -> Result<Vec<PathBuf>, EvalError> {
+    write_plots_with(report, dir, text_available())
+}
+
+/// As [`write_plots`], with text drawn only when `text` is true.
+pub fn write_plots_with(report: &EvalReport, dir: &Path, text: bool) -> Result<Vec<PathBuf>, EvalError> {
+    std::fs::create_dir_all(dir).map_err(|e| EvalError::Io {
+        path: dir.display().to_string(),
+        reason: e.to_string(),
+    })?;
+    let noise_title = format!("Repeatability vs noise ({} keypoints)", report.sweep_keypoints);
+    let down_title = format!("Repeatability vs downsampling ({} keypoints)", report.sweep_keypoints);
+    let figures = [
+        Figure {
+            stem: "repeatability_vs_keypoints",
+            title: "Repeatability vs number of keypoints",
+            x_label: "number of keypoints",
+            curves: &report.by_keypoints,
+            log2_x: true,
+        },
+        Figure {
+            stem: "repeatability_vs_noise",
+            title: &noise_title,
+            x_label: "noise sigma (m)",
+            curves: &report.by_noise,
+            log2_x: false,
+        },
+        Figure {
+            stem: "repeatability_vs_downsample",
+            title: &down_title,
+            x_label: "downsampling factor alpha",
+            curves: &report.by_downsample,
+            log2_x: true,
+        },
+    ];
+    let mut written = Vec::new();
+    for fig in figures.iter().filter(|f| f.curves.iter().any(|c| !c.points.is_empty())) {
+        let png = dir.join(format!("{}.png", fig.stem));
+        let svg = dir.join(format!("{}.svg", fig.stem));
+        let fail = |path: &Path, reason: String| EvalError::Plot {
+            path: path.display().to_string(),
+            reason,
+        };
+        {
+            let root = BitMapBackend::new(&png, SIZE).into_drawing_area();
+            draw(&root, fig, text).map_err(|r| fail(&png, r))?;
+            root.present().map_err(|e| fail(&png, e.to_string()))?;
+        }
+        {
+            let root = SVGBackend::new(&svg, SIZE).into_drawing_area();
+            draw(&root, fig, text).map_err(|r| fail(&svg, r))?;
+            root.present().map_err(|e| fail(&svg, e.to_string()))?;
+        }
+        written.extend([png, svg]);
+    }
+    Ok(written)
+}
+
+fn draw<DB: DrawingBackend>(root: &DrawingArea<DB, Shift>, fig: &Figure, text: bool) -> Result<(), String> {
+    let e = |e: DrawingAreaErrorKind<DB::ErrorType>| e.to_string();
+    root.fill(&WHITE).map_err(e)?;
+    let tx = |x: f64| if fig.log2_x { x.max(f64::MIN_POSITIVE).log2() } else { x };
+    let xs: Vec<f64> = fig.curves.iter().flat_map(|c| c.points.iter().map(|p| tx(p.x))).collect();
+    let (mut x0, mut x1) = xs.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &x| (a.min(x), b.max(x)));
+    if !(x1 > x0) {
+        (x0, x1) = (x0 - 0.5, x0 + 0.5);
+    }
+    let pad = 0.04 * (x1 - x0);
+    let y_max = fig
+        .curves
+        .iter()
+        .flat_map(|c| c.points.iter().map(|p| p.repeatability))
+        .fold(0.0f64, f64::max);
+    // round the top up to a tenth so small curves still fill the plot
+    let y_top = ((y_max * 1.1 * 10.0).ceil() / 10.0).clamp(0.1, 1.0);
+    let mut builder = ChartBuilder::on(root);
+    builder.margin(20);
+    if text {
+        builder.caption(fig.title, ("sans-serif", 24)).x_label_area_size(50).y_label_area_size(65);
+    }
+    let mut chart = builder
+        .build_cartesian_2d((x0 - pad)..(x1 + pad), 0.0..y_top)
+        .map_err(e)?;
+    let mut mesh = chart.configure_mesh();
+    mesh.light_line_style(WHITE.mix(0.0));
+    if text {
+        let log2 = fig.log2_x;
+        let formatter = move |v: &f64| if log2 { format!("{:.0}", v.exp2()) } else { format!("{v:.1}") };
+        mesh.x_desc(fig.x_label)
+            .y_desc("relative repeatability")
+            .x_label_formatter(&formatter)
+            .label_style(("sans-serif", 16))
+            .axis_desc_style(("sans-serif", 18));
+        if fig.log2_x {
+            mesh.x_labels(((x1 - x0).round() as usize + 1).max(2));
+        }
+        mesh.draw().map_err(e)?;
+    } else {
+        mesh.x_labels(0).y_labels(0).draw().map_err(e)?;
+    }
+    for (i, curve) in fig.curves.iter().enumerate() {
+        let color = Palette99::pick(i).to_rgba();
+        let pts: Vec<(f64, f64)> = curve.points.iter().map(|p| (tx(p.x), p.repeatability)).collect();
+        let series = chart
+            .draw_series(LineSeries::new(pts.clone(), color.stroke_width(2)))
+            .map_err(e)?;
+        if text {
+            series
+                .label(curve.detector.as_str())
+                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2)));
+        }
+        chart
+            .draw_series(pts.iter().map(|&p| Circle::new(p, 4, color.filled())))
+            .map_err(e)?;
+    }
+    if text {
+        chart
+            .configure_series_labels()
+            .position(SeriesLabelPosition::UpperRight)
+            .label_font(("sans-serif", 16))
+            .background_style(WHITE.mix(0.85))
+            .border_style(BLACK)
+            .draw()
+            .map_err(e)?;
+    }
+    Ok(())
+}
