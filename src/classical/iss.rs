@@ -38,6 +38,8 @@ impl Default for IssParams {
 /// mean, divided by the count) of the points within the salient radius; a point whose
 /// eigenvalues l1 >= l2 >= l3 satisfy l2/l1 < gamma21 and l3/l2 < gamma32 gets saliency l3,
 /// and it is a keypoint when no point within the non-max radius has a larger saliency.
+/// Points sharing a neighbourhood have equal saliency; of such a tie only the lowest index is
+/// kept (Open3D keeps whichever rounding favours, or all).
 /// (PCL's ISSKeypoint3D instead sums the scatter about the query point without dividing.)
 /// Returns `(point index, l3)` in point order.
 pub fn iss_keypoints(points: &[[f32; 3]], params: &IssParams) -> Vec<(usize, f64)> {
@@ -45,10 +47,13 @@ pub fn iss_keypoints(points: &[[f32; 3]], params: &IssParams) -> Vec<(usize, f64
     let saliency: Vec<f64> = points
         .par_iter()
         .map(|p| {
-            let nbrs = tree.within(p, params.salient_radius);
+            let mut nbrs = tree.within(p, params.salient_radius);
             if nbrs.len() < params.min_neighbours {
                 return 0.0;
             }
+            // Sum in index order: nearby points often share a neighbourhood, and must then get
+            // bitwise equal saliencies for the tie rule below to apply.
+            nbrs.sort_unstable_by_key(|&(j, _)| j);
             third_eigenvalue(points, &nbrs, params)
         })
         .collect();
@@ -57,7 +62,10 @@ pub fn iss_keypoints(points: &[[f32; 3]], params: &IssParams) -> Vec<(usize, f64
         .filter(|&i| saliency[i] > 0.0)
         .filter(|&i| {
             let nbrs = tree.within(&points[i], params.non_max_radius);
-            nbrs.len() >= params.min_neighbours && nbrs.iter().all(|&(j, _)| saliency[j] <= saliency[i])
+            nbrs.len() >= params.min_neighbours
+                && nbrs
+                    .iter()
+                    .all(|&(j, _)| saliency[j] < saliency[i] || (saliency[j] == saliency[i] && j >= i))
         })
         .map(|i| (i, saliency[i]))
         .collect()

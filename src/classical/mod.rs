@@ -20,7 +20,7 @@ mod random;
 mod sift3d;
 
 pub use harris3d::{Harris3d, HarrisParams};
-pub use iss::{Iss, IssParams};
+pub use iss::{Iss, IssParams, iss_keypoints};
 pub use random::{RandomDetector, RandomSource};
 pub use sift3d::{Sift3d, SiftParams};
 
