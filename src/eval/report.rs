@@ -147,8 +147,10 @@ impl EvalReport {
     }
 }
 
+/// A sweep value for a header: at most three decimals (noise levels arrive as f32).
 fn format_x(x: f64) -> String {
-    if x.fract() == 0.0 { format!("{x:.0}") } else { format!("{x}") }
+    let s = format!("{x:.3}");
+    s.trim_end_matches('0').trim_end_matches('.').to_string()
 }
 
 fn io_error(path: &Path, e: std::io::Error) -> EvalError {
