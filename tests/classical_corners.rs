@@ -14,7 +14,10 @@ fn box_surface(origin: [f32; 3], size: [f32; 3], spacing: [f32; 3]) -> Vec<[f32;
     for axis in 0..3 {
         let (u, v) = ((axis + 1) % 3, (axis + 2) % 3);
         let h = spacing[axis];
-        let (nu, nv) = ((size[u] / h).round() as usize, (size[v] / h).round() as usize);
+        let (nu, nv) = (
+            (size[u] / h).round() as usize,
+            (size[v] / h).round() as usize,
+        );
         for side in [0.0, size[axis]] {
             for a in 0..=nu {
                 for b in 0..=nv {
@@ -47,13 +50,24 @@ fn dist(a: &[f32; 3], b: &[f32; 3]) -> f32 {
 }
 
 /// The 8 smallest-sigma candidates, one within `tol` of each corner.
-fn assert_strongest_are_corners(name: &str, mut cands: Vec<Keypoint>, corners: &[[f32; 3]], tol: f32) {
+fn assert_strongest_are_corners(
+    name: &str,
+    mut cands: Vec<Keypoint>,
+    corners: &[[f32; 3]],
+    tol: f32,
+) {
     cands.sort_by(|a, b| a.sigma.total_cmp(&b.sigma));
     assert!(cands.len() >= 8, "{name}: only {} candidates", cands.len());
     let best = &cands[..8];
     for c in corners {
-        let d = best.iter().map(|k| dist(&k.position, c)).fold(f32::INFINITY, f32::min);
-        assert!(d <= tol, "{name}: corner {c:?} is {d:.2} m from the 8 strongest {best:?}");
+        let d = best
+            .iter()
+            .map(|k| dist(&k.position, c))
+            .fold(f32::INFINITY, f32::min);
+        assert!(
+            d <= tol,
+            "{name}: corner {c:?} is {d:.2} m from the 8 strongest {best:?}"
+        );
     }
 }
 
@@ -77,7 +91,11 @@ fn harris3d_finds_the_box_corners() {
     // Refinement moves each corner to the tangent-plane intersection; normals blended across
     // edges within the 1 m radius leave it about 0.2 m inside.
     assert_strongest_are_corners("harris3d", cands.clone(), &corners(ORIGIN, SIZE), 0.3);
-    assert_eq!(cands.len(), 8, "harris3d: only corners pass the threshold: {cands:?}");
+    assert_eq!(
+        cands.len(),
+        8,
+        "harris3d: only corners pass the threshold: {cands:?}"
+    );
 }
 
 /// A box standing on a ground plane (no bottom face), the ground sampled every 0.2 m.
@@ -116,7 +134,9 @@ fn sift3d_finds_the_top_corners_of_a_box_on_the_ground() {
     assert!(!paper.is_empty());
     for k in &paper {
         let p = k.position;
-        let on_roof = (p[2] - size[2]).abs() < 0.3 && (0.0..=size[0]).contains(&p[0]) && (0.0..=size[1]).contains(&p[1]);
+        let on_roof = (p[2] - size[2]).abs() < 0.3
+            && (0.0..=size[0]).contains(&p[0])
+            && (0.0..=size[1]).contains(&p[1]);
         assert!(on_roof, "sift3d at contrast 0.1 fired off the roof: {p:?}");
     }
     let sift = Sift3d {
@@ -127,11 +147,24 @@ fn sift3d_finds_the_top_corners_of_a_box_on_the_ground() {
         ..Default::default()
     };
     let cands = sift.candidates(&pts);
-    let top: Vec<[f32; 3]> = corners([0.0; 3], size).into_iter().filter(|c| c[2] > 0.0).collect();
+    let top: Vec<[f32; 3]> = corners([0.0; 3], size)
+        .into_iter()
+        .filter(|c| c[2] > 0.0)
+        .collect();
     for c in &top {
-        let d = cands.iter().map(|k| dist(&k.position, c)).fold(f32::INFINITY, f32::min);
-        assert!(d <= 0.8, "sift3d: roof corner {c:?} is {d:.2} m from every keypoint");
+        let d = cands
+            .iter()
+            .map(|k| dist(&k.position, c))
+            .fold(f32::INFINITY, f32::min);
+        assert!(
+            d <= 0.8,
+            "sift3d: roof corner {c:?} is {d:.2} m from every keypoint"
+        );
     }
     // and the flat ground far from the box stays quiet
-    assert!(cands.iter().all(|k| k.position[0].hypot(k.position[1]) < 12.0));
+    assert!(
+        cands
+            .iter()
+            .all(|k| k.position[0].hypot(k.position[1]) < 12.0)
+    );
 }

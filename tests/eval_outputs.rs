@@ -6,18 +6,28 @@ use std::path::Path;
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64Mcg;
 use usip::cloud::{PointCloud, write};
-use usip::eval::{EvalConfig, EvalReport, detector_by_name, evaluate, read_pairs_file, write_plots};
+use usip::eval::{
+    EvalConfig, EvalReport, detector_by_name, evaluate, read_pairs_file, write_plots,
+};
 use usip::geometry::Rigid;
 
 /// A small street-like scene: ground, a few boxes and poles, as (x, y, z) samples.
 fn scene(rng: &mut impl Rng) -> Vec<[f32; 3]> {
     let mut pts = Vec::new();
     for _ in 0..6000 {
-        pts.push([rng.random_range(-20.0..20.0), rng.random_range(-20.0..20.0), -1.7]);
+        pts.push([
+            rng.random_range(-20.0..20.0),
+            rng.random_range(-20.0..20.0),
+            -1.7,
+        ]);
     }
     for c in [[5.0f32, 4.0], [-8.0, 6.0], [3.0, -9.0], [-6.0, -5.0]] {
         for _ in 0..1200 {
-            let (u, v, w) = (rng.random_range(0.0..3.0f32), rng.random_range(0.0..2.0f32), rng.random_range(-1.7..0.3f32));
+            let (u, v, w) = (
+                rng.random_range(0.0..3.0f32),
+                rng.random_range(0.0..2.0f32),
+                rng.random_range(-1.7..0.3f32),
+            );
             // on the box walls
             match rng.random_range(0..4) {
                 0 => pts.push([c[0] + u, c[1], w]),
@@ -37,10 +47,18 @@ fn evaluation_writes_parseable_tables_and_plots() {
     let world = scene(&mut rng);
     let t = Rigid::from_yaw(0.2, [1.5, -0.5, 0.0]);
     write(&PointCloud::new(world.clone()), &dir.path().join("a.bin")).unwrap();
-    write(&PointCloud::new(t.apply_all(&world)), &dir.path().join("b.bin")).unwrap();
+    write(
+        &PointCloud::new(t.apply_all(&world)),
+        &dir.path().join("b.bin"),
+    )
+    .unwrap();
     let m = t.to_3x4();
     let line: Vec<String> = m.iter().map(|v| format!("{v}")).collect();
-    std::fs::write(dir.path().join("pairs.txt"), format!("a.bin b.bin 1 0 {}\n", line.join(" "))).unwrap();
+    std::fs::write(
+        dir.path().join("pairs.txt"),
+        format!("a.bin b.bin 1 0 {}\n", line.join(" ")),
+    )
+    .unwrap();
 
     let pairs = read_pairs_file(&dir.path().join("pairs.txt")).unwrap();
     let detectors: Vec<_> = ["random", "random-raw", "harris3d"]
@@ -58,18 +76,34 @@ fn evaluation_writes_parseable_tables_and_plots() {
     let report = evaluate(&pairs, &detectors, &config, &|| {}).unwrap();
     assert_eq!(report.pairs, 1);
     assert_eq!(report.by_keypoints.len(), 3);
-    for curve in report.by_keypoints.iter().chain(&report.by_noise).chain(&report.by_downsample) {
+    for curve in report
+        .by_keypoints
+        .iter()
+        .chain(&report.by_noise)
+        .chain(&report.by_downsample)
+    {
         for p in &curve.points {
-            assert!((0.0..=1.0).contains(&p.repeatability) && (0.0..=1.0).contains(&p.symmetric), "{p:?}");
+            assert!(
+                (0.0..=1.0).contains(&p.repeatability) && (0.0..=1.0).contains(&p.symmetric),
+                "{p:?}"
+            );
         }
     }
     // random samples of the 10,800 points rarely land within 0.5 m of each other, while
     // Harris finds the same box corners in both clouds
     let (random, harris) = (&report.by_keypoints[0], &report.by_keypoints[2]);
     assert!(random.points[0].repeatability < 0.3, "{random:?}");
-    assert!(harris.points[0].repeatability > random.points[0].repeatability + 0.2, "{harris:?}");
+    assert!(
+        harris.points[0].repeatability > random.points[0].repeatability + 0.2,
+        "{harris:?}"
+    );
     assert_eq!(report.timing.len(), 3);
-    assert!(report.timing.iter().all(|t| t.clouds == 2 && t.median_seconds.is_some()));
+    assert!(
+        report
+            .timing
+            .iter()
+            .all(|t| t.clouds == 2 && t.median_seconds.is_some())
+    );
 
     let out = dir.path().join("out");
     let files = report.write_tables(&out).unwrap();
@@ -77,13 +111,27 @@ fn evaluation_writes_parseable_tables_and_plots() {
     let back: EvalReport = serde_json::from_str(&json).unwrap();
     // serde_json may read a float back one ulp off, so compare numbers with a tolerance
     let close = |a: f64, b: f64| (a - b).abs() <= 1e-12 * a.abs().max(b.abs()).max(1.0);
-    assert_eq!((back.pairs, back.sweep_keypoints, back.seed), (report.pairs, report.sweep_keypoints, report.seed));
-    let sweeps = |r: &EvalReport| [r.by_keypoints.clone(), r.by_noise.clone(), r.by_downsample.clone()].concat();
+    assert_eq!(
+        (back.pairs, back.sweep_keypoints, back.seed),
+        (report.pairs, report.sweep_keypoints, report.seed)
+    );
+    let sweeps = |r: &EvalReport| {
+        [
+            r.by_keypoints.clone(),
+            r.by_noise.clone(),
+            r.by_downsample.clone(),
+        ]
+        .concat()
+    };
     for (a, b) in sweeps(&back).iter().zip(&sweeps(&report)) {
         assert_eq!(a.detector, b.detector);
         assert_eq!(a.points.len(), b.points.len());
         for (p, q) in a.points.iter().zip(&b.points) {
-            assert!(close(p.x, q.x) && close(p.repeatability, q.repeatability) && close(p.symmetric, q.symmetric));
+            assert!(
+                close(p.x, q.x)
+                    && close(p.repeatability, q.repeatability)
+                    && close(p.symmetric, q.symmetric)
+            );
             assert!(close(p.proposals, q.proposals));
         }
     }
@@ -98,7 +146,10 @@ fn evaluation_writes_parseable_tables_and_plots() {
     assert_eq!(files.len(), 2);
 
     let plots = write_plots(&report, &out).unwrap();
-    assert_eq!(usip::eval::text_available(), Path::new(usip::eval::FONT_PATH).exists());
+    assert_eq!(
+        usip::eval::text_available(),
+        Path::new(usip::eval::FONT_PATH).exists()
+    );
     assert_eq!(plots.len(), 6);
     for p in &plots {
         let bytes = std::fs::read(p).unwrap();

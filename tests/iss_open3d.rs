@@ -19,8 +19,9 @@ fn agreeing(a: &[[f32; 3]], b: &[[f32; 3]], tol: f32) -> f64 {
     let hits = a
         .iter()
         .filter(|p| {
-            b.iter()
-                .any(|q| (p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2) + (p[2] - q[2]).powi(2) <= tol * tol)
+            b.iter().any(|q| {
+                (p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2) + (p[2] - q[2]).powi(2) <= tol * tol
+            })
         })
         .count();
     hits as f64 / a.len() as f64
@@ -40,13 +41,18 @@ fn iss_agrees_with_open3d_on_a_real_scan() {
         .map(|o| o.status.success())
         .unwrap_or(false);
     if !has_open3d {
-        println!("skipped: `{python} -c \"import open3d\"` failed (install open3d-cpu or set USIP_PYTHON)");
+        println!(
+            "skipped: `{python} -c \"import open3d\"` failed (install open3d-cpu or set USIP_PYTHON)"
+        );
         return;
     }
     let cloud = usip::cloud::read(&scan).expect("read the scan");
     let points = ClassicalConfig::default().prepare(&cloud, &mut Pcg64Mcg::seed_from_u64(0));
     assert_eq!(points.len(), 16_384);
-    let mut file = tempfile::Builder::new().suffix(".xyz").tempfile().expect("temp file");
+    let mut file = tempfile::Builder::new()
+        .suffix(".xyz")
+        .tempfile()
+        .expect("temp file");
     for p in &points {
         // f32 Display is the shortest text that reads back as the same f32
         writeln!(file, "{} {} {}", p[0], p[1], p[2]).unwrap();
@@ -72,7 +78,11 @@ fn iss_agrees_with_open3d_on_a_real_scan() {
         .env("OMP_NUM_THREADS", "1")
         .output()
         .expect("run python");
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let open3d: Vec<[f32; 3]> = String::from_utf8_lossy(&out.stdout)
         .lines()
         .map(|l| {
@@ -86,11 +96,24 @@ fn iss_agrees_with_open3d_on_a_real_scan() {
         .unwrap_or_default();
 
     let t = Instant::now();
-    let ours: Vec<[f32; 3]> = Iss::default().candidates(&shared).iter().map(|k| k.position).collect();
+    let ours: Vec<[f32; 3]> = Iss::default()
+        .candidates(&shared)
+        .iter()
+        .map(|k| k.position)
+        .collect();
     let rust_seconds = t.elapsed().as_secs_f64();
-    let single = rayon::ThreadPoolBuilder::new().num_threads(1).build().unwrap();
+    let single = rayon::ThreadPoolBuilder::new()
+        .num_threads(1)
+        .build()
+        .unwrap();
     let t = Instant::now();
-    let again: Vec<[f32; 3]> = single.install(|| Iss::default().candidates(&shared).iter().map(|k| k.position).collect());
+    let again: Vec<[f32; 3]> = single.install(|| {
+        Iss::default()
+            .candidates(&shared)
+            .iter()
+            .map(|k| k.position)
+            .collect()
+    });
     let rust_one_thread = t.elapsed().as_secs_f64();
     assert_eq!(again, ours, "ISS must not depend on the thread count");
 
@@ -105,7 +128,11 @@ fn iss_agrees_with_open3d_on_a_real_scan() {
         ours_in_open3d,
         open3d_in_ours
     );
-    assert!(ours.len() > 50, "too few keypoints to compare: {}", ours.len());
+    assert!(
+        ours.len() > 50,
+        "too few keypoints to compare: {}",
+        ours.len()
+    );
     // Measured 0.861 and 0.812 with open3d-cpu 0.20: the rest are ties between points sharing
     // a neighbourhood, which Open3D breaks by rounding and we by index.
     assert!(ours_in_open3d >= 0.75 && open3d_in_ours >= 0.75);

@@ -31,14 +31,20 @@ fn plots_without_text_do_not_fail() {
     let dir = tempfile::tempdir().unwrap();
     let files = write_plots_with(&report, dir.path(), false).unwrap();
     assert_eq!(files.len(), 4, "an empty sweep is not plotted: {files:?}");
-    assert!(files.iter().all(|f| std::fs::metadata(f).unwrap().len() > 100));
+    assert!(
+        files
+            .iter()
+            .all(|f| std::fs::metadata(f).unwrap().len() > 100)
+    );
 }
 
 #[test]
 fn birdseye_renders_panels_and_refuses_nonsense() {
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("bev.png");
-    let points: Vec<[f32; 3]> = (0..2000).map(|i| [(i % 50) as f32 - 25.0, (i / 50) as f32 - 20.0, -1.7]).collect();
+    let points: Vec<[f32; 3]> = (0..2000)
+        .map(|i| [(i % 50) as f32 - 25.0, (i / 50) as f32 - 20.0, -1.7])
+        .collect();
     let panels = vec![
         Panel {
             title: "a".into(),

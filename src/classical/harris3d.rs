@@ -36,12 +36,23 @@ const REFINE_ITERATIONS: usize = 10;
 const REFINE_TOLERANCE2: f32 = 1e-6;
 
 /// PCA normal of the points within `radius` (PCL NormalEstimation); None below 3 neighbours.
-fn radius_normal(points: &[[f32; 3]], tree: &PointTree, at: &[f32; 3], radius: f32) -> Option<Vector3<f32>> {
+fn radius_normal(
+    points: &[[f32; 3]],
+    tree: &PointTree,
+    at: &[f32; 3],
+    radius: f32,
+) -> Option<Vector3<f32>> {
     let nbrs = tree.within(at, radius);
     if nbrs.len() < 3 {
         return None;
     }
-    let v = |j: usize| Vector3::new(points[j][0] as f64, points[j][1] as f64, points[j][2] as f64);
+    let v = |j: usize| {
+        Vector3::new(
+            points[j][0] as f64,
+            points[j][1] as f64,
+            points[j][2] as f64,
+        )
+    };
     let n = nbrs.len() as f64;
     let mean = nbrs.iter().fold(Vector3::zeros(), |m, &(j, _)| m + v(j)) / n;
     let cov = nbrs.iter().fold(Matrix3::zeros(), |c, &(j, _)| {
@@ -182,12 +193,22 @@ impl Detector for Harris3d {
         self.config.n_points
     }
 
-    fn detect(&self, cloud: &PointCloud, options: &DetectOptions) -> Result<Keypoints, DetectError> {
-        run_pipeline(&self.config, cloud, options, self.max_keypoints(), |pts, timings| {
-            let (kps, normal_seconds) = self.candidates_timed(pts);
-            timings.normals = normal_seconds;
-            kps
-        })
+    fn detect(
+        &self,
+        cloud: &PointCloud,
+        options: &DetectOptions,
+    ) -> Result<Keypoints, DetectError> {
+        run_pipeline(
+            &self.config,
+            cloud,
+            options,
+            self.max_keypoints(),
+            |pts, timings| {
+                let (kps, normal_seconds) = self.candidates_timed(pts);
+                timings.normals = normal_seconds;
+                kps
+            },
+        )
     }
 }
 
@@ -215,7 +236,11 @@ mod tests {
         for a in 0..5 {
             for b in 0..5 {
                 let (u, v) = (a as f32 * 0.1, b as f32 * 0.1);
-                pts.extend([[1.0, 2.0 + u, 3.0 + v], [1.0 + u, 2.0, 3.0 + v], [1.0 + u, 2.0 + v, 3.0]]);
+                pts.extend([
+                    [1.0, 2.0 + u, 3.0 + v],
+                    [1.0 + u, 2.0, 3.0 + v],
+                    [1.0 + u, 2.0 + v, 3.0],
+                ]);
                 normals.extend([Some(Vector3::x()), Some(Vector3::y()), Some(Vector3::z())]);
             }
         }

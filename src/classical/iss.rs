@@ -63,9 +63,9 @@ pub fn iss_keypoints(points: &[[f32; 3]], params: &IssParams) -> Vec<(usize, f64
         .filter(|&i| {
             let nbrs = tree.within(&points[i], params.non_max_radius);
             nbrs.len() >= params.min_neighbours
-                && nbrs
-                    .iter()
-                    .all(|&(j, _)| saliency[j] < saliency[i] || (saliency[j] == saliency[i] && j >= i))
+                && nbrs.iter().all(|&(j, _)| {
+                    saliency[j] < saliency[i] || (saliency[j] == saliency[i] && j >= i)
+                })
         })
         .map(|i| (i, saliency[i]))
         .collect()
@@ -74,7 +74,13 @@ pub fn iss_keypoints(points: &[[f32; 3]], params: &IssParams) -> Vec<(usize, f64
 /// l3 of the neighbourhood covariance when the eigenvalue ratios pass, else 0.
 fn third_eigenvalue(points: &[[f32; 3]], nbrs: &[(usize, f32)], params: &IssParams) -> f64 {
     let n = nbrs.len() as f64;
-    let v = |j: usize| Vector3::new(points[j][0] as f64, points[j][1] as f64, points[j][2] as f64);
+    let v = |j: usize| {
+        Vector3::new(
+            points[j][0] as f64,
+            points[j][1] as f64,
+            points[j][2] as f64,
+        )
+    };
     let mean = nbrs.iter().fold(Vector3::zeros(), |m, &(j, _)| m + v(j)) / n;
     let cov = nbrs.iter().fold(Matrix3::zeros(), |c, &(j, _)| {
         let d = v(j) - mean;
@@ -83,7 +89,11 @@ fn third_eigenvalue(points: &[[f32; 3]], nbrs: &[(usize, f32)], params: &IssPara
     if cov.iter().all(|&c| c == 0.0) {
         return 0.0;
     }
-    let mut e: Vec<f64> = SymmetricEigen::new(cov).eigenvalues.iter().copied().collect();
+    let mut e: Vec<f64> = SymmetricEigen::new(cov)
+        .eigenvalues
+        .iter()
+        .copied()
+        .collect();
     e.sort_by(|a, b| b.total_cmp(a));
     let (e1, e2, e3) = (e[0], e[1], e[2]);
     if e2 / e1 < params.gamma21 && e3 / e2 < params.gamma32 && e3 > 0.0 {
@@ -122,8 +132,18 @@ impl Detector for Iss {
         self.config.n_points
     }
 
-    fn detect(&self, cloud: &PointCloud, options: &DetectOptions) -> Result<Keypoints, DetectError> {
-        run_pipeline(&self.config, cloud, options, self.max_keypoints(), |pts, _| self.candidates(pts))
+    fn detect(
+        &self,
+        cloud: &PointCloud,
+        options: &DetectOptions,
+    ) -> Result<Keypoints, DetectError> {
+        run_pipeline(
+            &self.config,
+            cloud,
+            options,
+            self.max_keypoints(),
+            |pts, _| self.candidates(pts),
+        )
     }
 }
 
@@ -147,7 +167,10 @@ mod tests {
         assert!(!kps.is_empty());
         for (i, _) in &kps {
             let p = pts[*i];
-            assert!((p[0] - 4.5).hypot(p[1] - 1.35) <= 2.0 + 1e-4 || p[2] == 1.0, "{p:?}");
+            assert!(
+                (p[0] - 4.5).hypot(p[1] - 1.35) <= 2.0 + 1e-4 || p[2] == 1.0,
+                "{p:?}"
+            );
         }
     }
 }

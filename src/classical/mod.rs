@@ -175,7 +175,10 @@ mod tests {
 
     #[test]
     fn sigma_is_strictly_decreasing_in_response() {
-        let s: Vec<f32> = [0.0, 0.001, 0.1, 1.0, 10.0].iter().map(|&r| response_to_sigma(r)).collect();
+        let s: Vec<f32> = [0.0, 0.001, 0.1, 1.0, 10.0]
+            .iter()
+            .map(|&r| response_to_sigma(r))
+            .collect();
         assert_eq!(s[0], PAD_SIGMA);
         assert!(s.windows(2).all(|w| w[1] < w[0]), "{s:?}");
         assert_eq!(response_to_sigma(-3.0), PAD_SIGMA);
@@ -184,7 +187,9 @@ mod tests {
     #[test]
     fn subsamples_or_pads_to_exactly_k() {
         let cloud: Vec<[f32; 3]> = (0..50).map(|i| [100.0 + i as f32, 0.0, 0.0]).collect();
-        let cands: Vec<Keypoint> = (0..10).map(|i| kp(i as f32, 0.5 - i as f32 * 0.01)).collect();
+        let cands: Vec<Keypoint> = (0..10)
+            .map(|i| kp(i as f32, 0.5 - i as f32 * 0.01))
+            .collect();
         let mut rng = Pcg64Mcg::seed_from_u64(1);
         let opts = |k| DetectOptions {
             keypoint_count: k,
@@ -214,16 +219,27 @@ mod tests {
             sigma_threshold: Some(0.6),
             ..Default::default()
         };
-        let out = select_keypoints(vec![kp(0.0, 0.5), kp(1.0, 0.7)], &cloud, &opts, &mut Pcg64Mcg::seed_from_u64(0));
+        let out = select_keypoints(
+            vec![kp(0.0, 0.5), kp(1.0, 0.7)],
+            &cloud,
+            &opts,
+            &mut Pcg64Mcg::seed_from_u64(0),
+        );
         assert_eq!(out, vec![kp(0.0, 0.5)]);
         let config = ClassicalConfig {
             voxel_size: 0.2,
             n_points: 5,
         };
         let small = PointCloud::new(cloud.clone());
-        assert_eq!(config.prepare(&small, &mut Pcg64Mcg::seed_from_u64(0)), cloud);
+        assert_eq!(
+            config.prepare(&small, &mut Pcg64Mcg::seed_from_u64(0)),
+            cloud
+        );
         let big = PointCloud::new((0..40).map(|i| [i as f32 * 0.01, 0.0, 0.0]).collect());
         // 0.4 m of points on a 0.2 m grid: two cells, fewer than n_points, so no subsampling
-        assert_eq!(config.prepare(&big, &mut Pcg64Mcg::seed_from_u64(0)).len(), 2);
+        assert_eq!(
+            config.prepare(&big, &mut Pcg64Mcg::seed_from_u64(0)).len(),
+            2
+        );
     }
 }

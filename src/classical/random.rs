@@ -42,7 +42,11 @@ impl Detector for RandomDetector {
         self.config.n_points
     }
 
-    fn detect(&self, cloud: &PointCloud, options: &DetectOptions) -> Result<Keypoints, DetectError> {
+    fn detect(
+        &self,
+        cloud: &PointCloud,
+        options: &DetectOptions,
+    ) -> Result<Keypoints, DetectError> {
         check_input(cloud, options, self.max_keypoints())?;
         let mut timings = StageTimings::default();
         let mut rng = detection_rng(options);
@@ -91,7 +95,9 @@ mod tests {
     #[test]
     fn raw_draws_from_input_and_prepared_from_voxels() {
         // 2,000 points in one 0.2 m cell plus 100 far points: the voxel grid leaves 101 points
-        let mut pts: Vec<[f32; 3]> = (0..2000).map(|i| [0.01 + (i % 10) as f32 * 0.001, 0.05, 0.05]).collect();
+        let mut pts: Vec<[f32; 3]> = (0..2000)
+            .map(|i| [0.01 + (i % 10) as f32 * 0.001, 0.05, 0.05])
+            .collect();
         pts.extend((0..100).map(|i| [10.0 + i as f32, 0.0, 0.0]));
         let cloud = PointCloud::new(pts.clone());
         let config = ClassicalConfig {
@@ -103,15 +109,21 @@ mod tests {
             seed: 3,
             ..Default::default()
         };
-        let raw = RandomDetector::new(config, RandomSource::Raw).detect(&cloud, &opts).unwrap();
+        let raw = RandomDetector::new(config, RandomSource::Raw)
+            .detect(&cloud, &opts)
+            .unwrap();
         assert_eq!(raw.points.len(), 50);
         assert_eq!(raw.proposals, 2100);
         assert!(raw.points.iter().all(|k| pts.contains(&k.position)));
-        let prep = RandomDetector::new(config, RandomSource::Prepared).detect(&cloud, &opts).unwrap();
+        let prep = RandomDetector::new(config, RandomSource::Prepared)
+            .detect(&cloud, &opts)
+            .unwrap();
         assert_eq!(prep.proposals, 101);
         // at most one keypoint can come from the dense cell once it is one voxel
         assert!(prep.points.iter().filter(|k| k.position[0] < 1.0).count() <= 1);
-        let again = RandomDetector::new(config, RandomSource::Prepared).detect(&cloud, &opts).unwrap();
+        let again = RandomDetector::new(config, RandomSource::Prepared)
+            .detect(&cloud, &opts)
+            .unwrap();
         assert_eq!(prep.points, again.points);
     }
 }

@@ -147,8 +147,18 @@ impl Detector for Sift3d {
         self.config.n_points
     }
 
-    fn detect(&self, cloud: &PointCloud, options: &DetectOptions) -> Result<Keypoints, DetectError> {
-        run_pipeline(&self.config, cloud, options, self.max_keypoints(), |pts, _| self.candidates(pts))
+    fn detect(
+        &self,
+        cloud: &PointCloud,
+        options: &DetectOptions,
+    ) -> Result<Keypoints, DetectError> {
+        run_pipeline(
+            &self.config,
+            cloud,
+            options,
+            self.max_keypoints(),
+            |pts, _| self.candidates(pts),
+        )
     }
 }
 

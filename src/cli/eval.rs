@@ -27,13 +27,21 @@ pub struct EvalArgs {
     #[arg(long, env = "USIP_MODEL")]
     pub model: Option<PathBuf>,
     /// Keypoint counts of the repeatability-vs-k sweep.
-    #[arg(long, value_delimiter = ',', default_value = "4,8,16,32,64,128,256,512")]
+    #[arg(
+        long,
+        value_delimiter = ',',
+        default_value = "4,8,16,32,64,128,256,512"
+    )]
     pub keypoints: Vec<usize>,
     /// A keypoint repeats when the other cloud has one within this many metres.
     #[arg(long, default_value_t = 0.5)]
     pub epsilon: f32,
     /// Standard deviations (m) of the Gaussian noise sweep.
-    #[arg(long, value_delimiter = ',', default_value = "0,0.1,0.2,0.3,0.4,0.5,0.6")]
+    #[arg(
+        long,
+        value_delimiter = ',',
+        default_value = "0,0.1,0.2,0.3,0.4,0.5,0.6"
+    )]
     pub noise: Vec<f32>,
     /// Downsampling factors alpha (N / alpha points kept).
     #[arg(long, value_delimiter = ',', default_value = "1,2,4,8,16")]
@@ -78,9 +86,11 @@ impl EvalArgs {
         };
         let bar = ProgressBar::new((pairs.len() * detectors.len() + detectors.len()) as u64);
         bar.set_style(
-            ProgressStyle::with_template("{elapsed_precise} [{bar:40}] {pos}/{len} pair x detector, eta {eta}")
-                .context("progress template")?
-                .progress_chars("=> "),
+            ProgressStyle::with_template(
+                "{elapsed_precise} [{bar:40}] {pos}/{len} pair x detector, eta {eta}",
+            )
+            .context("progress template")?
+            .progress_chars("=> "),
         );
         let report = evaluate(&pairs, &detectors, &config, &|| bar.inc(1))?;
         bar.finish_and_clear();

@@ -13,7 +13,11 @@ pub struct RenderArgs {
     #[arg(long)]
     pub cloud: PathBuf,
     /// Detectors, comma separated: usip, iss, harris3d, sift3d, random, random-raw.
-    #[arg(long, value_delimiter = ',', default_value = "iss,harris3d,sift3d,random")]
+    #[arg(
+        long,
+        value_delimiter = ',',
+        default_value = "iss,harris3d,sift3d,random"
+    )]
     pub detectors: Vec<String>,
     /// USIP model file for the usip detector.
     #[arg(long, env = "USIP_MODEL")]
@@ -37,7 +41,8 @@ pub struct RenderArgs {
 
 impl RenderArgs {
     pub fn run(self) -> Result<()> {
-        let cloud = usip::cloud::read(&self.cloud).with_context(|| format!("reading {}", self.cloud.display()))?;
+        let cloud = usip::cloud::read(&self.cloud)
+            .with_context(|| format!("reading {}", self.cloud.display()))?;
         let options = DetectOptions {
             keypoint_count: self.keypoints,
             seed: self.seed,
@@ -50,11 +55,22 @@ impl RenderArgs {
                 .detect(&cloud, &options)
                 .with_context(|| format!("{} on {}", detector.name(), self.cloud.display()))?;
             panels.push(Panel {
-                title: format!("{}: {} keypoints ({} found)", detector.name(), found.points.len(), found.proposals),
+                title: format!(
+                    "{}: {} keypoints ({} found)",
+                    detector.name(),
+                    found.points.len(),
+                    found.proposals
+                ),
                 keypoints: found.points.iter().map(|k| k.position).collect(),
             });
         }
-        render_birdseye(&self.out, &cloud.points, &panels, self.range, self.panel_size)?;
+        render_birdseye(
+            &self.out,
+            &cloud.points,
+            &panels,
+            self.range,
+            self.panel_size,
+        )?;
         eprintln!("wrote {}", self.out.display());
         Ok(())
     }

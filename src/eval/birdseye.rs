@@ -30,12 +30,15 @@ pub fn render_birdseye(
         return Err(fail("nothing to render".into()));
     }
     if !(range.is_finite() && range > 0.0) || panel_px < 16 {
-        return Err(fail(format!("range {range} m and panel size {panel_px} px are not drawable")));
+        return Err(fail(format!(
+            "range {range} m and panel size {panel_px} px are not drawable"
+        )));
     }
     let text = text_available();
     let cols = panels.len().min(3);
     let rows = panels.len().div_ceil(cols);
-    let root = BitMapBackend::new(path, (cols as u32 * panel_px, rows as u32 * panel_px)).into_drawing_area();
+    let root = BitMapBackend::new(path, (cols as u32 * panel_px, rows as u32 * panel_px))
+        .into_drawing_area();
     root.fill(&WHITE).map_err(|e| fail(e.to_string()))?;
     let (z_lo, z_hi) = (-2.5f32, 2.0f32);
     let shade = |z: f32| {
@@ -57,7 +60,11 @@ pub fn render_birdseye(
             .build_cartesian_2d(-range..range, -range..range)
             .map_err(|e| fail(e.to_string()))?;
         chart
-            .draw_series(in_range.iter().map(|p| Pixel::new((-p[1], p[0]), shade(p[2]))))
+            .draw_series(
+                in_range
+                    .iter()
+                    .map(|p| Pixel::new((-p[1], p[0]), shade(p[2]))),
+            )
             .map_err(|e| fail(e.to_string()))?;
         chart
             .draw_series(

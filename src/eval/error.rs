@@ -7,13 +7,21 @@ use crate::detect::DetectError;
 #[derive(Debug, Error)]
 pub enum EvalError {
     #[error("{path}:{line}: {reason}")]
-    PairsFile { path: String, line: usize, reason: String },
+    PairsFile {
+        path: String,
+        line: usize,
+        reason: String,
+    },
     #[error("cannot read {path}: {reason}")]
     Io { path: String, reason: String },
     #[error("{path}: {source}")]
     Cloud { path: String, source: CloudError },
     #[error("{detector} failed on {cloud}: {source}")]
-    Detect { detector: String, cloud: String, source: DetectError },
+    Detect {
+        detector: String,
+        cloud: String,
+        source: DetectError,
+    },
     #[error("unknown detector {name:?}; known: {known}")]
     UnknownDetector { name: String, known: String },
     #[error("detector {name:?} is not available: {reason}")]

@@ -32,7 +32,10 @@ fn parse_pairs(text: &str, base: &Path, path: &Path) -> Result<Vec<ScanPair>, Ev
         }
         let tokens: Vec<&str> = line.split_whitespace().collect();
         if tokens.len() != 16 {
-            return Err(err(i + 1, format!("expected 16 fields, found {}", tokens.len())));
+            return Err(err(
+                i + 1,
+                format!("expected 16 fields, found {}", tokens.len()),
+            ));
         }
         let mut m = [0.0f64; 12];
         for (slot, tok) in m.iter_mut().zip(&tokens[4..]) {
@@ -44,7 +47,11 @@ fn parse_pairs(text: &str, base: &Path, path: &Path) -> Result<Vec<ScanPair>, Ev
         }
         let resolve = |name: &str| -> PathBuf {
             let p = Path::new(name);
-            if p.is_absolute() { p.to_path_buf() } else { base.join(p) }
+            if p.is_absolute() {
+                p.to_path_buf()
+            } else {
+                base.join(p)
+            }
         };
         pairs.push(ScanPair {
             first: resolve(tokens[0]),

@@ -13,7 +13,13 @@ pub fn add_gaussian_noise(points: &[[f32; 3]], sigma: f32, rng: &mut impl Rng) -
     }
     points
         .iter()
-        .map(|p| [p[0] + normal.sample(rng), p[1] + normal.sample(rng), p[2] + normal.sample(rng)])
+        .map(|p| {
+            [
+                p[0] + normal.sample(rng),
+                p[1] + normal.sample(rng),
+                p[2] + normal.sample(rng),
+            ]
+        })
         .collect()
 }
 
@@ -42,7 +48,10 @@ mod tests {
         let mean = dx.iter().sum::<f64>() / dx.len() as f64;
         let sd = (dx.iter().map(|d| (d - mean).powi(2)).sum::<f64>() / dx.len() as f64).sqrt();
         assert!(mean.abs() < 0.01 && (sd - 0.3).abs() < 0.01, "{mean} {sd}");
-        assert_eq!(add_gaussian_noise(&pts, 0.0, &mut Pcg64Mcg::seed_from_u64(4)), pts);
+        assert_eq!(
+            add_gaussian_noise(&pts, 0.0, &mut Pcg64Mcg::seed_from_u64(4)),
+            pts
+        );
     }
 
     #[test]
@@ -51,6 +60,9 @@ mod tests {
         let d = downsample_by(&pts, 4, &mut Pcg64Mcg::seed_from_u64(1));
         assert_eq!(d.len(), 250);
         assert!(d.windows(2).all(|w| w[0][0] < w[1][0]));
-        assert_eq!(downsample_by(&pts, 1, &mut Pcg64Mcg::seed_from_u64(1)).len(), 1000);
+        assert_eq!(
+            downsample_by(&pts, 1, &mut Pcg64Mcg::seed_from_u64(1)).len(),
+            1000
+        );
     }
 }

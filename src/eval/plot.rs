@@ -27,13 +27,23 @@ pub fn write_plots(report: &EvalReport, dir: &Path) -> Result<Vec<PathBuf>, Eval
 }
 
 /// As [`write_plots`], with text drawn only when `text` is true.
-pub fn write_plots_with(report: &EvalReport, dir: &Path, text: bool) -> Result<Vec<PathBuf>, EvalError> {
+pub fn write_plots_with(
+    report: &EvalReport,
+    dir: &Path,
+    text: bool,
+) -> Result<Vec<PathBuf>, EvalError> {
     std::fs::create_dir_all(dir).map_err(|e| EvalError::Io {
         path: dir.display().to_string(),
         reason: e.to_string(),
     })?;
-    let noise_title = format!("Repeatability vs noise ({} keypoints)", report.sweep_keypoints);
-    let down_title = format!("Repeatability vs downsampling ({} keypoints)", report.sweep_keypoints);
+    let noise_title = format!(
+        "Repeatability vs noise ({} keypoints)",
+        report.sweep_keypoints
+    );
+    let down_title = format!(
+        "Repeatability vs downsampling ({} keypoints)",
+        report.sweep_keypoints
+    );
     let figures = [
         Figure {
             stem: "repeatability_vs_keypoints",
@@ -58,7 +68,10 @@ pub fn write_plots_with(report: &EvalReport, dir: &Path, text: bool) -> Result<V
         },
     ];
     let mut written = Vec::new();
-    for fig in figures.iter().filter(|f| f.curves.iter().any(|c| !c.points.is_empty())) {
+    for fig in figures
+        .iter()
+        .filter(|f| f.curves.iter().any(|c| !c.points.is_empty()))
+    {
         let png = dir.join(format!("{}.png", fig.stem));
         let svg = dir.join(format!("{}.svg", fig.stem));
         let fail = |path: &Path, reason: String| EvalError::Plot {
@@ -80,12 +93,30 @@ pub fn write_plots_with(report: &EvalReport, dir: &Path, text: bool) -> Result<V
     Ok(written)
 }
 
-fn draw<DB: DrawingBackend>(root: &DrawingArea<DB, Shift>, fig: &Figure, text: bool) -> Result<(), String> {
+fn draw<DB: DrawingBackend>(
+    root: &DrawingArea<DB, Shift>,
+    fig: &Figure,
+    text: bool,
+) -> Result<(), String> {
     let e = |e: DrawingAreaErrorKind<DB::ErrorType>| e.to_string();
     root.fill(&WHITE).map_err(e)?;
-    let tx = |x: f64| if fig.log2_x { x.max(f64::MIN_POSITIVE).log2() } else { x };
-    let xs: Vec<f64> = fig.curves.iter().flat_map(|c| c.points.iter().map(|p| tx(p.x))).collect();
-    let (mut x0, mut x1) = xs.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &x| (a.min(x), b.max(x)));
+    let tx = |x: f64| {
+        if fig.log2_x {
+            x.max(f64::MIN_POSITIVE).log2()
+        } else {
+            x
+        }
+    };
+    let xs: Vec<f64> = fig
+        .curves
+        .iter()
+        .flat_map(|c| c.points.iter().map(|p| tx(p.x)))
+        .collect();
+    let (mut x0, mut x1) = xs
+        .iter()
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &x| {
+            (a.min(x), b.max(x))
+        });
     if !(x1 > x0) {
         (x0, x1) = (x0 - 0.5, x0 + 0.5);
     }
@@ -100,7 +131,10 @@ fn draw<DB: DrawingBackend>(root: &DrawingArea<DB, Shift>, fig: &Figure, text: b
     let mut builder = ChartBuilder::on(root);
     builder.margin(20);
     if text {
-        builder.caption(fig.title, ("sans-serif", 24)).x_label_area_size(50).y_label_area_size(65);
+        builder
+            .caption(fig.title, ("sans-serif", 24))
+            .x_label_area_size(50)
+            .y_label_area_size(65);
     }
     let mut chart = builder
         .build_cartesian_2d((x0 - pad)..(x1 + pad), 0.0..y_top)
@@ -109,7 +143,13 @@ fn draw<DB: DrawingBackend>(root: &DrawingArea<DB, Shift>, fig: &Figure, text: b
     mesh.light_line_style(WHITE.mix(0.0));
     if text {
         let log2 = fig.log2_x;
-        let formatter = move |v: &f64| if log2 { format!("{:.0}", v.exp2()) } else { format!("{v:.1}") };
+        let formatter = move |v: &f64| {
+            if log2 {
+                format!("{:.0}", v.exp2())
+            } else {
+                format!("{v:.1}")
+            }
+        };
         mesh.x_desc(fig.x_label)
             .y_desc("relative repeatability")
             .x_label_formatter(&formatter)
@@ -124,14 +164,18 @@ fn draw<DB: DrawingBackend>(root: &DrawingArea<DB, Shift>, fig: &Figure, text: b
     }
     for (i, curve) in fig.curves.iter().enumerate() {
         let color = Palette99::pick(i).to_rgba();
-        let pts: Vec<(f64, f64)> = curve.points.iter().map(|p| (tx(p.x), p.repeatability)).collect();
+        let pts: Vec<(f64, f64)> = curve
+            .points
+            .iter()
+            .map(|p| (tx(p.x), p.repeatability))
+            .collect();
         let series = chart
             .draw_series(LineSeries::new(pts.clone(), color.stroke_width(2)))
             .map_err(e)?;
         if text {
-            series
-                .label(curve.detector.as_str())
-                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2)));
+            series.label(curve.detector.as_str()).legend(move |(x, y)| {
+                PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2))
+            });
         }
         chart
             .draw_series(pts.iter().map(|&p| Circle::new(p, 4, color.filled())))

@@ -6,12 +6,12 @@ use rand_pcg::Pcg64Mcg;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
+use super::EvalError;
 use super::perturb::{add_gaussian_noise, downsample_by};
 use super::repeatability::pair_repeatability;
 use super::report::{Curve, CurvePoint, EvalReport, Timing};
 use super::seeds::derive_seed;
 use super::timing::median;
-use super::EvalError;
 use crate::classical::ClassicalConfig;
 use crate::cloud::PointCloud;
 use crate::detect::{DetectOptions, Detector};
@@ -64,7 +64,10 @@ impl EvalConfig {
             return bad("no detectors".into());
         }
         if !(self.epsilon.is_finite() && self.epsilon > 0.0) {
-            return bad(format!("epsilon must be a positive number, got {}", self.epsilon));
+            return bad(format!(
+                "epsilon must be a positive number, got {}",
+                self.epsilon
+            ));
         }
         if let Some(s) = self.noise.iter().find(|s| !(s.is_finite() && **s >= 0.0)) {
             return bad(format!("noise levels must be finite and >= 0, got {s}"));
@@ -78,7 +81,9 @@ impl EvalConfig {
                     keypoint_count: k,
                     ..Default::default()
                 };
-                options.validate(d.max_keypoints()).map_err(|e| EvalError::Config(format!("{}: {e}", d.name())))?;
+                options
+                    .validate(d.max_keypoints())
+                    .map_err(|e| EvalError::Config(format!("{}: {e}", d.name())))?;
             }
         }
         Ok(())
@@ -103,7 +108,8 @@ struct PairOutcome {
 
 /// The yaw the evaluation applies to the second scan of pair `index`, U(0, 2 pi), seeded.
 pub fn pair_yaw(seed: u64, index: usize) -> f64 {
-    Pcg64Mcg::seed_from_u64(derive_seed(seed, &[0, index as u64])).random_range(0.0..std::f64::consts::TAU)
+    Pcg64Mcg::seed_from_u64(derive_seed(seed, &[0, index as u64]))
+        .random_range(0.0..std::f64::consts::TAU)
 }
 
 fn read_cloud(path: &Path) -> Result<PointCloud, EvalError> {
@@ -119,12 +125,17 @@ fn detect_positions(
     options: &DetectOptions,
     name: &Path,
 ) -> Result<(Vec<[f32; 3]>, usize), EvalError> {
-    let kps = detector.detect(cloud, options).map_err(|source| EvalError::Detect {
-        detector: detector.name().into(),
-        cloud: name.display().to_string(),
-        source,
-    })?;
-    Ok((kps.points.iter().map(|k| k.position).collect(), kps.proposals))
+    let kps = detector
+        .detect(cloud, options)
+        .map_err(|source| EvalError::Detect {
+            detector: detector.name().into(),
+            cloud: name.display().to_string(),
+            source,
+        })?;
+    Ok((
+        kps.points.iter().map(|k| k.position).collect(),
+        kps.proposals,
+    ))
 }
 
 /// Runs every sweep on every pair (pairs in parallel on the rayon pool), then times each
@@ -160,7 +171,9 @@ pub fn evaluate(
                     .enumerate()
                     .map(|(s, &x)| {
                         let samples: Vec<Sample> = outcomes.iter().map(|o| pick(o)[d][s]).collect();
-                        let mean = |f: &dyn Fn(&Sample) -> f64| samples.iter().map(f).sum::<f64>() / samples.len() as f64;
+                        let mean = |f: &dyn Fn(&Sample) -> f64| {
+                            samples.iter().map(f).sum::<f64>() / samples.len() as f64
+                        };
                         CurvePoint {
                             x,
                             repeatability: mean(&|s| s.reference),
@@ -219,7 +232,13 @@ fn evaluate_pair(
         .iter()
         .enumerate()
         .map(|(s, &sigma)| {
-            [0, 1].map(|c| PointCloud::new(add_gaussian_noise(&prepared[c], sigma, &mut rng(&[3, i, s as u64, c as u64]))))
+            [0, 1].map(|c| {
+                PointCloud::new(add_gaussian_noise(
+                    &prepared[c],
+                    sigma,
+                    &mut rng(&[3, i, s as u64, c as u64]),
+                ))
+            })
         })
         .collect();
     let thinned: Vec<[PointCloud; 2]> = config
@@ -227,7 +246,13 @@ fn evaluate_pair(
         .iter()
         .enumerate()
         .map(|(s, &alpha)| {
-            [0, 1].map(|c| PointCloud::new(downsample_by(&prepared[c], alpha, &mut rng(&[4, i, s as u64, c as u64]))))
+            [0, 1].map(|c| {
+                PointCloud::new(downsample_by(
+                    &prepared[c],
+                    alpha,
+                    &mut rng(&[4, i, s as u64, c as u64]),
+                ))
+            })
         })
         .collect();
     let names = [pair.first.as_path(), pair.second.as_path()];
@@ -292,7 +317,10 @@ fn time_detectors(
             paths.push(p.clone());
         }
     }
-    let clouds: Vec<PointCloud> = paths.iter().map(|p| read_cloud(p)).collect::<Result<_, _>>()?;
+    let clouds: Vec<PointCloud> = paths
+        .iter()
+        .map(|p| read_cloud(p))
+        .collect::<Result<_, _>>()?;
     let single = rayon::ThreadPoolBuilder::new()
         .num_threads(1)
         .build()

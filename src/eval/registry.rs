@@ -9,14 +9,19 @@ pub const DETECTOR_NAMES: &[&str] = &["usip", "iss", "harris3d", "sift3d", "rand
 
 /// Builds a detector from its command-line name; `model_path` is the USIP model file.
 /// Classical detectors use the paper's parameters on 16,384-point clouds.
-pub fn detector_by_name(name: &str, model_path: Option<&Path>) -> Result<Box<dyn Detector>, EvalError> {
+pub fn detector_by_name(
+    name: &str,
+    model_path: Option<&Path>,
+) -> Result<Box<dyn Detector>, EvalError> {
     let config = ClassicalConfig::default();
     match name {
         "usip" => Err(EvalError::Unavailable {
             name: name.into(),
             reason: format!(
                 "the USIP network (crate::detect::UsipDetector) is not in this build yet{}",
-                model_path.map(|p| format!("; model {} not loaded", p.display())).unwrap_or_default()
+                model_path
+                    .map(|p| format!("; model {} not loaded", p.display()))
+                    .unwrap_or_default()
             ),
         }),
         "iss" => Ok(Box::new(Iss {
@@ -31,7 +36,10 @@ pub fn detector_by_name(name: &str, model_path: Option<&Path>) -> Result<Box<dyn
             config,
             ..Default::default()
         })),
-        "random" => Ok(Box::new(RandomDetector::new(config, RandomSource::Prepared))),
+        "random" => Ok(Box::new(RandomDetector::new(
+            config,
+            RandomSource::Prepared,
+        ))),
         "random-raw" => Ok(Box::new(RandomDetector::new(config, RandomSource::Raw))),
         other => Err(EvalError::UnknownDetector {
             name: other.into(),
@@ -49,7 +57,13 @@ mod tests {
         for name in DETECTOR_NAMES.iter().filter(|n| **n != "usip") {
             assert_eq!(detector_by_name(name, None).unwrap().name(), *name);
         }
-        assert!(matches!(detector_by_name("usip", None), Err(EvalError::Unavailable { .. })));
-        assert!(matches!(detector_by_name("sift", None), Err(EvalError::UnknownDetector { .. })));
+        assert!(matches!(
+            detector_by_name("usip", None),
+            Err(EvalError::Unavailable { .. })
+        ));
+        assert!(matches!(
+            detector_by_name("sift", None),
+            Err(EvalError::UnknownDetector { .. })
+        ));
     }
 }

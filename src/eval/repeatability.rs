@@ -23,7 +23,11 @@ pub fn relative_repeatability(
         .iter()
         .filter(|p| {
             let q = source_to_target.apply(p);
-            tree.query(&q).nearest_one::<SquaredEuclidean<f32>>().execute().distance < e2
+            tree.query(&q)
+                .nearest_one::<SquaredEuclidean<f32>>()
+                .execute()
+                .distance
+                < e2
         })
         .count();
     hits as f64 / source.len() as f64
@@ -62,7 +66,13 @@ mod tests {
     fn cloud(n: usize, seed: u64) -> Vec<[f32; 3]> {
         let mut rng = Pcg64Mcg::seed_from_u64(seed);
         (0..n)
-            .map(|_| [rng.random_range(-40.0..40.0), rng.random_range(-40.0..40.0), rng.random_range(-2.0..3.0)])
+            .map(|_| {
+                [
+                    rng.random_range(-40.0..40.0),
+                    rng.random_range(-40.0..40.0),
+                    rng.random_range(-2.0..3.0),
+                ]
+            })
             .collect()
     }
 
@@ -85,7 +95,11 @@ mod tests {
         // each keypoint moved 0.6 m along x after the transform; the points are far apart, so
         // no other keypoint is within 0.5 m either
         let spread: Vec<[f32; 3]> = (0..100).map(|i| [i as f32 * 5.0, 0.0, 0.0]).collect();
-        let moved: Vec<[f32; 3]> = t.apply_all(&spread).iter().map(|p| [p[0] + 0.6, p[1], p[2]]).collect();
+        let moved: Vec<[f32; 3]> = t
+            .apply_all(&spread)
+            .iter()
+            .map(|p| [p[0] + 0.6, p[1], p[2]])
+            .collect();
         assert_eq!(pair_repeatability(&spread, &moved, &t, 0.5).reference, 0.0);
         assert_eq!(pair_repeatability(&spread, &moved, &t, 0.5).symmetric, 0.0);
         // when only every fourth keypoint stays in place, a quarter repeat
@@ -93,7 +107,13 @@ mod tests {
             .apply_all(&spread)
             .iter()
             .enumerate()
-            .map(|(i, p)| if i % 4 == 0 { *p } else { [p[0] + 0.6, p[1], p[2]] })
+            .map(|(i, p)| {
+                if i % 4 == 0 {
+                    *p
+                } else {
+                    [p[0] + 0.6, p[1], p[2]]
+                }
+            })
             .collect();
         assert!((pair_repeatability(&spread, &mixed, &t, 0.5).reference - 0.25).abs() < 1e-12);
         assert_eq!(relative_repeatability(&[], &first, &t, 0.5), 0.0);

@@ -76,12 +76,26 @@ impl EvalReport {
         );
         // (title, curves, whether it is the keypoint sweep)
         let sections: [(&str, &[Curve], bool); 3] = [
-            ("Repeatability vs number of keypoints (Fig. 4)", &self.by_keypoints, true),
-            ("Repeatability vs Gaussian noise sigma in m (Fig. 5)", &self.by_noise, false),
-            ("Repeatability vs downsampling factor alpha (Fig. 6)", &self.by_downsample, false),
+            (
+                "Repeatability vs number of keypoints (Fig. 4)",
+                &self.by_keypoints,
+                true,
+            ),
+            (
+                "Repeatability vs Gaussian noise sigma in m (Fig. 5)",
+                &self.by_noise,
+                false,
+            ),
+            (
+                "Repeatability vs downsampling factor alpha (Fig. 6)",
+                &self.by_downsample,
+                false,
+            ),
         ];
         for (title, curves, k_sweep) in sections {
-            let Some(first) = curves.first() else { continue };
+            let Some(first) = curves.first() else {
+                continue;
+            };
             let _ = writeln!(md, "## {title}\n");
             if !k_sweep {
                 let _ = writeln!(md, "{} keypoints.\n", self.sweep_keypoints);
@@ -99,7 +113,10 @@ impl EvalReport {
             }
             let _ = writeln!(md);
             if k_sweep {
-                let _ = writeln!(md, "Mean candidates per cloud before cutting or padding to k:\n");
+                let _ = writeln!(
+                    md,
+                    "Mean candidates per cloud before cutting or padding to k:\n"
+                );
                 let _ = writeln!(md, "| detector | proposals |");
                 let _ = writeln!(md, "|---|---:|");
                 for c in curves {
@@ -116,11 +133,17 @@ impl EvalReport {
                 "Median seconds for one detection of {} keypoints from a raw scan (reduction included).\n",
                 self.sweep_keypoints
             );
-            let _ = writeln!(md, "| detector | clouds | all cores (s) | one thread (s) | paper (s) |");
+            let _ = writeln!(
+                md,
+                "| detector | clouds | all cores (s) | one thread (s) | paper (s) |"
+            );
             let _ = writeln!(md, "|---|---:|---:|---:|---:|");
             let s = |v: Option<f64>| v.map_or("-".to_string(), |v| format!("{v:.4}"));
             for t in &self.timing {
-                let paper = PAPER_SECONDS.iter().find(|(n, _)| *n == t.detector).map(|(_, v)| *v);
+                let paper = PAPER_SECONDS
+                    .iter()
+                    .find(|(n, _)| *n == t.detector)
+                    .map(|(_, v)| *v);
                 let _ = writeln!(
                     md,
                     "| {} | {} | {} | {} | {} |",
@@ -138,7 +161,8 @@ impl EvalReport {
     /// Writes `repeatability.md` and `repeatability.json` into `dir` (created if needed).
     pub fn write_tables(&self, dir: &Path) -> Result<Vec<PathBuf>, EvalError> {
         std::fs::create_dir_all(dir).map_err(|e| io_error(dir, e))?;
-        let json = serde_json::to_string_pretty(self).map_err(|e| EvalError::Encode(e.to_string()))?;
+        let json =
+            serde_json::to_string_pretty(self).map_err(|e| EvalError::Encode(e.to_string()))?;
         let md_path = dir.join("repeatability.md");
         let json_path = dir.join("repeatability.json");
         std::fs::write(&md_path, self.to_markdown()).map_err(|e| io_error(&md_path, e))?;
