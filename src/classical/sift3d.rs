@@ -51,11 +51,14 @@ fn field(p: &[f32; 3]) -> f32 {
 /// an extremum at several levels; each counts. Returns `(position, |DoG|)`.
 pub fn sift_keypoints(points: &[[f32; 3]], params: &SiftParams) -> Vec<([f32; 3], f32)> {
     let mut out = Vec::new();
+    if !(params.min_scale.is_finite() && params.min_scale > 0.0) {
+        return out;
+    }
     let mut cloud = PointCloud::new(points.to_vec());
     let mut scale = params.min_scale;
     for _ in 0..params.octaves {
         cloud = voxel_downsample(&cloud, scale);
-        if cloud.len() < MIN_OCTAVE_POINTS || !(scale > 0.0) {
+        if cloud.len() < MIN_OCTAVE_POINTS {
             break;
         }
         out.extend(octave_extrema(&cloud.points, scale, params));
@@ -100,9 +103,10 @@ fn octave_extrema(points: &[[f32; 3]], base: f32, params: &SiftParams) -> Vec<([
             let mut lo = vec![f32::MAX; levels];
             let mut hi = vec![f32::MIN; levels];
             for &j in &nn {
-                for l in 0..levels {
-                    lo[l] = lo[l].min(at(j, l));
-                    hi[l] = hi[l].max(at(j, l));
+                let row = &dog[j * levels..(j + 1) * levels];
+                for ((lo, hi), &d) in lo.iter_mut().zip(hi.iter_mut()).zip(row) {
+                    *lo = lo.min(d);
+                    *hi = hi.max(d);
                 }
             }
             (1..levels.saturating_sub(1))

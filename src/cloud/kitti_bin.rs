@@ -5,7 +5,7 @@ use super::{CloudError, PointCloud};
 pub const RECORD_BYTES: usize = 16;
 
 pub fn from_bytes(bytes: &[u8]) -> Result<PointCloud, CloudError> {
-    if bytes.len() % RECORD_BYTES != 0 {
+    if !bytes.len().is_multiple_of(RECORD_BYTES) {
         return Err(CloudError::RecordLength {
             len: bytes.len(),
             record: RECORD_BYTES,

@@ -5,12 +5,12 @@ use rand_distr::{Distribution, Normal};
 /// Adds independent N(0, sigma) noise to every coordinate (the paper's noise robustness test).
 /// A sigma of 0 (or below, or not finite) leaves the points unchanged.
 pub fn add_gaussian_noise(points: &[[f32; 3]], sigma: f32, rng: &mut impl Rng) -> Vec<[f32; 3]> {
+    if !(sigma.is_finite() && sigma > 0.0) {
+        return points.to_vec();
+    }
     let Ok(normal) = Normal::new(0.0f32, sigma) else {
         return points.to_vec();
     };
-    if !(sigma > 0.0) {
-        return points.to_vec();
-    }
     points
         .iter()
         .map(|p| {

@@ -117,7 +117,7 @@ fn draw<DB: DrawingBackend>(
         .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &x| {
             (a.min(x), b.max(x))
         });
-    if !(x1 > x0) {
+    if x0.is_nan() || x1.is_nan() || x1 <= x0 {
         (x0, x1) = (x0 - 0.5, x0 + 0.5);
     }
     let pad = 0.04 * (x1 - x0);
