@@ -3,6 +3,7 @@
 
 pub mod atomic_file;
 pub mod bench;
+pub mod classical;
 pub mod cloud;
 pub mod detect;
 pub mod eval;

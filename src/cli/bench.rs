@@ -4,9 +4,10 @@ use std::time::Instant;
 use anyhow::Context;
 use clap::Args;
 
-use usip::bench::{median, sgemm_gflops};
+use usip::bench::sgemm_gflops;
 use usip::cloud::{self, PointCloud};
 use usip::detect::{DetectOptions, Detector, UsipDetector, select_keypoints};
+use usip::eval::median;
 use usip::model::FpnConfig;
 
 /// Time each detection stage on a real scan, beside this machine's measured SGEMM throughput.
@@ -95,7 +96,10 @@ impl BenchArgs {
                 }
             }
         }
-        let med: Vec<f64> = stages.iter().map(|s| median(s.clone())).collect();
+        let med: Vec<f64> = stages
+            .iter()
+            .map(|s| median(s).unwrap_or(f64::NAN))
+            .collect();
         let flops = 2.0 * config.macs() as f64;
         let sgemm = sgemm_gflops(2048, 2048, 2048, 3);
         let sgemm_layer = sgemm_gflops(config.points, 128, 128, 5);
@@ -152,7 +156,10 @@ impl BenchArgs {
                 }
                 batched.push(t.elapsed().as_secs_f64());
             }
-            let (s, b) = (median(single), median(batched));
+            let (s, b) = (
+                median(&single).unwrap_or(f64::NAN),
+                median(&batched).unwrap_or(f64::NAN),
+            );
             println!(
                 "\nbatch of {}: {:.1} clouds/s batched vs {:.1} clouds/s as single calls ({:.2}x)",
                 self.batch,

@@ -2,7 +2,9 @@
 
 mod bench;
 mod detect;
+mod eval;
 mod loadgen;
+mod render;
 mod serve;
 mod sim_compare;
 mod simulate;
@@ -30,6 +32,8 @@ pub enum Command {
     Serve(serve::ServeArgs),
     /// Drive a running server with real KITTI scans beside in-process detection; report throughput and latency.
     Loadgen(loadgen::LoadgenArgs),
+    Eval(eval::EvalArgs),
+    Render(render::RenderArgs),
 }
 
 impl Command {
@@ -42,6 +46,8 @@ impl Command {
             Command::SimCompare(a) => a.run(),
             Command::Serve(a) => a.run(),
             Command::Loadgen(a) => loadgen::run(a),
+            Command::Eval(args) => args.run(),
+            Command::Render(args) => args.run(),
         }
     }
 }

@@ -1,5 +1,25 @@
-//! Repeatability evaluation.
+//! Repeatability evaluation of keypoint detectors on scan pairs with known relative poses, as
+//! in the paper (Eq. 9, Fig. 4-6, Table 4): sweeps over the keypoint count, point noise and
+//! downsampling, timing per cloud, and the tables, plots and bird's-eye renderings showing them.
 
+mod birdseye;
+mod error;
+mod perturb;
+mod plot;
+mod protocol;
+mod registry;
 mod repeatability;
+mod report;
+mod seeds;
+mod timing;
 
-pub use repeatability::relative_repeatability;
+pub use birdseye::{Panel, render_birdseye};
+pub use error::EvalError;
+pub use perturb::{add_gaussian_noise, downsample_by};
+pub use plot::{write_plots, write_plots_with};
+pub use protocol::{EvalConfig, evaluate, pair_yaw};
+pub use registry::{DETECTOR_NAMES, detector_by_name};
+pub use repeatability::{PairRepeatability, pair_repeatability, relative_repeatability};
+pub use report::{Curve, CurvePoint, EvalReport, PAPER_SECONDS, Timing};
+pub use seeds::derive_seed;
+pub use timing::median;

@@ -219,7 +219,11 @@ fn detector_of(fpn: &Fpn, run: &TrainRun) -> UsipDetector {
 fn dataset_description(root: &std::path::Path) -> String {
     let made_by = std::fs::read_to_string(root.join("README.md"))
         .ok()
-        .and_then(|t| t.lines().find(|l| l.starts_with("Made by")).map(str::to_owned));
+        .and_then(|t| {
+            t.lines()
+                .find(|l| l.starts_with("Made by"))
+                .map(str::to_owned)
+        });
     match made_by {
         Some(line) => format!("{} ({})", root.display(), line.trim_end_matches('.')),
         None => root.display().to_string(),
