@@ -6,7 +6,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 
 use usip::classical::ClassicalConfig;
 use usip::eval::{EvalConfig, detector_by_name, evaluate, write_plots};
-use usip::kitti::read_pairs_file;
+use usip::kitti::{OdometryRoot, protocol_pairs, read_pairs_file};
 
 /// Measure keypoint repeatability on scan pairs with known poses (paper Eq. 9, Fig. 4-6,
 /// Table 4) and write a Markdown table, JSON and PNG/SVG plots.
@@ -14,8 +14,23 @@ use usip::kitti::read_pairs_file;
 pub struct EvalArgs {
     /// Pairs file: per line `first second fitness rmse` and the 3x4 matrix (row by row) mapping
     /// first-scan points into the second scan's frame; scan paths relative to the file.
-    #[arg(long, env = "USIP_EVAL_PAIRS")]
-    pub pairs: PathBuf,
+    #[arg(
+        long,
+        env = "USIP_EVAL_PAIRS",
+        required_unless_present = "data",
+        conflicts_with = "data"
+    )]
+    pub pairs: Option<PathBuf>,
+    /// KITTI odometry root with poses: test pairs by the 3DFeat-Net protocol (one scan every
+    /// 10 m of travel; pairs of kept scans less than 10 m apart).
+    #[arg(long)]
+    pub data: Option<PathBuf>,
+    /// Sequences of --data to use (default: all that have poses).
+    #[arg(long, value_delimiter = ',')]
+    pub sequences: Vec<String>,
+    /// Travel between kept scans and the largest pair distance of the protocol, in metres.
+    #[arg(long, default_value_t = 10.0)]
+    pub spacing: f64,
     /// Detectors to compare, comma separated: usip, iss, harris3d, sift3d, random, random-raw.
     #[arg(
         long,
@@ -65,13 +80,45 @@ pub struct EvalArgs {
 }
 
 impl EvalArgs {
+    fn protocol_pairs(&self, root: &std::path::Path) -> Result<Vec<usip::kitti::ScanPair>> {
+        let odometry = OdometryRoot::open(root)?;
+        let ids = if self.sequences.is_empty() {
+            odometry.sequence_ids()?
+        } else {
+            self.sequences.clone()
+        };
+        let mut pairs = Vec::new();
+        for (i, id) in ids.iter().enumerate() {
+            let seq = odometry.sequence(id)?;
+            let Some(poses) = &seq.poses else {
+                eprintln!("sequence {id} has no poses; skipped");
+                continue;
+            };
+            pairs.extend(protocol_pairs(
+                &seq.scans,
+                poses,
+                self.spacing,
+                self.spacing,
+                self.seed ^ i as u64,
+            ));
+        }
+        if pairs.is_empty() {
+            anyhow::bail!("no protocol pairs under {}", root.display());
+        }
+        Ok(pairs)
+    }
+
     pub fn run(self) -> Result<()> {
         let detectors = self
             .detectors
             .iter()
             .map(|n| detector_by_name(n.trim(), self.model.as_deref()))
             .collect::<Result<Vec<_>, _>>()?;
-        let mut pairs = read_pairs_file(&self.pairs, self.seed)?;
+        let mut pairs = match (&self.pairs, &self.data) {
+            (Some(file), _) => read_pairs_file(file, self.seed)?,
+            (None, Some(root)) => self.protocol_pairs(root)?,
+            (None, None) => anyhow::bail!("give --pairs FILE or --data KITTI_ROOT"),
+        };
         if let Some(m) = self.max_pairs {
             pairs.truncate(m);
         }
