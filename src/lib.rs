@@ -3,6 +3,7 @@
 
 pub mod atomic_file;
 pub mod bench;
+pub mod client;
 pub mod cloud;
 pub mod detect;
 pub mod eval;
@@ -12,5 +13,6 @@ pub mod model;
 pub mod pipeline;
 pub mod plot;
 pub mod preprocess;
+pub mod serve;
 pub mod sim;
 pub mod train;

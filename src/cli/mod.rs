@@ -1,6 +1,7 @@
 //! The `usip` command line: one file per subcommand.
 
 mod bench;
+mod client;
 mod detect;
 mod sim_compare;
 mod simulate;
@@ -21,6 +22,8 @@ pub enum Command {
     Detect(detect::DetectArgs),
     Train(train::TrainArgs),
     Bench(bench::BenchArgs),
+    /// Stream many scans to `usip serve` replicas: balanced, retried, resumable, shardable.
+    Client(client::ClientArgs),
     /// Simulate KITTI-style lidar sequences (or time the simulator with --bench).
     Simulate(simulate::SimulateArgs),
     /// Compare simulated scans with real KITTI scans: statistics and a bird's-eye PNG.
@@ -33,6 +36,7 @@ impl Command {
             Command::Detect(a) => a.run(),
             Command::Train(a) => a.run(),
             Command::Bench(a) => a.run(),
+            Command::Client(a) => a.run(),
             Command::Simulate(a) => a.run(),
             Command::SimCompare(a) => a.run(),
         }
