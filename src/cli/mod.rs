@@ -3,6 +3,7 @@
 mod bench;
 mod client;
 mod detect;
+mod probe;
 mod sim_compare;
 mod simulate;
 mod train;
@@ -24,6 +25,8 @@ pub enum Command {
     Bench(bench::BenchArgs),
     /// Stream many scans to `usip serve` replicas: balanced, retried, resumable, shardable.
     Client(client::ClientArgs),
+    /// Exit 0 when a local server is ready (for container health checks).
+    Probe(probe::ProbeArgs),
     /// Simulate KITTI-style lidar sequences (or time the simulator with --bench).
     Simulate(simulate::SimulateArgs),
     /// Compare simulated scans with real KITTI scans: statistics and a bird's-eye PNG.
@@ -37,6 +40,7 @@ impl Command {
             Command::Train(a) => a.run(),
             Command::Bench(a) => a.run(),
             Command::Client(a) => a.run(),
+            Command::Probe(a) => a.run(),
             Command::Simulate(a) => a.run(),
             Command::SimCompare(a) => a.run(),
         }

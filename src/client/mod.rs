@@ -7,6 +7,7 @@ pub mod endpoint;
 pub mod error;
 pub mod input;
 pub mod output;
+pub mod probe;
 pub mod queue;
 pub mod runner;
 pub mod shard;
