@@ -3,7 +3,9 @@
 mod bench;
 mod client;
 mod detect;
+mod loadgen;
 mod probe;
+mod serve;
 mod sim_compare;
 mod simulate;
 mod train;
@@ -31,6 +33,9 @@ pub enum Command {
     Simulate(simulate::SimulateArgs),
     /// Compare simulated scans with real KITTI scans: statistics and a bird's-eye PNG.
     SimCompare(sim_compare::SimCompareArgs),
+    Serve(serve::ServeArgs),
+    /// Drive a running server with real KITTI scans beside in-process detection; report throughput and latency.
+    Loadgen(loadgen::LoadgenArgs),
 }
 
 impl Command {
@@ -43,6 +48,8 @@ impl Command {
             Command::Probe(a) => a.run(),
             Command::Simulate(a) => a.run(),
             Command::SimCompare(a) => a.run(),
+            Command::Serve(a) => a.run(),
+            Command::Loadgen(a) => loadgen::run(a),
         }
     }
 }

@@ -1,0 +1,8 @@
+//! In-process tests over real loopback sockets, with a tonic client and reqwest.
+
+mod batching;
+mod errors;
+mod fixture;
+mod lifecycle;
+mod real_model;
+mod stream;
