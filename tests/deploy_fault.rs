@@ -13,7 +13,7 @@ use usip::model::{Fpn, FpnConfig, ModelFiles, Provenance};
 use usip::sim::sensor::SensorModel;
 use usip::sim::writer::{DatasetSpec, write_dataset};
 
-const SCANS: usize = 240;
+const SCANS: usize = 300;
 const KEYPOINTS: usize = 32;
 
 fn free_port() -> u16 {
@@ -124,7 +124,9 @@ fn stream_ok(metrics: &str) -> u64 {
     metrics
         .lines()
         .filter(|l| l.starts_with("usip_request_duration_seconds_count{"))
-        .filter(|l| l.contains("method=\"DetectStream\"") && l.contains("code=\"OK\""))
+        .filter(|l| {
+            l.contains("method=\"DetectStream\"") && l.to_ascii_lowercase().contains("code=\"ok\"")
+        })
         .filter_map(|l| l.rsplit(' ').next()?.parse::<f64>().ok())
         .sum::<f64>() as u64
 }
@@ -205,7 +207,7 @@ fn client_survives_a_killed_and_a_drained_replica() {
             .arg("--out")
             .arg(&out)
             .args(["--keypoints", &KEYPOINTS.to_string()])
-            .args(["--concurrency", "6", "--window", "4", "--quiet"])
+            .args(["--concurrency", "6", "--window", "2", "--quiet"])
             .args(["--backoff-ms", "50", "--backoff-max-ms", "1000"])
             .args(["--timeout-s", "60", "--retries", "10"])
             .arg("--summary")
@@ -294,7 +296,7 @@ fn client_survives_a_killed_and_a_drained_replica() {
     // The servers' own counts agree with the client's (a replica counts no more than it answered
     // for the killed one, whose last answers may not have arrived).
     assert!(
-        before_kill > 0 && before_kill <= per[0] + 24,
+        before_kill > 0 && before_kill <= per[0] + 12,
         "{before_kill} vs {}",
         per[0]
     );
