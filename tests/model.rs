@@ -123,7 +123,7 @@ fn segment_max_values_and_gradient_go_only_to_the_max() {
         &device,
     );
     let grads = (out * weights).sum().backward();
-    let g = to_vec(x.grad(&grads).unwrap().into());
+    let g = to_vec(x.grad(&grads).unwrap());
     assert_eq!(g, vec![0.0, 0.0, 1.0, 10.0, 0.0, 1000.0, 100.0, 0.0]);
 }
 

@@ -56,7 +56,7 @@ pub async fn http_ok(addr: SocketAddr, path: &str, timeout: Duration) -> Result<
             .write_all(request.as_bytes())
             .await
             .map_err(|e| e.to_string())?;
-        let mut head = vec![0u8; 64];
+        let mut head = [0u8; 64];
         let mut got = 0;
         // The status line is all we need; read until it is complete.
         while got < head.len() && !head[..got].contains(&b'\n') {
