@@ -1,9 +1,11 @@
 //! The `usip` command line: one file per subcommand.
 
 mod bench;
+mod client;
 mod detect;
 mod eval;
 mod loadgen;
+mod probe;
 mod render;
 mod serve;
 mod sim_compare;
@@ -25,6 +27,10 @@ pub enum Command {
     Detect(detect::DetectArgs),
     Train(train::TrainArgs),
     Bench(bench::BenchArgs),
+    /// Stream many scans to `usip serve` replicas: balanced, retried, resumable, shardable.
+    Client(client::ClientArgs),
+    /// Exit 0 when a local server is ready (for container health checks).
+    Probe(probe::ProbeArgs),
     /// Simulate KITTI-style lidar sequences (or time the simulator with --bench).
     Simulate(simulate::SimulateArgs),
     /// Compare simulated scans with real KITTI scans: statistics and a bird's-eye PNG.
@@ -42,6 +48,8 @@ impl Command {
             Command::Detect(a) => a.run(),
             Command::Train(a) => a.run(),
             Command::Bench(a) => a.run(),
+            Command::Client(a) => a.run(),
+            Command::Probe(a) => a.run(),
             Command::Simulate(a) => a.run(),
             Command::SimCompare(a) => a.run(),
             Command::Serve(a) => a.run(),
