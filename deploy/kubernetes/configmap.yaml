@@ -20,6 +20,8 @@ data:
   USIP_MAX_QUEUE_DELAY_US: "0"
   USIP_DEFAULT_DEADLINE_MS: "30000"
   USIP_BODY_TIMEOUT_MS: "10000"
+  # Close gRPC connections after 5 minutes so clients behind a ClusterIP Service spread again.
+  USIP_MAX_CONNECTION_AGE_S: "300"
   # terminationGracePeriodSeconds in deployment.yaml covers preStop (10 s) + this + margin.
   USIP_DRAIN_TIMEOUT_S: "30"
 ---

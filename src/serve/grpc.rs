@@ -378,7 +378,12 @@ pub async fn serve(state: Arc<AppState>, listener: TcpListener) -> Result<(), St
             }),
         )
         .layer(PropagateRequestIdLayer::x_request_id());
-    tonic::transport::Server::builder()
+    let mut builder = tonic::transport::Server::builder();
+    if state.limits.max_connection_age_s > 0 {
+        builder =
+            builder.max_connection_age(Duration::from_secs(state.limits.max_connection_age_s));
+    }
+    builder
         .tcp_nodelay(true)
         .max_concurrent_streams(state.limits.max_concurrent_streams)
         .http2_keepalive_interval(Some(Duration::from_secs(30)))

@@ -44,6 +44,10 @@ pub struct Limits {
     /// Longest time in milliseconds to receive an HTTP request body (slow clients are cut off).
     #[arg(long, env = "USIP_BODY_TIMEOUT_MS", default_value_t = DEFAULT_BODY_TIMEOUT_MS)]
     pub body_timeout_ms: u64,
+    /// Seconds after which a gRPC connection is closed gracefully, so clients behind a plain
+    /// (connection-pinning) load balancer reconnect and spread again; 0 = never.
+    #[arg(long, env = "USIP_MAX_CONNECTION_AGE_S", default_value_t = 0)]
+    pub max_connection_age_s: u64,
 }
 
 impl Default for Limits {
@@ -57,6 +61,7 @@ impl Default for Limits {
             max_concurrent_streams: DEFAULT_MAX_CONCURRENT_STREAMS,
             default_deadline_ms: DEFAULT_DEADLINE_MS,
             body_timeout_ms: DEFAULT_BODY_TIMEOUT_MS,
+            max_connection_age_s: 0,
         }
     }
 }
