@@ -126,3 +126,61 @@ fn resume_continues_exactly_and_the_model_is_written() {
     assert_eq!(weights(&split), before);
     assert!(train(&run(&data, &split, 3, true)).is_err());
 }
+
+/// The paper's configuration stays trainable: one forward/backward/Adam step on one pair.
+#[test]
+fn paper_configuration_takes_a_training_step() {
+    use burn::optim::AdamConfig;
+    use usip::train::{make_pair, train_step};
+    let mut rng = Pcg64Mcg::seed_from_u64(3);
+    let pts: Vec<[f32; 3]> = (0..40_000)
+        .map(|i| match i % 3 {
+            0 => [
+                rng.random_range(-30.0..30.0),
+                rng.random_range(-10.0..10.0),
+                -1.7,
+            ],
+            1 => [
+                rng.random_range(-30.0..30.0),
+                10.0,
+                rng.random_range(-1.7..5.0),
+            ],
+            _ => [
+                rng.random_range(-30.0..30.0),
+                rng.random_range(-10.0..10.0),
+                rng.random_range(-1.7..1.0),
+            ],
+        })
+        .collect();
+    let config = FpnConfig::paper();
+    let pair = make_pair(
+        &PointCloud::new(pts),
+        &config,
+        &Augment::default(),
+        &mut rng,
+    );
+    let device = Device::flex().autodiff();
+    device.seed(1);
+    let fpn = Fpn::new(&config, &device);
+    let mut optim = AdamConfig::new().init();
+    let before: Vec<f32> = fpn.head.linears[0]
+        .weight
+        .val()
+        .into_data()
+        .convert::<f32>()
+        .try_into_vec()
+        .unwrap();
+    let (fpn, stats) = train_step(fpn, &mut optim, &[pair], 1e-3, 0.01, &device);
+    assert!(
+        stats.loss.is_finite() && stats.mean_sigma > 0.0,
+        "{stats:?}"
+    );
+    let after: Vec<f32> = fpn.head.linears[0]
+        .weight
+        .val()
+        .into_data()
+        .convert::<f32>()
+        .try_into_vec()
+        .unwrap();
+    assert_ne!(before, after, "Adam did not update the weights");
+}
