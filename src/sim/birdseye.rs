@@ -6,8 +6,6 @@ use plotters::prelude::*;
 
 use crate::cloud::PointCloud;
 
-/// Where DejaVu Sans usually lives; panel titles are drawn only if it can be loaded.
-
 /// A failure drawing the picture.
 #[derive(Debug, thiserror::Error, Clone, PartialEq)]
 #[error("cannot draw {path}: {reason}")]

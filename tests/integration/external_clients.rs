@@ -39,7 +39,10 @@ fn python() -> Result<String, String> {
     } else {
         Err(format!(
             "{python} lacks grpcio, grpcio-tools or grpcio-health-checking (pip install -r .ci/requirements.txt): {}",
-            String::from_utf8_lossy(&probe.stderr).trim()
+            String::from_utf8_lossy(&probe.stderr)
+                .lines()
+                .last()
+                .unwrap_or("")
         ))
     }
 }

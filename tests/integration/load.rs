@@ -31,14 +31,16 @@ async fn eight_concurrent_streams_each_get_their_own_answers() {
     let seq = Arc::new(scans::simulated(3));
     let n = seq.scans.len();
     let server = ServerProcess::start(&[]).await;
-    let channel = server.channel().await;
     // stream s sends the scans rotated by s, so answers delivered to the wrong stream or
     // slot would not match the same scan's answer elsewhere
     let tasks: Vec<_> = (0..STREAMS)
         .map(|s| {
             let seq = seq.clone();
-            let mut client = KeypointDetectorClient::new(channel.clone());
+            let url = server.grpc_url();
+            // each stream a client of its own, on its own connection
             tokio::spawn(async move {
+                let channel = Channel::from_shared(url).unwrap().connect().await;
+                let mut client = KeypointDetectorClient::new(channel.expect("gRPC connects"));
                 let order: Vec<usize> = (0..n).map(|j| (s + j) % n).collect();
                 let requests: Vec<pb::DetectRequest> = order
                     .iter()
