@@ -4,6 +4,7 @@
 pub mod atomic_file;
 pub mod bench;
 pub mod classical;
+pub mod client;
 pub mod cloud;
 pub mod detect;
 pub mod eval;
