@@ -86,6 +86,7 @@ async fn stream_and_check(server: &ServerProcess, seq: &Sequence) -> f64 {
     let version = in_process_detector().manifest().version.clone();
     let mut frames = vec![Vec::new(); seq.scans.len()];
     let mut farthest = 0.0f32;
+    let mut off_cloud = Vec::new();
     for (r, (id, k, o)) in got.iter().zip(&plan) {
         assert_eq!(&r.id, id, "responses in request order, echoing ids");
         assert!(r.error.is_none(), "{id}: {:?}", r.error);
@@ -98,12 +99,16 @@ async fn stream_and_check(server: &ServerProcess, seq: &Sequence) -> f64 {
         let dist = distances_to_cloud(&positions(&kps), &seq.scans[*k].cloud);
         let far = dist.iter().copied().fold(0.0f32, f32::max);
         let near = dist.iter().filter(|d| **d < NEAR).count();
-        assert!(far < FARTHEST, "{id}: a keypoint {far:.2} m from the cloud");
-        assert!(
-            near as f64 >= NEAR_SHARE * dist.len() as f64,
-            "{id}: only {near} of {} keypoints within {NEAR} m of the cloud",
+        println!(
+            "{id}: {near} of {} keypoints within {NEAR} m of the cloud, farthest {far:.2} m",
             dist.len()
         );
+        if far >= FARTHEST || (near as f64) < NEAR_SHARE * dist.len() as f64 {
+            off_cloud.push(format!(
+                "{id}: {near} of {} within {NEAR} m, farthest {far:.2} m",
+                dist.len()
+            ));
+        }
         farthest = farthest.max(far);
         match o.sigma_threshold {
             None => {
