@@ -12,12 +12,13 @@ use super::checks::{
 use super::harness::ServerProcess;
 use super::scans::{self, Sequence, in_process_detector, request};
 
-/// The shipped model puts a few keypoints (up to 4 of 64 a scan) 1.0-1.53 m from the nearest raw
-/// point, between sparse far rings (20-76 m range), identically in process; so: most within
-/// `NEAR`, all within `FARTHEST`. A broken wire (scrambled floats, wrong layout) fails both.
+/// The shipped model (1800 steps) puts up to 4 of 64 keypoints a scan 1.1-3.1 m from the nearest
+/// raw point (sparse far rings), identically in process, while every keypoint under the sigma
+/// threshold (the stable half) stays within 0.75 m: so all thresholded and 90% of all keypoints
+/// within `NEAR`, every one within `FARTHEST`. A broken wire (scrambled floats, layout) fails these.
 const NEAR: f32 = 1.0;
 const NEAR_SHARE: f64 = 0.9;
-const FARTHEST: f32 = 2.0;
+const FARTHEST: f32 = 5.0;
 
 /// Keypoints asked per scan (the `usip eval` default of the shipped-model tests).
 const KEYPOINTS: usize = 64;
@@ -103,7 +104,12 @@ async fn stream_and_check(server: &ServerProcess, seq: &Sequence) -> f64 {
             "{id}: {near} of {} keypoints within {NEAR} m of the cloud, farthest {far:.2} m",
             dist.len()
         );
-        if far >= FARTHEST || (near as f64) < NEAR_SHARE * dist.len() as f64 {
+        let share = if o.sigma_threshold.is_some() {
+            1.0
+        } else {
+            NEAR_SHARE
+        };
+        if far >= FARTHEST || (near as f64) < share * dist.len() as f64 {
             off_cloud.push(format!(
                 "{id}: {near} of {} within {NEAR} m, farthest {far:.2} m",
                 dist.len()
@@ -133,6 +139,10 @@ async fn stream_and_check(server: &ServerProcess, seq: &Sequence) -> f64 {
         "{}: farthest keypoint {farthest:.2} m from its cloud",
         seq.name
     );
+    assert!(
+        off_cloud.is_empty(),
+        "keypoints off the cloud: {off_cloud:?}"
+    );
     let rep = mean_repeatability(&frames, &seq.next);
     println!(
         "{}: mean repeatability of {KEYPOINTS} streamed keypoints between consecutive frames: {rep:.3}",
@@ -141,10 +151,10 @@ async fn stream_and_check(server: &ServerProcess, seq: &Sequence) -> f64 {
     rep
 }
 
-/// Half of the 0.581 the shipped model (step 827) gives over 6 frames of seed 0xC0FFEE.
-const SIMULATED_FLOOR: f64 = 0.29;
-/// Half of the 0.472 the shipped model gives over the 6 real scans (ICP relative poses).
-const KITTI_FLOOR: f64 = 0.23;
+/// Half of the 0.628 the shipped model (1800 steps) gives over 6 frames of seed 0xC0FFEE.
+const SIMULATED_FLOOR: f64 = 0.31;
+/// Half of the 0.522 the shipped model gives over the 6 real scans (ICP relative poses).
+const KITTI_FLOOR: f64 = 0.26;
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_simulated_sequence_streams_like_in_process_detection() {
