@@ -10,6 +10,9 @@ use usip::cloud::{self, CloudFormat, PointCloud};
 use usip::model::{Fpn, FpnConfig, ModelFiles};
 use usip::train::{Augment, LrSchedule, TrainRun, TrainSettings, train};
 
+/// burn's device RNG is process-wide: tests that seed it and initialise a network take turns.
+static SEEDED_INIT: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
 fn write_dataset(root: &Path) {
     for seq in ["00", "01"] {
         let dir = root.join("sequences").join(seq).join("velodyne");
@@ -90,6 +93,7 @@ fn weights(dir: &Path) -> Vec<f32> {
 
 #[test]
 fn resume_continues_exactly_and_the_model_is_written() {
+    let _turn = SEEDED_INIT.lock().unwrap_or_else(|e| e.into_inner());
     let dir = tempfile::tempdir().unwrap();
     let data = dir.path().join("data");
     write_dataset(&data);
@@ -130,6 +134,7 @@ fn resume_continues_exactly_and_the_model_is_written() {
 /// The paper's configuration stays trainable: one forward/backward/Adam step on one pair.
 #[test]
 fn paper_configuration_takes_a_training_step() {
+    let _turn = SEEDED_INIT.lock().unwrap_or_else(|e| e.into_inner());
     use burn::optim::AdamConfig;
     use usip::train::{make_pair, train_step};
     let mut rng = Pcg64Mcg::seed_from_u64(3);
