@@ -37,31 +37,42 @@ pub fn group_points(points: &[[f32; 3]], nodes: &[[f32; 3]]) -> Grouping {
                 .item as usize
         })
         .collect();
-    let mut sums = vec![[0.0f64; 3]; nodes.len()];
-    let mut counts = vec![0usize; nodes.len()];
-    for (p, &a) in points.iter().zip(&assignment) {
-        for d in 0..3 {
-            sums[a][d] += p[d] as f64;
-        }
-        counts[a] += 1;
-    }
-    let means = sums
-        .iter()
-        .zip(&counts)
-        .zip(nodes)
-        .map(|((s, &c), node)| {
-            if c == 0 {
-                *node
-            } else {
-                let c = c as f64;
-                [(s[0] / c) as f32, (s[1] / c) as f32, (s[2] / c) as f32]
+    Grouping::from_assignment(points, assignment, nodes)
+}
+
+impl Grouping {
+    /// Counts and means of a given assignment; an empty cluster keeps its node's position.
+    pub fn from_assignment(
+        points: &[[f32; 3]],
+        assignment: Vec<usize>,
+        nodes: &[[f32; 3]],
+    ) -> Self {
+        let mut sums = vec![[0.0f64; 3]; nodes.len()];
+        let mut counts = vec![0usize; nodes.len()];
+        for (p, &a) in points.iter().zip(&assignment) {
+            for d in 0..3 {
+                sums[a][d] += p[d] as f64;
             }
-        })
-        .collect();
-    Grouping {
-        assignment,
-        means,
-        counts,
+            counts[a] += 1;
+        }
+        let means = sums
+            .iter()
+            .zip(&counts)
+            .zip(nodes)
+            .map(|((s, &c), node)| {
+                if c == 0 {
+                    *node
+                } else {
+                    let c = c as f64;
+                    [(s[0] / c) as f32, (s[1] / c) as f32, (s[2] / c) as f32]
+                }
+            })
+            .collect();
+        Grouping {
+            assignment,
+            means,
+            counts,
+        }
     }
 }
 

@@ -1,7 +1,7 @@
 use rand::Rng;
 use rand::seq::index::sample;
 
-use crate::geometry::{farthest_point_sampling, group_points, knn_indices};
+use crate::geometry::{Grouping, farthest_point_sampling, group_points, knn_indices};
 use crate::model::{FpnConfig, PreparedCloud};
 
 use super::SampledCloud;
@@ -33,8 +33,10 @@ pub fn build_graph(
     let t1 = std::time::Instant::now();
 
     let mut grouping = group_points(&cloud.points, &nodes);
-    fill_empty_clusters(&mut grouping.assignment, &node_idx, m);
-    let means = cluster_means(&cloud.points, &grouping.assignment, &nodes);
+    if fill_empty_clusters(&mut grouping, &node_idx) {
+        grouping = Grouping::from_assignment(&cloud.points, grouping.assignment, &nodes);
+    }
+    let means = grouping.means;
     let neighbors: Vec<u32> = knn_indices(&means, config.knn)
         .into_iter()
         .flatten()
@@ -61,43 +63,19 @@ pub fn build_graph(
 
 /// A node left without points (duplicate nodes, or a jittered node) takes back the point it was
 /// sampled from, provided that point's cluster keeps another member, so max pooling never sees
-/// an empty cluster. With fewer distinct points than nodes a cluster may stay empty; the
-/// network's pooling then yields -inf there, so callers require enough distinct points.
-fn fill_empty_clusters(assignment: &mut [usize], node_idx: &[usize], m: usize) {
-    let mut counts = vec![0usize; m];
-    for &a in assignment.iter() {
-        counts[a] += 1;
-    }
+/// an empty cluster. With fewer distinct points than nodes a cluster may stay empty (its
+/// pooled features are then zero), so callers require enough distinct points.
+/// Returns whether any point moved, so the means need recomputing.
+fn fill_empty_clusters(grouping: &mut Grouping, node_idx: &[usize]) -> bool {
+    let (assignment, counts) = (&mut grouping.assignment, &mut grouping.counts);
+    let mut changed = false;
     for (j, &src) in node_idx.iter().enumerate() {
         if counts[j] == 0 && counts[assignment[src]] > 1 {
             counts[assignment[src]] -= 1;
             assignment[src] = j;
             counts[j] = 1;
+            changed = true;
         }
     }
-}
-
-fn cluster_means(points: &[[f32; 3]], assignment: &[usize], nodes: &[[f32; 3]]) -> Vec<[f32; 3]> {
-    let mut sums = vec![[0.0f64; 4]; nodes.len()];
-    for (p, &a) in points.iter().zip(assignment) {
-        let s = &mut sums[a];
-        s[0] += p[0] as f64;
-        s[1] += p[1] as f64;
-        s[2] += p[2] as f64;
-        s[3] += 1.0;
-    }
-    sums.iter()
-        .zip(nodes)
-        .map(|(s, node)| {
-            if s[3] == 0.0 {
-                *node
-            } else {
-                [
-                    (s[0] / s[3]) as f32,
-                    (s[1] / s[3]) as f32,
-                    (s[2] / s[3]) as f32,
-                ]
-            }
-        })
-        .collect()
+    changed
 }

@@ -221,7 +221,7 @@ impl KeypointDetector for DetectorService {
         let state = &self.state;
         let deadline = state.deadline(started, grpc_timeout(request.metadata()));
         let result = async {
-            let mut permit = state.admission.try_acquire(1)?;
+            let permit = state.admission.try_acquire(1)?;
             let requests = request.into_inner().requests;
             if requests.len() > state.limits.max_batch {
                 return Err(ServeError::BatchTooLarge {
@@ -230,41 +230,18 @@ impl KeypointDetector for DetectorService {
                 });
             }
             let mut ids = Vec::with_capacity(requests.len());
-            let mut refused: Vec<Option<ServeError>> = Vec::with_capacity(requests.len());
-            let mut jobs = Vec::with_capacity(requests.len());
-            for (i, r) in requests.into_iter().enumerate() {
+            let mut inputs = Vec::with_capacity(requests.len());
+            for r in requests {
                 ids.push(r.id);
-                match job_from_proto(state, r.cloud, r.options) {
-                    Ok(job) => {
-                        jobs.push(job);
-                        refused.push(None);
-                    }
-                    Err(e) => refused.push(Some(e.within(&format!("requests[{i}].")))),
-                }
+                inputs.push(job_from_proto(state, r.cloud, r.options));
             }
-            let mut outcomes = Vec::new().into_iter();
-            if !jobs.is_empty() {
-                state.admission.grow(&mut permit, jobs.len() - 1)?;
-                outcomes = state
-                    .engine
-                    .detect_many(permit, jobs, deadline)
-                    .await
-                    .into_iter();
-            }
+            let outcomes = state.detect_batch(permit, inputs, deadline).await?;
             let results = ids
                 .into_iter()
-                .zip(refused)
-                .map(|(id, refusal)| {
-                    let outcome = match refusal {
-                        Some(e) => Err(e),
-                        None => outcomes.next().unwrap_or_else(|| {
-                            Err(ServeError::Internal("missing batch result".into()))
-                        }),
-                    };
-                    match outcome {
-                        Ok(d) => to_proto(id, d, &state.model.version),
-                        Err(e) => error_to_proto(id, &e),
-                    }
+                .zip(outcomes)
+                .map(|(id, outcome)| match outcome {
+                    Ok(d) => to_proto(id, d, &state.model.version),
+                    Err(e) => error_to_proto(id, &e),
                 })
                 .collect();
             Ok(pb::DetectBatchResponse { results })

@@ -249,7 +249,7 @@ async fn detect_many(
     request: Request,
 ) -> Result<json::DetectBatchResponse, ServeError> {
     let arrived = Instant::now();
-    let mut permit = state.admission.try_acquire(1)?;
+    let permit = state.admission.try_acquire(1)?;
     let (parts, body) = request.into_parts();
     let deadline = state.deadline(arrived, requested_deadline(&parts.headers)?);
     body_kind(&parts.headers, true)?;
@@ -269,53 +269,30 @@ async fn detect_many(
         });
     }
     let mut ids = Vec::with_capacity(batch.requests.len());
-    let mut refused = Vec::with_capacity(batch.requests.len());
-    let mut jobs = Vec::with_capacity(batch.requests.len());
-    for (i, r) in batch.requests.into_iter().enumerate() {
+    let mut inputs = Vec::with_capacity(batch.requests.len());
+    for r in batch.requests {
         ids.push(r.id.clone());
-        match json_job(state, r) {
-            Ok(job) => {
-                jobs.push(job);
-                refused.push(None);
-            }
-            Err(e) => refused.push(Some(e.within(&format!("requests[{i}].")))),
-        }
+        inputs.push(json_job(state, r));
     }
-    let mut outcomes = Vec::new().into_iter();
-    if !jobs.is_empty() {
-        state.admission.grow(&mut permit, jobs.len() - 1)?;
-        outcomes = state
-            .engine
-            .detect_many(permit, jobs, deadline)
-            .await
-            .into_iter();
-    }
+    let outcomes = state.detect_batch(permit, inputs, deadline).await?;
     let results = ids
         .into_iter()
-        .zip(refused)
-        .map(|(id, refusal)| {
-            let outcome = match refusal {
-                Some(e) => Err(e),
-                None => outcomes
-                    .next()
-                    .unwrap_or_else(|| Err(ServeError::Internal("missing batch result".into()))),
-            };
-            match outcome {
-                Ok(d) => json::BatchItem {
-                    response: Some(json::DetectResponse::new(
-                        id.clone(),
-                        d,
-                        &state.model.version,
-                    )),
-                    id,
-                    error: None,
-                },
-                Err(e) => json::BatchItem {
-                    id,
-                    response: None,
-                    error: Some(ErrorBody::from(&e)),
-                },
-            }
+        .zip(outcomes)
+        .map(|(id, outcome)| match outcome {
+            Ok(d) => json::BatchItem {
+                response: Some(json::DetectResponse::new(
+                    id.clone(),
+                    d,
+                    &state.model.version,
+                )),
+                id,
+                error: None,
+            },
+            Err(e) => json::BatchItem {
+                id,
+                response: None,
+                error: Some(ErrorBody::from(&e)),
+            },
         })
         .collect();
     Ok(json::DetectBatchResponse { results })

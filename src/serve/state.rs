@@ -9,10 +9,10 @@ use crate::cloud::PointCloud;
 use crate::detect::DetectOptions;
 
 use super::ServeError;
-use super::admission::Admission;
+use super::admission::{Admission, Permit};
 use super::auth::Auth;
 use super::config::BatchingConfig;
-use super::engine::{Deadline, Engine, Job};
+use super::engine::{Deadline, Detection, Engine, Job};
 use super::health::Readiness;
 use super::json::ModelBody;
 use super::limits::Limits;
@@ -44,6 +44,46 @@ impl AppState {
         self.limits
             .check(&cloud, &options, &self.model, cloud_field)?;
         Ok(Job { cloud, options })
+    }
+
+    /// Runs the valid clouds of one batch request under `permit` (grown to cover them) and
+    /// returns one outcome per input, in order; a refused input keeps its own error, named by
+    /// its index. Both transports' batch endpoints go through here.
+    pub async fn detect_batch(
+        &self,
+        mut permit: Permit,
+        inputs: Vec<Result<Job, ServeError>>,
+        deadline: Deadline,
+    ) -> Result<Vec<Result<Detection, ServeError>>, ServeError> {
+        let mut jobs = Vec::with_capacity(inputs.len());
+        let mut refused = Vec::with_capacity(inputs.len());
+        for (i, input) in inputs.into_iter().enumerate() {
+            match input {
+                Ok(job) => {
+                    jobs.push(job);
+                    refused.push(None);
+                }
+                Err(e) => refused.push(Some(e.within(&format!("requests[{i}].")))),
+            }
+        }
+        let mut outcomes = Vec::new().into_iter();
+        if !jobs.is_empty() {
+            self.admission.grow(&mut permit, jobs.len() - 1)?;
+            outcomes = self
+                .engine
+                .detect_many(permit, jobs, deadline)
+                .await
+                .into_iter();
+        }
+        Ok(refused
+            .into_iter()
+            .map(|refusal| match refusal {
+                Some(e) => Err(e),
+                None => outcomes
+                    .next()
+                    .unwrap_or_else(|| Err(ServeError::Internal("missing batch result".into()))),
+            })
+            .collect())
     }
 
     /// The caller's deadline, or the default one when it set none.
