@@ -303,3 +303,96 @@ fn paper_configuration_detects_on_a_real_kitti_scan() {
         }
     }
 }
+
+/// Gives every batch norm of the network non-trivial statistics and affine weights, so folding
+/// them into the linear layers is actually exercised.
+fn perturb_batch_norms(fpn: &mut Fpn, seed: u64, device: &Device) {
+    use burn::module::{Param, RunningState};
+    let mut rng = Pcg64Mcg::seed_from_u64(seed);
+    let mut random = |n: usize, lo: f32, hi: f32| {
+        let v: Vec<f32> = (0..n).map(|_| rng.random_range(lo..hi)).collect();
+        Tensor::<1>::from_data(TensorData::new(v, [n]), device)
+    };
+    for mlp in [
+        &mut fpn.pointnet1,
+        &mut fpn.pointnet2,
+        &mut fpn.knn1,
+        &mut fpn.knn2,
+        &mut fpn.head,
+    ] {
+        for bn in &mut mlp.norms {
+            let [n] = bn.gamma.dims();
+            bn.gamma = Param::from_tensor(random(n, 0.5, 1.5));
+            bn.beta = Param::from_tensor(random(n, -0.3, 0.3));
+            bn.running_mean = RunningState::new(random(n, -0.5, 0.5));
+            bn.running_var = RunningState::new(random(n, 0.2, 2.0));
+        }
+    }
+}
+
+fn assert_same_proposals(detector: &UsipDetector, clouds: &[PointCloud]) {
+    let prepared: Vec<_> = clouds
+        .iter()
+        .enumerate()
+        .map(|(i, c)| {
+            let options = DetectOptions {
+                seed: i as u64,
+                keypoint_count: detector.config().nodes,
+                ..Default::default()
+            };
+            detector.prepare(c, &options).unwrap().0
+        })
+        .collect();
+    let refs: Vec<_> = prepared.iter().collect();
+    let fast = detector.propose(&refs).unwrap();
+    let reference = detector.propose_reference(&refs).unwrap();
+    assert_eq!(fast.len(), clouds.len());
+    let mut worst = 0.0f32;
+    for (f, r) in fast.iter().zip(&reference) {
+        assert_eq!(f.len(), detector.config().nodes);
+        for (a, b) in f.iter().zip(r) {
+            for (x, y) in a.position.iter().zip(&b.position) {
+                worst = worst.max((x - y).abs() / y.abs().max(1.0));
+            }
+            worst = worst.max((a.sigma - b.sigma).abs() / b.sigma.abs().max(1.0));
+        }
+    }
+    assert!(
+        worst <= 1e-4,
+        "folded CPU forward differs from burn's by {worst}"
+    );
+    // Not vacuous: the proposals moved away from the cluster means and sigmas vary.
+    let sig: Vec<f32> = fast[0].iter().map(|k| k.sigma).collect();
+    assert!(sig.iter().any(|&s| (s - sig[0]).abs() > 1e-6));
+}
+
+#[test]
+fn folded_forward_equals_burn_forward_with_trained_batch_norms() {
+    let device = Device::default();
+    for (config, seed) in [(FpnConfig::tiny(), 3), (FpnConfig::small(), 4)] {
+        device.seed(seed);
+        let mut fpn = Fpn::new(&config, &device);
+        perturb_batch_norms(&mut fpn, seed, &device);
+        let manifest = usip::model::ModelManifest {
+            format: usip::model::MANIFEST_FORMAT,
+            name: "perturbed".into(),
+            version: "0".into(),
+            config: config.clone(),
+            provenance: Provenance::default(),
+            weights_sha256: String::new(),
+        };
+        let detector = UsipDetector::from_parts(fpn, manifest, device.clone());
+        // A batch of three clouds, so block boundaries fall between clouds too.
+        let clouds: Vec<PointCloud> = (0..3).map(|s| scene(12_000, 40 + s)).collect();
+        assert_same_proposals(&detector, &clouds);
+    }
+}
+
+#[test]
+fn folded_forward_equals_burn_forward_for_the_shipped_model_on_real_scans() {
+    let detector = UsipDetector::load(&usip::model::default_model_dir()).unwrap();
+    let Some(a) = kitti("000000.bin") else { return };
+    let Some(b) = kitti("000001.bin") else { return };
+    let clouds = vec![cloud::read(&a).unwrap(), cloud::read(&b).unwrap()];
+    assert_same_proposals(&detector, &clouds);
+}

@@ -69,6 +69,7 @@ fn run(data: &Path, out: &Path, steps: u64, resume: bool) -> TrainRun {
         validation_sequences: vec!["01".into()],
         out: out.to_path_buf(),
         resume,
+        init: None,
         checkpoint_every: Duration::ZERO,
         command: "test".into(),
         model_name: "tiny-test".into(),
@@ -129,6 +130,21 @@ fn resume_continues_exactly_and_the_model_is_written() {
     train(&run(&data, &split, 4, true)).unwrap();
     assert_eq!(weights(&split), before);
     assert!(train(&run(&data, &split, 3, true)).is_err());
+
+    // --init starts from a model's weights: zero steps export them unchanged, more steps move
+    // them, and a model of another configuration is refused.
+    let warm = |out: &str, steps: u64| TrainRun {
+        init: Some(split.clone()),
+        ..run(&data, &dir.path().join(out), steps, false)
+    };
+    train(&warm("zero", 0)).unwrap();
+    assert_eq!(weights(&dir.path().join("zero")), before);
+    train(&warm("tuned", 2)).unwrap();
+    assert_ne!(weights(&dir.path().join("tuned")), before);
+    let mut other = warm("other", 1);
+    other.settings.fpn.head = vec![8];
+    let e = train(&other).unwrap_err().to_string();
+    assert!(e.contains("--init"), "{e}");
 }
 
 /// The paper's configuration stays trainable: one forward/backward/Adam step on one pair.

@@ -1,29 +1,34 @@
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
+use std::process::Command;
 use std::time::Instant;
 
 use anyhow::Context;
 use clap::Args;
+use rand::SeedableRng;
+use rand_pcg::Pcg64Mcg;
 
 use usip::bench::sgemm_gflops;
+use usip::classical::ClassicalConfig;
 use usip::cloud::{self, PointCloud};
 use usip::detect::{DetectOptions, Detector, UsipDetector, select_keypoints};
-use usip::eval::median;
+use usip::eval::{detector_by_name, median};
 use usip::model::FpnConfig;
 
-/// Time each detection stage on a real scan, beside this machine's measured SGEMM throughput.
+/// Time each detection stage on real scans beside this machine's measured SGEMM throughput, the
+/// classical detectors and Open3D's ISS, all in one run on the same scans.
 #[derive(Debug, Args)]
 pub struct BenchArgs {
-    /// Point cloud to detect on (default: the first real KITTI scan in ../shared).
-    #[arg(long)]
-    pub cloud: Option<PathBuf>,
+    /// Point clouds to detect on (default: the real KITTI scans in ../shared/data/kitti-real).
+    #[arg(long = "cloud")]
+    pub clouds: Vec<PathBuf>,
     /// Model directory; without it a randomly initialised network of --config is timed.
     #[arg(long)]
     pub model: Option<PathBuf>,
     /// Built-in configuration (paper, small, tiny) when no --model is given.
     #[arg(long, default_value = "paper")]
     pub config: String,
-    /// Timed repetitions (after one warm-up).
-    #[arg(long, default_value_t = 10)]
+    /// Timed repetitions a scan (after one warm-up).
+    #[arg(long, default_value_t = 5)]
     pub repeat: usize,
     /// Also time a batch of this many clouds against as many single calls (0 = skip).
     #[arg(long, default_value_t = 8)]
@@ -31,14 +36,48 @@ pub struct BenchArgs {
     /// Keypoints to select.
     #[arg(long, default_value_t = 128)]
     pub keypoints: usize,
+    /// Python with open3d for the Open3D ISS comparison (tests/python/setup-open3d.sh makes one).
+    #[arg(long, env = "USIP_PYTHON")]
+    pub python: Option<PathBuf>,
+    /// Skip the classical detectors and Open3D.
+    #[arg(long)]
+    pub network_only: bool,
+}
+
+/// Median seconds of each USIP stage over all scans and repetitions.
+#[derive(Debug, Default)]
+struct StageSamples {
+    preprocess: Vec<f64>,
+    normals: Vec<f64>,
+    fps: Vec<f64>,
+    grouping: Vec<f64>,
+    network: Vec<f64>,
+    reference: Vec<f64>,
+    select: Vec<f64>,
+    total: Vec<f64>,
 }
 
 impl BenchArgs {
     pub fn run(self) -> anyhow::Result<()> {
-        let path = self.cloud.clone().unwrap_or_else(|| {
-            PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../shared/data/kitti-real/000000.bin")
-        });
-        let scan = cloud::read(&path).with_context(|| format!("reading {}", path.display()))?;
+        let paths = if self.clouds.is_empty() {
+            real_scans()?
+        } else {
+            self.clouds.clone()
+        };
+        let raw: Vec<PointCloud> = paths
+            .iter()
+            .map(|p| cloud::read(p).with_context(|| format!("reading {}", p.display())))
+            .collect::<anyhow::Result<_>>()?;
+        // Every detector gets the same input: each scan reduced as the paper does (0.2 m voxel
+        // grid, then 16,384 points).
+        let reduction = ClassicalConfig::default();
+        let reduced: Vec<PointCloud> = raw
+            .iter()
+            .enumerate()
+            .map(|(i, c)| {
+                PointCloud::new(reduction.prepare(c, &mut Pcg64Mcg::seed_from_u64(i as u64)))
+            })
+            .collect();
         let detector = match &self.model {
             Some(dir) => UsipDetector::load(dir)?,
             None => UsipDetector::random(
@@ -53,125 +92,300 @@ impl BenchArgs {
             ..Default::default()
         };
         println!(
-            "cloud {} ({} points) -> {} points, {} nodes, K {}, config {}, {} threads",
-            path.display(),
-            scan.len(),
+            "{} scans reduced to {} points (0.2 m voxel + subsample); network config {} ({} points, {} nodes, K {}); {} threads",
+            raw.len(),
+            reduction.n_points,
+            config.name,
             config.points,
             config.nodes,
             config.knn,
-            config.name,
             rayon::current_num_threads()
         );
 
-        let mut stages: [Vec<f64>; 7] = Default::default();
-        for i in 0..=self.repeat {
-            let t = Instant::now();
-            let (prepared, timings) = detector.prepare(
-                &scan,
-                &DetectOptions {
-                    seed: i as u64,
-                    ..options
-                },
-            )?;
-            let t_net = Instant::now();
-            let proposals = detector.propose(&[&prepared])?.pop().unwrap();
-            let network = t_net.elapsed().as_secs_f64();
-            let t_sel = Instant::now();
-            let kps = select_keypoints(proposals, &options);
-            let select = t_sel.elapsed().as_secs_f64();
-            let total = t.elapsed().as_secs_f64();
-            assert_eq!(kps.len(), options.keypoint_count);
-            if i > 0 {
-                let v = [
-                    timings.preprocess,
-                    timings.normals,
-                    timings.sampling,
-                    timings.grouping,
-                    network,
-                    select,
-                    total,
-                ];
-                for (s, x) in stages.iter_mut().zip(v) {
-                    s.push(x);
-                }
-            }
-        }
-        let med: Vec<f64> = stages
-            .iter()
-            .map(|s| median(s).unwrap_or(f64::NAN))
-            .collect();
+        // The machine's own limit, measured now: the best of the square and the FPN's shapes.
+        let sgemm = [
+            sgemm_gflops(2048, 2048, 2048, 3),
+            sgemm_gflops(config.points, 128, 128, 5),
+            sgemm_gflops(config.nodes * config.knn, 256, 256, 5),
+        ];
+        let roof = sgemm.iter().cloned().fold(0.0, f64::max);
+
+        let s = self.time_usip(&detector, &reduced, &options)?;
+        let raw_total = self.time_raw(&detector, &raw, &options)?;
+        let med = |v: &[f64]| median(v).unwrap_or(f64::NAN);
         let flops = 2.0 * config.macs() as f64;
-        let sgemm = sgemm_gflops(2048, 2048, 2048, 3);
-        let sgemm_layer = sgemm_gflops(config.points, 128, 128, 5);
-        let bound = flops / (sgemm * 1e9);
+        let bound = flops / (roof * 1e9);
         println!("\n| stage | median ms |\n|---|---|");
         for (name, v) in [
-            "preprocess (voxel + subsample)",
-            "normals",
-            "FPS",
-            "grouping + kNN",
-            "network",
-            "selection",
-            "end to end",
-        ]
-        .iter()
-        .zip(&med)
-        {
-            println!("| {name} | {:.2} |", v * 1e3);
+            ("preprocess (voxel + subsample)", &s.preprocess),
+            ("normals", &s.normals),
+            ("FPS", &s.fps),
+            ("grouping + kNN", &s.grouping),
+            ("network (folded CPU path)", &s.network),
+            ("selection", &s.select),
+            ("end to end", &s.total),
+            ("network, burn reference forward", &s.reference),
+        ] {
+            println!("| {name} | {:.2} |", med(v) * 1e3);
         }
         println!(
-            "\nnetwork: {:.2} GFLOP a cloud, {:.1} GFLOPS achieved\nSGEMM (gemm crate, all threads): {:.1} GFLOPS at 2048^3, {:.1} GFLOPS at {}x128x128",
+            "\nnetwork: {:.2} GFLOP a cloud; {:.1} GFLOPS folded path, {:.1} GFLOPS burn forward",
             flops / 1e9,
-            flops / med[4] / 1e9,
-            sgemm,
-            sgemm_layer,
-            config.points
+            flops / med(&s.network) / 1e9,
+            flops / med(&s.reference) / 1e9
         );
         println!(
-            "bound (network FLOPs / SGEMM): {:.1} ms; end to end / bound = {:.2}x (goal 1.5x)",
+            "SGEMM (gemm crate, all threads): {:.1} GFLOPS at 2048^3, {:.1} at {}x128x128, {:.1} at {}x256x256",
+            sgemm[0],
+            sgemm[1],
+            config.points,
+            sgemm[2],
+            config.nodes * config.knn
+        );
+        println!(
+            "bound (network FLOPs / best SGEMM): {:.1} ms; end to end / bound = {:.2}x (goal 1.5x); network / bound = {:.2}x",
             bound * 1e3,
-            med[6] / bound
+            med(&s.total) / bound,
+            med(&s.network) / bound
+        );
+        println!(
+            "end to end on the raw scans ({:.0} points on average): {:.2} ms",
+            raw.iter().map(|c| c.len()).sum::<usize>() as f64 / raw.len() as f64,
+            med(&raw_total) * 1e3
         );
 
-        if self.batch > 1 {
-            let clouds: Vec<PointCloud> = vec![scan.clone(); self.batch];
-            let refs: Vec<&PointCloud> = clouds.iter().collect();
-            let opts: Vec<DetectOptions> = (0..self.batch)
-                .map(|i| DetectOptions {
-                    seed: i as u64,
-                    ..options
-                })
-                .collect();
-            detector.detect_batch(&refs, &opts);
-            let (mut single, mut batched) = (Vec::new(), Vec::new());
-            for _ in 0..3 {
-                let t = Instant::now();
-                for (c, o) in refs.iter().zip(&opts) {
-                    detector.detect(c, o)?;
-                }
-                single.push(t.elapsed().as_secs_f64());
-                let t = Instant::now();
-                for r in detector.detect_batch(&refs, &opts) {
-                    r?;
-                }
-                batched.push(t.elapsed().as_secs_f64());
-            }
-            let (s, b) = (
-                median(&single).unwrap_or(f64::NAN),
-                median(&batched).unwrap_or(f64::NAN),
-            );
-            println!(
-                "\nbatch of {}: {:.1} clouds/s batched vs {:.1} clouds/s as single calls ({:.2}x)",
-                self.batch,
-                self.batch as f64 / b,
-                self.batch as f64 / s,
-                s / b
-            );
+        if !self.network_only {
+            self.compare(&reduced, med(&s.total))?;
         }
-        if let Some(mb) = peak_rss_mb() {
-            println!("peak RSS: {mb:.0} MB");
+        if self.batch > 1 {
+            self.time_batch(&detector, &raw, &options)?;
         }
         Ok(())
+    }
+
+    fn time_usip(
+        &self,
+        detector: &UsipDetector,
+        clouds: &[PointCloud],
+        options: &DetectOptions,
+    ) -> anyhow::Result<StageSamples> {
+        let mut s = StageSamples::default();
+        for cloud in clouds {
+            for i in 0..=self.repeat {
+                let o = DetectOptions {
+                    seed: i as u64,
+                    ..*options
+                };
+                let t = Instant::now();
+                let (prepared, timings) = detector.prepare(cloud, &o)?;
+                let t_net = Instant::now();
+                let proposals = detector.propose(&[&prepared])?.pop().unwrap();
+                let network = t_net.elapsed().as_secs_f64();
+                let t_sel = Instant::now();
+                let kps = select_keypoints(proposals, &o);
+                let select = t_sel.elapsed().as_secs_f64();
+                let total = t.elapsed().as_secs_f64();
+                anyhow::ensure!(kps.len() == o.keypoint_count, "too few keypoints");
+                if i == 0 {
+                    continue;
+                }
+                // The reference forward every other repetition: it is slow and only a comparison.
+                if i % 2 == 1 {
+                    let t_ref = Instant::now();
+                    detector.propose_reference(&[&prepared])?;
+                    s.reference.push(t_ref.elapsed().as_secs_f64());
+                }
+                s.preprocess.push(timings.preprocess);
+                s.normals.push(timings.normals);
+                s.fps.push(timings.sampling);
+                s.grouping.push(timings.grouping);
+                s.network.push(network);
+                s.select.push(select);
+                s.total.push(total);
+            }
+        }
+        Ok(s)
+    }
+
+    fn time_raw(
+        &self,
+        detector: &UsipDetector,
+        clouds: &[PointCloud],
+        options: &DetectOptions,
+    ) -> anyhow::Result<Vec<f64>> {
+        let mut totals = Vec::new();
+        for cloud in clouds {
+            detector.detect(cloud, options)?;
+            for _ in 0..self.repeat.div_ceil(2) {
+                let t = Instant::now();
+                detector.detect(cloud, options)?;
+                totals.push(t.elapsed().as_secs_f64());
+            }
+        }
+        Ok(totals)
+    }
+
+    /// Our classical detectors and Open3D's ISS on the same reduced scans.
+    fn compare(&self, reduced: &[PointCloud], usip_total: f64) -> anyhow::Result<()> {
+        println!(
+            "\n| detector (same reduced scans) | median ms a scan | USIP speed-up |\n|---|---|---|"
+        );
+        println!("| usip (end to end) | {:.1} | 1.00x |", usip_total * 1e3);
+        for name in ["iss", "harris3d", "sift3d"] {
+            let d = detector_by_name(name, None)?;
+            let options = DetectOptions {
+                keypoint_count: self.keypoints,
+                ..Default::default()
+            };
+            let mut times = Vec::new();
+            for c in reduced {
+                d.detect(c, &options)?;
+                for _ in 0..self.repeat.div_ceil(2) {
+                    let t = Instant::now();
+                    d.detect(c, &options)?;
+                    times.push(t.elapsed().as_secs_f64());
+                }
+            }
+            let m = median(&times).unwrap_or(f64::NAN);
+            println!(
+                "| {name} (ours) | {:.1} | {:.2}x |",
+                m * 1e3,
+                m / usip_total
+            );
+        }
+        match open3d_iss(self.python.as_deref(), reduced, self.repeat.div_ceil(2)) {
+            Ok(times) => {
+                let m = median(&times).unwrap_or(f64::NAN);
+                println!(
+                    "| Open3D ISS (compute_iss_keypoints, detection only) | {:.1} | {:.2}x (goal 3x) |",
+                    m * 1e3,
+                    m / usip_total
+                );
+            }
+            Err(e) => println!("| Open3D ISS | unavailable: {e:#} | |"),
+        }
+        Ok(())
+    }
+
+    fn time_batch(
+        &self,
+        detector: &UsipDetector,
+        raw: &[PointCloud],
+        options: &DetectOptions,
+    ) -> anyhow::Result<()> {
+        let clouds: Vec<&PointCloud> = (0..self.batch).map(|i| &raw[i % raw.len()]).collect();
+        let opts: Vec<DetectOptions> = (0..self.batch)
+            .map(|i| DetectOptions {
+                seed: i as u64,
+                ..*options
+            })
+            .collect();
+        detector.detect_batch(&clouds, &opts);
+        let (mut single, mut batched) = (Vec::new(), Vec::new());
+        let baseline_rss = reset_peak_rss();
+        for _ in 0..3 {
+            let t = Instant::now();
+            for r in detector.detect_batch(&clouds, &opts) {
+                r?;
+            }
+            batched.push(t.elapsed().as_secs_f64());
+        }
+        let peak = peak_rss_mb();
+        for _ in 0..3 {
+            let t = Instant::now();
+            for (c, o) in clouds.iter().zip(&opts) {
+                detector.detect(c, o)?;
+            }
+            single.push(t.elapsed().as_secs_f64());
+        }
+        let (s, b) = (
+            median(&single).unwrap_or(f64::NAN),
+            median(&batched).unwrap_or(f64::NAN),
+        );
+        println!(
+            "\nbatch of {} raw scans: {:.1} clouds/s batched vs {:.1} clouds/s as single calls ({:.2}x)",
+            self.batch,
+            self.batch as f64 / b,
+            self.batch as f64 / s,
+            s / b
+        );
+        if let (Some(before), Some(peak)) = (baseline_rss, peak) {
+            println!(
+                "peak RSS while detecting batches of {}: {peak:.0} MB (before: {before:.0} MB; goal < 500 MB)",
+                self.batch
+            );
+        }
+        Ok(())
+    }
+}
+
+/// The real KITTI scans beside the repository, in name order.
+fn real_scans() -> anyhow::Result<Vec<PathBuf>> {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/kitti-real");
+    let mut scans: Vec<PathBuf> = std::fs::read_dir(&dir)
+        .with_context(|| format!("no --cloud given and {} is absent", dir.display()))?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.extension().is_some_and(|x| x == "bin"))
+        .collect();
+    scans.sort();
+    anyhow::ensure!(!scans.is_empty(), "no .bin scans in {}", dir.display());
+    Ok(scans)
+}
+
+/// Open3D's ISS detection seconds on each cloud, through tests/python/iss_open3d_timing.py.
+fn open3d_iss(
+    python: Option<&Path>,
+    clouds: &[PointCloud],
+    repeat: usize,
+) -> anyhow::Result<Vec<f64>> {
+    let python = python.map_or_else(default_python, Path::to_path_buf);
+    let dir = tempfile::tempdir()?;
+    let mut files = Vec::new();
+    for (i, c) in clouds.iter().enumerate() {
+        let path = dir.path().join(format!("{i}.xyz"));
+        let text: String = c
+            .points
+            .iter()
+            .map(|p| format!("{} {} {}\n", p[0], p[1], p[2]))
+            .collect();
+        std::fs::write(&path, text)?;
+        files.push(path);
+    }
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/python/iss_open3d_timing.py");
+    let out = Command::new(&python)
+        .arg(&script)
+        .arg(repeat.max(1).to_string())
+        .args(&files)
+        .output()
+        .with_context(|| format!("running {}", python.display()))?;
+    anyhow::ensure!(
+        out.status.success(),
+        "{} {}: {} (tests/python/setup-open3d.sh sets Open3D up)",
+        python.display(),
+        script.display(),
+        String::from_utf8_lossy(&out.stderr)
+            .lines()
+            .last()
+            .unwrap_or("")
+    );
+    String::from_utf8_lossy(&out.stdout)
+        .lines()
+        .map(|l| {
+            l.split_whitespace()
+                .nth(1)
+                .and_then(|s| s.parse::<f64>().ok())
+                .with_context(|| format!("unexpected line {l:?}"))
+        })
+        .collect()
+}
+
+/// .ci/venv's Python when .ci/run (or setup-open3d.sh) made it, else python3.
+fn default_python() -> PathBuf {
+    let venv = Path::new(env!("CARGO_MANIFEST_DIR")).join(".ci/venv/bin/python");
+    if venv.is_file() {
+        venv
+    } else {
+        PathBuf::from("python3")
     }
 }
 
@@ -181,4 +395,10 @@ pub fn peak_rss_mb() -> Option<f64> {
     let line = status.lines().find(|l| l.starts_with("VmHWM:"))?;
     let kb: f64 = line.split_whitespace().nth(1)?.parse().ok()?;
     Some(kb / 1024.0)
+}
+
+/// Resets the kernel's peak-RSS mark to the current RSS, which it returns in MB.
+fn reset_peak_rss() -> Option<f64> {
+    std::fs::write("/proc/self/clear_refs", "5").ok()?;
+    peak_rss_mb()
 }

@@ -28,6 +28,9 @@ pub struct TrainArgs {
     /// Continue from the checkpoint in --out.
     #[arg(long)]
     pub resume: bool,
+    /// Fine-tune: start from this model directory's weights (same configuration), fresh optimiser.
+    #[arg(long, conflicts_with = "resume")]
+    pub init: Option<PathBuf>,
     /// Initial learning rate (Adam).
     #[arg(long, default_value_t = 1e-3)]
     pub lr: f64,
@@ -93,6 +96,7 @@ impl TrainArgs {
             validation_sequences: self.validation_sequences.clone(),
             out: self.out.clone(),
             resume: self.resume,
+            init: self.init.clone(),
             checkpoint_every: Duration::from_secs_f64(self.checkpoint_minutes * 60.0),
             command: std::env::args().collect::<Vec<_>>().join(" "),
             model_name: self.name.clone(),

@@ -8,7 +8,8 @@ use rayon::prelude::*;
 use crate::cloud::PointCloud;
 use crate::geometry::greedy_nms;
 use crate::model::{
-    Fpn, FpnBatch, FpnConfig, ModelError, ModelFiles, ModelManifest, PreparedCloud, Provenance,
+    FoldedFpn, Fpn, FpnBatch, FpnConfig, ModelError, ModelFiles, ModelManifest, PreparedCloud,
+    Provenance,
 };
 use crate::pipeline::{build_graph, sample_cloud};
 
@@ -21,6 +22,8 @@ pub const DEFAULT_MAX_POINTS: usize = 2_000_000;
 #[derive(Debug)]
 pub struct UsipDetector {
     fpn: Fpn,
+    /// The same weights, BN folded, for the CPU inference path.
+    folded: FoldedFpn,
     manifest: ModelManifest,
     device: Device,
 }
@@ -30,11 +33,7 @@ impl UsipDetector {
     pub fn load(dir: &std::path::Path) -> Result<Self, ModelError> {
         let device = Device::default();
         let (fpn, manifest) = ModelFiles::new(dir).load(&device)?;
-        Ok(Self {
-            fpn,
-            manifest,
-            device,
-        })
+        Ok(Self::from_parts(fpn, manifest, device))
     }
 
     /// A randomly initialised network (tests, benchmarks); the seed fixes the weights.
@@ -50,15 +49,12 @@ impl UsipDetector {
             provenance: Provenance::default(),
             weights_sha256: String::new(),
         };
-        Self {
-            fpn,
-            manifest,
-            device,
-        }
+        Self::from_parts(fpn, manifest, device)
     }
 
     pub fn from_parts(fpn: Fpn, manifest: ModelManifest, device: Device) -> Self {
         Self {
+            folded: FoldedFpn::from_fpn(&fpn, &manifest.config),
             fpn,
             manifest,
             device,
@@ -117,7 +113,16 @@ impl UsipDetector {
     }
 
     /// Network forward over prepared clouds in one batch: per cloud, M (keypoint, sigma).
+    /// Runs the folded CPU path; [`Self::propose_reference`] is burn's forward of the same weights.
     pub fn propose(&self, prepared: &[&PreparedCloud]) -> Result<Vec<Vec<Keypoint>>, DetectError> {
+        Ok(self.folded.forward(prepared))
+    }
+
+    /// The proposals through burn's `Fpn::forward` (the model's reference definition).
+    pub fn propose_reference(
+        &self,
+        prepared: &[&PreparedCloud],
+    ) -> Result<Vec<Vec<Keypoint>>, DetectError> {
         let batch = FpnBatch::new(prepared, &self.device);
         let out = self.fpn.forward(&batch);
         let kp = read_f32(out.keypoints)?;

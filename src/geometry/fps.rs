@@ -1,9 +1,9 @@
 use rayon::prelude::*;
 
-use super::dist2;
-
 /// Below this many points the distance update runs on one thread: rayon's split costs more.
-const PARALLEL_MIN: usize = 8192;
+const PARALLEL_MIN: usize = 16_384;
+/// Points a parallel task updates.
+const CHUNK: usize = 4096;
 
 /// Farthest point sampling: starts at `start`, then repeatedly takes the point farthest from
 /// everything taken so far (lowest index on ties). Returns `m` indices; when `m > len` the
@@ -13,6 +13,10 @@ pub fn farthest_point_sampling(points: &[[f32; 3]], m: usize, start: usize) -> V
     if n == 0 || m == 0 {
         return Vec::new();
     }
+    // Coordinates split by axis so the distance update and the argmax vectorise.
+    let xs: Vec<f32> = points.iter().map(|p| p[0]).collect();
+    let ys: Vec<f32> = points.iter().map(|p| p[1]).collect();
+    let zs: Vec<f32> = points.iter().map(|p| p[2]).collect();
     let mut picked = Vec::with_capacity(m);
     let mut nearest = vec![f32::INFINITY; n];
     let mut current = start % n;
@@ -21,14 +25,18 @@ pub fn farthest_point_sampling(points: &[[f32; 3]], m: usize, start: usize) -> V
         let c = points[current];
         current = if n >= PARALLEL_MIN {
             nearest
-                .par_chunks_mut(2048)
-                .zip(points.par_chunks(2048))
+                .par_chunks_mut(CHUNK)
                 .enumerate()
-                .map(|(chunk, (near, pts))| update_chunk(near, pts, &c, chunk * 2048))
+                .map(|(chunk, near)| {
+                    let at = chunk * CHUNK;
+                    let end = at + near.len();
+                    let (i, d) = update_chunk(near, &xs[at..end], &ys[at..end], &zs[at..end], &c);
+                    (at + i, d)
+                })
                 .reduce(|| (usize::MAX, f32::NEG_INFINITY), farther)
                 .0
         } else {
-            update_chunk(&mut nearest, points, &c, 0).0
+            update_chunk(&mut nearest, &xs, &ys, &zs, &c).0
         };
     }
     let distinct = picked.len();
@@ -38,18 +46,41 @@ pub fn farthest_point_sampling(points: &[[f32; 3]], m: usize, start: usize) -> V
     picked
 }
 
-/// Lowers each point's distance-to-set by the new centre and returns the farthest point.
+/// Lowers each point's distance-to-set by the new centre and returns the farthest point
+/// (first index on ties). The running maxima live in independent lanes so the loop vectorises.
 #[inline]
-fn update_chunk(near: &mut [f32], pts: &[[f32; 3]], c: &[f32; 3], offset: usize) -> (usize, f32) {
+fn update_chunk(
+    near: &mut [f32],
+    xs: &[f32],
+    ys: &[f32],
+    zs: &[f32],
+    c: &[f32; 3],
+) -> (usize, f32) {
+    const LANES: usize = 16;
+    let mut lane_max = [f32::NEG_INFINITY; LANES];
+    let mut lane_idx = [0u32; LANES];
+    let blocks = near.len() / LANES;
+    for b in 0..blocks {
+        let at = b * LANES;
+        for l in 0..LANES {
+            let i = at + l;
+            let (dx, dy, dz) = (xs[i] - c[0], ys[i] - c[1], zs[i] - c[2]);
+            let d = dx * dx + dy * dy + dz * dz;
+            let d = if d < near[i] { d } else { near[i] };
+            near[i] = d;
+            let better = d > lane_max[l];
+            lane_max[l] = if better { d } else { lane_max[l] };
+            lane_idx[l] = if better { i as u32 } else { lane_idx[l] };
+        }
+    }
     let mut best = (usize::MAX, f32::NEG_INFINITY);
-    for (i, (d, p)) in near.iter_mut().zip(pts).enumerate() {
-        let nd = dist2(p, c);
-        if nd < *d {
-            *d = nd;
-        }
-        if *d > best.1 {
-            best = (offset + i, *d);
-        }
+    for l in 0..LANES {
+        best = farther(best, (lane_idx[l] as usize, lane_max[l]));
+    }
+    for i in blocks * LANES..near.len() {
+        let (dx, dy, dz) = (xs[i] - c[0], ys[i] - c[1], zs[i] - c[2]);
+        near[i] = near[i].min(dx * dx + dy * dy + dz * dz);
+        best = farther(best, (i, near[i]));
     }
     best
 }
@@ -65,6 +96,7 @@ fn farther(a: (usize, f32), b: (usize, f32)) -> (usize, f32) {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::geometry::dist2;
     use rand::{Rng, SeedableRng};
     use rand_pcg::Pcg64Mcg;
 

@@ -1,16 +1,21 @@
 //! The Feature Proposal Network in burn, its configuration and its model files.
 
 mod config;
+mod cpu_forward;
+mod dense;
 mod file;
+mod folded;
 mod fpn;
 mod input;
 mod mlp;
 mod segment;
 
 pub use config::FpnConfig;
+pub use dense::{Dense, DenseChain};
 pub use file::{
     MANIFEST_FORMAT, ModelError, ModelFiles, ModelManifest, Provenance, default_model_dir,
 };
+pub use folded::FoldedFpn;
 pub use fpn::{Fpn, FpnOutput, SIGMA_FLOOR};
 pub use input::{FpnBatch, PreparedCloud};
 pub use mlp::Mlp;

@@ -1,8 +1,10 @@
 use std::num::NonZero;
 
 use kiddo::{ImmutableKdTree, SquaredEuclidean};
-use nalgebra::{Matrix3, SymmetricEigen, Vector3};
+use nalgebra::{Matrix3, Vector3};
 use rayon::prelude::*;
+
+use super::eigen3::smallest_eigen;
 
 /// A unit surface normal and the surface variation lambda_min / (l0 + l1 + l2) in 0..=1/3.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -51,22 +53,14 @@ fn pca_normal(
         cov += d * d.transpose();
     }
     cov /= n;
-    let eig = SymmetricEigen::new(cov);
-    let (imin, _) = eig
-        .eigenvalues
-        .iter()
-        .enumerate()
-        .fold(
-            (0, f64::INFINITY),
-            |b, (i, &v)| if v < b.1 { (i, v) } else { b },
-        );
-    let sum: f64 = eig.eigenvalues.iter().map(|v| v.max(0.0)).sum();
+    let eig = smallest_eigen(&cov);
+    let sum: f64 = eig.values.iter().map(|v| v.max(0.0)).sum();
     let curvature = if sum > 0.0 {
-        (eig.eigenvalues[imin].max(0.0) / sum) as f32
+        (eig.values[0].max(0.0) / sum) as f32
     } else {
         0.0
     };
-    let mut normal = eig.eigenvectors.column(imin).into_owned();
+    let mut normal = Vector3::from(eig.vector);
     if normal.norm() == 0.0 || !normal.iter().all(|c| c.is_finite()) {
         normal = Vector3::z();
     }

@@ -15,14 +15,12 @@ use tower::ServiceBuilder;
 use tower_http::request_id::{MakeRequestUuid, PropagateRequestIdLayer, SetRequestIdLayer};
 use tower_http::trace::TraceLayer;
 
-use crate::detect::DetectOptions;
-
 use super::ServeError;
-use super::engine::{Detection, Job};
+use super::engine::Detection;
 use super::proto as pb;
 use super::proto::keypoint_detector_server::{KeypointDetector, KeypointDetectorServer};
+use super::request::job_from_proto;
 use super::state::AppState;
-use super::wire::{self, Layout};
 
 /// When a request reached the server, stamped before tonic decodes it.
 #[derive(Debug, Clone, Copy)]
@@ -90,45 +88,6 @@ fn arrival<T>(request: &Request<T>) -> Instant {
         .map_or_else(Instant::now, |a| a.0)
 }
 
-fn options_from_proto(o: Option<pb::DetectOptions>) -> DetectOptions {
-    let d = DetectOptions::default();
-    match o {
-        None => d,
-        Some(o) => DetectOptions {
-            keypoint_count: o.keypoint_count.map_or(d.keypoint_count, |k| k as usize),
-            sigma_threshold: o.sigma_threshold,
-            nms_radius: o.nms_radius.unwrap_or(d.nms_radius),
-            seed: o.seed.unwrap_or(d.seed),
-        },
-    }
-}
-
-/// Decodes and checks one request's cloud and options.
-fn job_from_proto(
-    state: &AppState,
-    cloud: Option<pb::Cloud>,
-    options: Option<pb::DetectOptions>,
-) -> Result<Job, ServeError> {
-    let Some(cloud) = cloud else {
-        return Err(ServeError::EmptyCloud {
-            field: "cloud".into(),
-            min: state.model.min_points,
-        });
-    };
-    let layout = match pb::Layout::try_from(cloud.layout) {
-        Ok(pb::Layout::Xyz) => Layout::Xyz,
-        Ok(pb::Layout::Xyzi) => Layout::Xyzi,
-        _ => {
-            return Err(ServeError::UnknownLayout {
-                field: "cloud.layout".into(),
-                got: cloud.layout.to_string(),
-            });
-        }
-    };
-    let decoded = wire::decode_cloud(&cloud.data, layout, state.limits.max_points, "cloud.data")?;
-    state.job(decoded, options_from_proto(options), "cloud.data")
-}
-
 fn to_proto(id: String, d: Detection, model_version: &str) -> pb::DetectResponse {
     let t = d.keypoints.timings;
     pb::DetectResponse {
@@ -179,7 +138,7 @@ async fn stream_item(service: &DetectorService, request: pb::DetectRequest) -> p
     let pb::DetectRequest { id, cloud, options } = request;
     let result = async {
         let permit = state.admission.try_acquire(1)?;
-        let job = job_from_proto(state, cloud, options)?;
+        let job = job_from_proto(&state.limits, &state.model, cloud, options)?;
         state.engine.detect(permit, job, deadline).await
     }
     .await;
@@ -204,7 +163,7 @@ impl KeypointDetector for DetectorService {
         let result = async {
             let permit = state.admission.try_acquire(1)?;
             let pb::DetectRequest { id, cloud, options } = request.into_inner();
-            let job = job_from_proto(state, cloud, options)?;
+            let job = job_from_proto(&state.limits, &state.model, cloud, options)?;
             let d = state.engine.detect(permit, job, deadline).await?;
             Ok(to_proto(id, d, &state.model.version))
         }
@@ -233,7 +192,12 @@ impl KeypointDetector for DetectorService {
             let mut inputs = Vec::with_capacity(requests.len());
             for r in requests {
                 ids.push(r.id);
-                inputs.push(job_from_proto(state, r.cloud, r.options));
+                inputs.push(job_from_proto(
+                    &state.limits,
+                    &state.model,
+                    r.cloud,
+                    r.options,
+                ));
             }
             let outcomes = state.detect_batch(permit, inputs, deadline).await?;
             let results = ids
@@ -393,20 +357,5 @@ mod tests {
         assert_eq!(parse_grpc_timeout("m"), None);
         assert_eq!(parse_grpc_timeout("-5m"), None);
         assert_eq!(parse_grpc_timeout("+5m"), None);
-    }
-
-    #[test]
-    fn absent_options_take_defaults_and_present_zero_stays_zero() {
-        assert_eq!(options_from_proto(None), DetectOptions::default());
-        let o = options_from_proto(Some(pb::DetectOptions {
-            keypoint_count: Some(0),
-            sigma_threshold: Some(0.5),
-            nms_radius: None,
-            seed: Some(7),
-        }));
-        assert_eq!(o.keypoint_count, 0);
-        assert_eq!(o.sigma_threshold, Some(0.5));
-        assert_eq!(o.nms_radius, 0.0);
-        assert_eq!(o.seed, 7);
     }
 }

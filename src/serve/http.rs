@@ -4,14 +4,13 @@ use std::sync::Arc;
 use std::time::Duration;
 
 use axum::body::Body;
-use axum::extract::{MatchedPath, Query, Request, State};
+use axum::extract::{MatchedPath, Request, State};
 use axum::middleware::{self, Next};
 use axum::response::{IntoResponse, Response};
 use axum::routing::{get, post};
 use axum::{Json, Router};
 use futures::StreamExt;
 use http::{HeaderMap, StatusCode, header};
-use serde::Deserialize;
 use tokio::net::TcpListener;
 use tokio::time::Instant;
 use tower::ServiceBuilder;
@@ -19,45 +18,20 @@ use tower_http::request_id::{MakeRequestUuid, PropagateRequestIdLayer, SetReques
 use tower_http::timeout::RequestBodyTimeoutLayer;
 use tower_http::trace::TraceLayer;
 
-use crate::cloud::PointCloud;
-use crate::detect::DetectOptions;
-
 use super::ServeError;
-use super::engine::{Detection, Job};
+use super::engine::Detection;
 use super::error::{ErrorBody, FailureReason};
 use super::health::Phase;
 use super::json;
+use super::linger::linger;
+use super::request::{self, BinaryParams, parse_json};
 use super::state::AppState;
-use super::wire::{self, Layout};
 
 /// Header carrying a request's deadline in milliseconds.
 pub const DEADLINE_HEADER: &str = "x-request-timeout-ms";
 
 /// The OpenAPI document at the repository root, served as is.
 pub const OPENAPI_YAML: &str = include_str!("../../openapi.yaml");
-
-/// Options of `POST /v1/detect` with an octet-stream body.
-#[derive(Debug, Deserialize)]
-#[serde(deny_unknown_fields)]
-struct BinaryParams {
-    keypoints: Option<usize>,
-    sigma_threshold: Option<f32>,
-    nms_radius: Option<f32>,
-    layout: Option<String>,
-    seed: Option<u64>,
-}
-
-impl BinaryParams {
-    fn options(&self) -> DetectOptions {
-        let d = DetectOptions::default();
-        DetectOptions {
-            keypoint_count: self.keypoints.unwrap_or(d.keypoint_count),
-            sigma_threshold: self.sigma_threshold,
-            nms_radius: self.nms_radius.unwrap_or(d.nms_radius),
-            seed: self.seed.unwrap_or(d.seed),
-        }
-    }
-}
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 enum BodyKind {
@@ -152,26 +126,6 @@ async fn read_body(
     Ok(out)
 }
 
-fn parse_json<T: serde::de::DeserializeOwned>(bytes: &[u8]) -> Result<T, ServeError> {
-    serde_json::from_slice(bytes).map_err(|e| ServeError::Malformed {
-        field: "body".into(),
-        detail: format!("invalid JSON: {e}"),
-    })
-}
-
-fn json_job(state: &AppState, request: json::DetectRequest) -> Result<Job, ServeError> {
-    if request.points.len() > state.limits.max_points {
-        return Err(ServeError::Cloud {
-            field: "points".into(),
-            source: crate::cloud::CloudError::TooManyPoints {
-                got: request.points.len(),
-                max: state.limits.max_points,
-            },
-        });
-    }
-    state.job(PointCloud::new(request.points), request.options, "points")
-}
-
 async fn detect(State(state): State<Arc<AppState>>, request: Request) -> Response {
     match detect_one(&state, request).await {
         Ok(body) => Json(body).into_response(),
@@ -190,16 +144,7 @@ async fn detect_one(
     let limits = &state.limits;
     let (id, job) = match body_kind(&parts.headers, false)? {
         BodyKind::Binary => {
-            let Query(params) = Query::<BinaryParams>::try_from_uri(&parts.uri).map_err(|e| {
-                ServeError::Malformed {
-                    field: "query".into(),
-                    detail: e.body_text(),
-                }
-            })?;
-            let layout = match &params.layout {
-                Some(name) => Layout::parse(name, "layout")?,
-                None => Layout::Xyzi,
-            };
+            let params = BinaryParams::from_query(parts.uri.query().unwrap_or(""))?;
             // Refuse an oversized cloud from its declared length, before reading a byte of it.
             if let Some(len) = parts
                 .headers
@@ -208,7 +153,7 @@ async fn detect_one(
                 .and_then(|s| s.parse::<usize>().ok())
                 .filter(|len| *len <= limits.max_body_bytes)
             {
-                layout.check_len(len, limits.max_points, "body")?;
+                params.layout()?.check_len(len, limits.max_points, "body")?;
             }
             let bytes = read_body(
                 &parts.headers,
@@ -217,8 +162,10 @@ async fn detect_one(
                 limits.body_timeout_ms,
             )
             .await?;
-            let cloud = wire::decode_cloud(&bytes, layout, limits.max_points, "body")?;
-            (None, state.job(cloud, params.options(), "body")?)
+            (
+                None,
+                request::job_from_binary(limits, &state.model, &params, &bytes)?,
+            )
         }
         BodyKind::Json => {
             let bytes = read_body(
@@ -230,7 +177,7 @@ async fn detect_one(
             .await?;
             let request: json::DetectRequest = parse_json(&bytes)?;
             let id = request.id.clone();
-            (id, json_job(state, request)?)
+            (id, request::job_from_json(limits, &state.model, request)?)
         }
     };
     let d: Detection = state.engine.detect(permit, job, deadline).await?;
@@ -272,7 +219,7 @@ async fn detect_many(
     let mut inputs = Vec::with_capacity(batch.requests.len());
     for r in batch.requests {
         ids.push(r.id.clone());
-        inputs.push(json_job(state, r));
+        inputs.push(request::job_from_json(limits, &state.model, r));
     }
     let outcomes = state.detect_batch(permit, inputs, deadline).await?;
     let results = ids
@@ -389,6 +336,7 @@ pub fn router(state: Arc<AppState>) -> Router {
         .route("/health/ready", get(ready))
         .route("/metrics", get(metrics))
         .route("/openapi.yaml", get(openapi))
+        .layer(middleware::from_fn_with_state(state.clone(), linger))
         .layer(middleware::from_fn_with_state(state.clone(), track))
         .layer(
             ServiceBuilder::new()

@@ -41,9 +41,7 @@ impl AppState {
         options: DetectOptions,
         cloud_field: &str,
     ) -> Result<Job, ServeError> {
-        self.limits
-            .check(&cloud, &options, &self.model, cloud_field)?;
-        Ok(Job { cloud, options })
+        super::request::checked_job(&self.limits, &self.model, cloud, options, cloud_field)
     }
 
     /// Runs the valid clouds of one batch request under `permit` (grown to cover them) and

@@ -25,6 +25,8 @@ pub struct TrainRun {
     pub validation_sequences: Vec<String>,
     pub out: PathBuf,
     pub resume: bool,
+    /// Start from this model's weights (fine-tuning) instead of a random initialisation.
+    pub init: Option<PathBuf>,
     pub checkpoint_every: Duration,
     /// The command line, recorded in the manifest.
     pub command: String,
@@ -67,7 +69,24 @@ pub fn train(run: &TrainRun) -> anyhow::Result<ModelManifest> {
             );
         }
         device.seed(run.settings.seed);
-        (Fpn::new(&run.settings.fpn, &device), optim, 0, 0.0)
+        let fpn = match &run.init {
+            Some(dir) => {
+                let (fpn, manifest) = ModelFiles::new(dir)
+                    .load(&device)
+                    .with_context(|| format!("--init {}", dir.display()))?;
+                if manifest.config != run.settings.fpn {
+                    bail!(
+                        "--init {} is a {} model; this run trains {}",
+                        dir.display(),
+                        manifest.config.name,
+                        run.settings.fpn.name
+                    );
+                }
+                fpn
+            }
+            None => Fpn::new(&run.settings.fpn, &device),
+        };
+        (fpn, optim, 0, 0.0)
     };
     std::fs::create_dir_all(&run.out)?;
     let mut log = std::fs::OpenOptions::new()

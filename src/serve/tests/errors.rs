@@ -342,6 +342,32 @@ async fn http_error_table() {
     assert!(metrics.contains("code=\"413\",method=\"/v1/detect\",transport=\"http\""));
 }
 
+/// A refused upload still gets its answer: without the lingering read, the server closing a socket
+/// with the body unread resets the connection and the client sees no 413 at all (issue seen in CI).
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn refused_uploads_get_their_answer_not_a_reset() {
+    let f = Fixture::start(config(), super::fixture::EchoDetector::new(Duration::ZERO)).await;
+    for (i, size) in [70_000usize, 1 << 20, 6 << 20]
+        .into_iter()
+        .cycle()
+        .take(24)
+        .enumerate()
+    {
+        // Fresh connections each time, as a load balancer's clients would open them.
+        let client = reqwest::Client::new();
+        let r = client
+            .post(f.url("/v1/detect"))
+            .header("content-type", "application/octet-stream")
+            .body(vec![0u8; size])
+            .send()
+            .await
+            .unwrap_or_else(|e| panic!("upload {i} of {size} bytes lost its answer: {e:?}"));
+        assert_eq!(r.status(), StatusCode::PAYLOAD_TOO_LARGE, "upload {i}");
+        let body: ErrorBody = r.json().await.unwrap();
+        assert!(body.error.contains("65536 bytes"), "{}", body.error);
+    }
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn api_key_guards_detection_on_both_transports_but_not_health() {
     let mut cfg = config();

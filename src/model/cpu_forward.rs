@@ -1,0 +1,291 @@
+use rayon::prelude::*;
+
+use super::dense::{DenseChain, matmul, max_over_groups};
+use super::folded::FoldedFpn;
+use super::{PreparedCloud, SIGMA_FLOOR};
+use crate::detect::Keypoint;
+
+/// Points one task sends through both PointNets: whole clusters, about this many rows, so a
+/// block's activations stay in cache between layers.
+const POINT_BLOCK: usize = 2048;
+/// Nodes one task sends through the kNN stage and the head.
+const NODE_BLOCK: usize = 64;
+
+/// Reusable buffers of one worker, so the hot loop allocates only while they grow.
+#[derive(Default)]
+struct Scratch {
+    input: Vec<f32>,
+    first: [Vec<f32>; 2],
+    second: [Vec<f32>; 2],
+    pooled: Vec<f32>,
+    max: Vec<f32>,
+    max_part: Vec<f32>,
+}
+
+/// The points of a cloud ordered by cluster: cluster `j` owns `points[start[j]..start[j + 1]]`.
+struct ClusterOrder {
+    start: Vec<usize>,
+    points: Vec<u32>,
+}
+
+impl ClusterOrder {
+    fn new(segment: &[u32], clusters: usize) -> Self {
+        let mut start = vec![0usize; clusters + 1];
+        for &s in segment {
+            start[s as usize + 1] += 1;
+        }
+        for j in 0..clusters {
+            start[j + 1] += start[j];
+        }
+        let mut next = start.clone();
+        let mut points = vec![0u32; segment.len()];
+        for (i, &s) in segment.iter().enumerate() {
+            points[next[s as usize]] = i as u32;
+            next[s as usize] += 1;
+        }
+        Self { start, points }
+    }
+
+    /// Consecutive cluster ranges of about `rows` points each.
+    fn blocks(&self, rows: usize) -> Vec<std::ops::Range<usize>> {
+        let clusters = self.start.len() - 1;
+        let mut blocks = Vec::new();
+        let mut first = 0;
+        for j in 0..clusters {
+            if self.start[j + 1] - self.start[first] >= rows || j + 1 == clusters {
+                blocks.push(first..j + 1);
+                first = j + 1;
+            }
+        }
+        blocks
+    }
+}
+
+impl FoldedFpn {
+    /// The network's M proposals (keypoint, sigma) for each prepared cloud, on all rayon threads.
+    /// Gives burn's `Fpn::forward` values up to float rounding (tests hold it to 1e-4).
+    pub fn forward(&self, clouds: &[&PreparedCloud]) -> Vec<Vec<Keypoint>> {
+        let m = self.config.nodes;
+        let rows = clouds.len() * m;
+        let orders: Vec<ClusterOrder> = clouds
+            .par_iter()
+            .map(|c| ClusterOrder::new(&c.segment, m))
+            .collect();
+        let tasks: Vec<(usize, std::ops::Range<usize>)> = orders
+            .iter()
+            .enumerate()
+            .flat_map(|(b, o)| o.blocks(POINT_BLOCK).into_iter().map(move |r| (b, r)))
+            .collect();
+        let p2 = self.pointnet2.out_width(0);
+        let pooled: Vec<(usize, usize, Vec<f32>)> = tasks
+            .par_iter()
+            .map_init(Scratch::default, |s, (b, range)| {
+                let g = self.point_block(clouds[*b], &orders[*b], range.clone(), s);
+                (*b, range.start, g)
+            })
+            .collect();
+        let mut global = vec![0.0f32; rows * p2];
+        for (b, first, g) in pooled {
+            let at = (b * m + first) * p2;
+            global[at..at + g.len()].copy_from_slice(&g);
+        }
+
+        // The node's own half of the first kNN layer, once per node.
+        let c0 = self.knn1_feature.d_out;
+        let mut node_part = vec![0.0f32; rows * c0];
+        node_part
+            .par_chunks_mut(NODE_BLOCK * c0)
+            .zip(global.par_chunks(NODE_BLOCK * p2))
+            .for_each(|(out, g)| {
+                let f = &self.knn1_feature;
+                matmul(g, g.len() / p2, p2, &f.weight, c0, out, false);
+                super::dense::bias_act(out, &f.bias, false);
+            });
+
+        let k2 = self.knn2_rest.out_width(self.knn2_own.d_out);
+        let mut aggregated = vec![0.0f32; rows * k2];
+        aggregated
+            .par_chunks_mut(NODE_BLOCK * k2)
+            .enumerate()
+            .for_each_init(Scratch::default, |s, (block, out)| {
+                let first = block * NODE_BLOCK;
+                self.node_block(clouds, first, out.len() / k2, &node_part, s, out);
+            });
+
+        let mut proposals = vec![
+            Keypoint {
+                position: [0.0; 3],
+                sigma: 0.0
+            };
+            rows
+        ];
+        proposals
+            .par_chunks_mut(NODE_BLOCK)
+            .enumerate()
+            .for_each_init(Scratch::default, |s, (block, out)| {
+                let first = block * NODE_BLOCK;
+                let n = out.len();
+                s.input.clear();
+                for r in first..first + n {
+                    s.input.extend_from_slice(&global[r * p2..(r + 1) * p2]);
+                    s.input.extend_from_slice(&aggregated[r * k2..(r + 1) * k2]);
+                }
+                let head = run(&self.head, &s.input, n, &mut s.first);
+                for (i, kp) in out.iter_mut().enumerate() {
+                    let r = first + i;
+                    let mean = clouds[r / m].means[r % m];
+                    let o = &head[i * 4..i * 4 + 4];
+                    kp.position = [o[0] + mean[0], o[1] + mean[1], o[2] + mean[2]];
+                    kp.sigma = softplus(o[3]) + SIGMA_FLOOR;
+                }
+            });
+        let mut proposals = proposals.into_iter();
+        clouds
+            .iter()
+            .map(|_| proposals.by_ref().take(m).collect())
+            .collect()
+    }
+
+    /// Both PointNets over the clusters `range` of one cloud; returns their pooled features
+    /// (`range.len()` rows of the second PointNet's width, zero for an empty cluster).
+    fn point_block(
+        &self,
+        cloud: &PreparedCloud,
+        order: &ClusterOrder,
+        range: std::ops::Range<usize>,
+        s: &mut Scratch,
+    ) -> Vec<f32> {
+        let members = &order.points[order.start[range.start]..order.start[range.end]];
+        let rows = members.len();
+        s.input.clear();
+        for &i in members {
+            let i = i as usize;
+            s.input.extend_from_slice(&cloud.features[i * 7..i * 7 + 7]);
+        }
+        let h1 = run(&self.pointnet1, &s.input, rows, &mut s.first);
+        let p1 = h1.len() / rows.max(1);
+        cluster_max(h1, p1, order, range.clone(), &mut s.pooled);
+        // Second PointNet input: each point's features beside its cluster's pooled features.
+        let mut second_in = std::mem::take(&mut s.max);
+        second_in.clear();
+        let base = order.start[range.start];
+        for (local, j) in range.clone().enumerate() {
+            for row in order.start[j]..order.start[j + 1] {
+                let row = row - base;
+                second_in.extend_from_slice(&h1[row * p1..(row + 1) * p1]);
+                second_in.extend_from_slice(&s.pooled[local * p1..(local + 1) * p1]);
+            }
+        }
+        let h2 = run(&self.pointnet2, &second_in, rows, &mut s.second);
+        let p2 = self.pointnet2.out_width(2 * p1);
+        let mut g = Vec::with_capacity(range.len() * p2);
+        cluster_max(h2, p2, order, range, &mut g);
+        s.max = second_in;
+        g
+    }
+
+    /// The kNN stage for `n` nodes from global row `first`: writes each node's aggregated
+    /// features (`n` rows of the last kNN width) into `out`.
+    fn node_block(
+        &self,
+        clouds: &[&PreparedCloud],
+        first: usize,
+        n: usize,
+        node_part: &[f32],
+        s: &mut Scratch,
+        out: &mut [f32],
+    ) {
+        let m = self.config.nodes;
+        let k = self.config.knn;
+        let c0 = self.knn1_feature.d_out;
+        let w_off = &self.knn1_offset.weight;
+        // First layer: the node's precomputed half plus the offset half, per neighbour.
+        s.input.clear();
+        for r in first..first + n {
+            let cloud = clouds[r / m];
+            let base = r - r % m;
+            let own = cloud.means[r % m];
+            for &nb in &cloud.neighbors[(r % m) * k..(r % m + 1) * k] {
+                let q = cloud.means[nb as usize];
+                let d = [q[0] - own[0], q[1] - own[1], q[2] - own[2]];
+                let start = s.input.len();
+                let at = (base + nb as usize) * c0;
+                s.input.extend_from_slice(&node_part[at..at + c0]);
+                for (c, v) in s.input[start..].iter_mut().enumerate() {
+                    *v += d[0] * w_off[c] + d[1] * w_off[c0 + c] + d[2] * w_off[2 * c0 + c];
+                    if self.knn1_relu {
+                        *v = v.max(0.0);
+                    }
+                }
+            }
+        }
+        let rows = n * k;
+        let f = run(&self.knn1_rest, &s.input, rows, &mut s.first);
+        let c1 = self.knn2_own.d_in;
+        max_over_groups(f, k, c1, &mut s.max);
+        self.knn2_max.apply(&s.max, n, &mut s.max_part);
+        // After the max: each neighbour's own half plus the node's max half, once per node.
+        let w = self.knn2_own.d_out;
+        s.pooled.resize(rows * w, 0.0);
+        matmul(f, rows, c1, &self.knn2_own.weight, w, &mut s.pooled, false);
+        for (i, row) in s.pooled.chunks_exact_mut(w).enumerate() {
+            let node = &s.max_part[(i / k) * w..(i / k + 1) * w];
+            for (v, p) in row.iter_mut().zip(node) {
+                *v += p;
+                if self.knn2_relu {
+                    *v = v.max(0.0);
+                }
+            }
+        }
+        let h = run(&self.knn2_rest, &s.pooled, rows, &mut s.second);
+        let k2 = h.len() / rows;
+        max_over_groups(h, k, k2, &mut s.max);
+        out.copy_from_slice(&s.max);
+    }
+}
+
+/// Runs a chain and borrows its result (the input itself when the chain is empty).
+fn run<'a>(
+    chain: &DenseChain,
+    input: &'a [f32],
+    rows: usize,
+    scratch: &'a mut [Vec<f32>; 2],
+) -> &'a [f32] {
+    match chain.run(input, rows, scratch) {
+        Some(i) => &scratch[i],
+        None => input,
+    }
+}
+
+/// Max over each cluster's rows of `x` (rows in cluster order from `range.start`), zero for
+/// an empty cluster as in burn's `segment_max`.
+fn cluster_max(
+    x: &[f32],
+    c: usize,
+    order: &ClusterOrder,
+    range: std::ops::Range<usize>,
+    out: &mut Vec<f32>,
+) {
+    out.clear();
+    let base = order.start[range.start];
+    for j in range {
+        let (lo, hi) = (order.start[j] - base, order.start[j + 1] - base);
+        if lo == hi {
+            out.extend(std::iter::repeat_n(0.0, c));
+            continue;
+        }
+        let start = out.len();
+        out.extend_from_slice(&x[lo * c..(lo + 1) * c]);
+        for row in x[(lo + 1) * c..hi * c].chunks_exact(c) {
+            out[start..]
+                .iter_mut()
+                .zip(row)
+                .for_each(|(m, v)| *m = m.max(*v));
+        }
+    }
+}
+
+/// ln(1 + e^x), stable for large |x|.
+fn softplus(x: f32) -> f32 {
+    x.max(0.0) + (-x.abs()).exp().ln_1p()
+}

@@ -1,0 +1,117 @@
+use burn::nn::{BatchNorm, Linear};
+use burn::tensor::Tensor;
+
+use super::dense::{Dense, DenseChain};
+use super::{Fpn, FpnConfig, Mlp};
+
+/// The FPN's weights laid out for the CPU inference path: batch norm folded into each linear
+/// layer (exact at inference, where BN is an affine map of its running statistics), and the
+/// layers whose input is a concatenation split so that the per-node half runs once per node.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FoldedFpn {
+    pub config: FpnConfig,
+    pub pointnet1: DenseChain,
+    pub pointnet2: DenseChain,
+    /// First kNN layer, rows multiplying the neighbour offset (3 wide), no bias.
+    pub knn1_offset: Dense,
+    /// First kNN layer, rows multiplying the node's pooled features, with the bias (no ReLU yet).
+    pub knn1_feature: Dense,
+    /// Whether the first kNN layer ends in ReLU.
+    pub knn1_relu: bool,
+    pub knn1_rest: DenseChain,
+    /// First layer after the max: rows multiplying the max over neighbours, with the bias.
+    pub knn2_max: Dense,
+    /// Same layer, rows multiplying each neighbour's own features, no bias.
+    pub knn2_own: Dense,
+    pub knn2_relu: bool,
+    pub knn2_rest: DenseChain,
+    pub head: DenseChain,
+}
+
+impl FoldedFpn {
+    /// Reads the weights (and BN running statistics) of a burn FPN.
+    pub fn from_fpn(fpn: &Fpn, config: &FpnConfig) -> Self {
+        let knn1 = fold_mlp(&fpn.knn1);
+        let knn2 = fold_mlp(&fpn.knn2);
+        let p2 = knn1[0].d_in - 3;
+        let c1 = knn2[0].d_in / 2;
+        let mut knn1_feature = knn1[0].slice_inputs(3..3 + p2);
+        knn1_feature.bias = knn1[0].bias.clone();
+        let mut knn2_max = knn2[0].slice_inputs(0..c1);
+        knn2_max.bias = knn2[0].bias.clone();
+        Self {
+            config: config.clone(),
+            pointnet1: DenseChain {
+                layers: fold_mlp(&fpn.pointnet1),
+            },
+            pointnet2: DenseChain {
+                layers: fold_mlp(&fpn.pointnet2),
+            },
+            knn1_offset: knn1[0].slice_inputs(0..3),
+            knn1_feature,
+            knn1_relu: knn1[0].relu,
+            knn1_rest: DenseChain {
+                layers: knn1[1..].to_vec(),
+            },
+            knn2_max,
+            knn2_own: knn2[0].slice_inputs(c1..2 * c1),
+            knn2_relu: knn2[0].relu,
+            knn2_rest: DenseChain {
+                layers: knn2[1..].to_vec(),
+            },
+            head: DenseChain {
+                layers: fold_mlp(&fpn.head),
+            },
+        }
+    }
+}
+
+/// Each layer of an MLP with its BN (if any) folded: `W' = W s`, `b' = (b - mean) s + beta`,
+/// where `s = gamma / sqrt(var + eps)` per output channel.
+fn fold_mlp(mlp: &Mlp) -> Vec<Dense> {
+    mlp.linears
+        .iter()
+        .enumerate()
+        .map(|(i, linear)| fold_layer(linear, mlp.norms.get(i)))
+        .collect()
+}
+
+fn fold_layer(linear: &Linear, norm: Option<&BatchNorm>) -> Dense {
+    let [d_in, d_out] = linear.weight.dims();
+    let mut weight = values(linear.weight.val());
+    let mut bias = match &linear.bias {
+        Some(b) => values(b.val()),
+        None => vec![0.0; d_out],
+    };
+    if let Some(bn) = norm {
+        let gamma = values(bn.gamma.val());
+        let beta = values(bn.beta.val());
+        let mean = values(bn.running_mean.value());
+        let var = values(bn.running_var.value());
+        let scale: Vec<f32> = gamma
+            .iter()
+            .zip(&var)
+            .map(|(g, v)| g / (v + bn.epsilon as f32).sqrt())
+            .collect();
+        for row in weight.chunks_exact_mut(d_out) {
+            row.iter_mut().zip(&scale).for_each(|(w, s)| *w *= s);
+        }
+        for c in 0..d_out {
+            bias[c] = (bias[c] - mean[c]) * scale[c] + beta[c];
+        }
+    }
+    Dense {
+        d_in,
+        d_out,
+        weight,
+        bias,
+        relu: norm.is_some(),
+    }
+}
+
+fn values<const D: usize>(t: Tensor<D>) -> Vec<f32> {
+    t.into_data()
+        .convert::<f32>()
+        .try_into_vec::<f32>()
+        .expect("f32 weights")
+}

@@ -1,0 +1,191 @@
+//! Requests as the transports receive them, turned into checked jobs: pure functions of the
+//! bytes, the limits and the model, shared by gRPC and HTTP and driven by the fuzz targets.
+
+use serde::Deserialize;
+
+use crate::cloud::PointCloud;
+use crate::detect::DetectOptions;
+
+use super::ServeError;
+use super::engine::Job;
+use super::json;
+use super::limits::Limits;
+use super::model_info::ModelInfo;
+use super::proto as pb;
+use super::wire::{self, Layout};
+
+/// Checks a decoded cloud and its options; `cloud_field` names the cloud in messages.
+pub fn checked_job(
+    limits: &Limits,
+    model: &ModelInfo,
+    cloud: PointCloud,
+    options: DetectOptions,
+    cloud_field: &str,
+) -> Result<Job, ServeError> {
+    limits.check(&cloud, &options, model, cloud_field)?;
+    Ok(Job { cloud, options })
+}
+
+/// Options of a protobuf request; absent fields take the defaults, present zeros stay zero.
+pub fn options_from_proto(o: Option<pb::DetectOptions>) -> DetectOptions {
+    let d = DetectOptions::default();
+    match o {
+        None => d,
+        Some(o) => DetectOptions {
+            keypoint_count: o.keypoint_count.map_or(d.keypoint_count, |k| k as usize),
+            sigma_threshold: o.sigma_threshold,
+            nms_radius: o.nms_radius.unwrap_or(d.nms_radius),
+            seed: o.seed.unwrap_or(d.seed),
+        },
+    }
+}
+
+/// Decodes and checks one protobuf request's cloud and options.
+pub fn job_from_proto(
+    limits: &Limits,
+    model: &ModelInfo,
+    cloud: Option<pb::Cloud>,
+    options: Option<pb::DetectOptions>,
+) -> Result<Job, ServeError> {
+    let Some(cloud) = cloud else {
+        return Err(ServeError::EmptyCloud {
+            field: "cloud".into(),
+            min: model.min_points,
+        });
+    };
+    let layout = match pb::Layout::try_from(cloud.layout) {
+        Ok(pb::Layout::Xyz) => Layout::Xyz,
+        Ok(pb::Layout::Xyzi) => Layout::Xyzi,
+        _ => {
+            return Err(ServeError::UnknownLayout {
+                field: "cloud.layout".into(),
+                got: cloud.layout.to_string(),
+            });
+        }
+    };
+    let decoded = wire::decode_cloud(&cloud.data, layout, limits.max_points, "cloud.data")?;
+    checked_job(
+        limits,
+        model,
+        decoded,
+        options_from_proto(options),
+        "cloud.data",
+    )
+}
+
+/// A JSON body's bytes as a value of `T`, or 400 naming the body.
+pub fn parse_json<T: serde::de::DeserializeOwned>(bytes: &[u8]) -> Result<T, ServeError> {
+    serde_json::from_slice(bytes).map_err(|e| ServeError::Malformed {
+        field: "body".into(),
+        detail: format!("invalid JSON: {e}"),
+    })
+}
+
+/// Checks one JSON request (a `POST /v1/detect` body or one item of a batch).
+pub fn job_from_json(
+    limits: &Limits,
+    model: &ModelInfo,
+    request: json::DetectRequest,
+) -> Result<Job, ServeError> {
+    if request.points.len() > limits.max_points {
+        return Err(ServeError::Cloud {
+            field: "points".into(),
+            source: crate::cloud::CloudError::TooManyPoints {
+                got: request.points.len(),
+                max: limits.max_points,
+            },
+        });
+    }
+    checked_job(
+        limits,
+        model,
+        PointCloud::new(request.points),
+        request.options,
+        "points",
+    )
+}
+
+/// Options of `POST /v1/detect` with an octet-stream body, from the query string.
+#[derive(Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct BinaryParams {
+    pub keypoints: Option<usize>,
+    pub sigma_threshold: Option<f32>,
+    pub nms_radius: Option<f32>,
+    pub layout: Option<String>,
+    pub seed: Option<u64>,
+}
+
+impl BinaryParams {
+    /// Parses a query string (without the `?`); unknown and malformed parameters are refused.
+    pub fn from_query(query: &str) -> Result<Self, ServeError> {
+        serde_urlencoded::from_str(query).map_err(|e| ServeError::Malformed {
+            field: "query".into(),
+            detail: format!("Failed to deserialize query string: {e}"),
+        })
+    }
+
+    pub fn options(&self) -> DetectOptions {
+        let d = DetectOptions::default();
+        DetectOptions {
+            keypoint_count: self.keypoints.unwrap_or(d.keypoint_count),
+            sigma_threshold: self.sigma_threshold,
+            nms_radius: self.nms_radius.unwrap_or(d.nms_radius),
+            seed: self.seed.unwrap_or(d.seed),
+        }
+    }
+
+    pub fn layout(&self) -> Result<Layout, ServeError> {
+        match &self.layout {
+            Some(name) => Layout::parse(name, "layout"),
+            None => Ok(Layout::Xyzi),
+        }
+    }
+}
+
+/// Checks an octet-stream request: its body bytes under the query's layout and options.
+pub fn job_from_binary(
+    limits: &Limits,
+    model: &ModelInfo,
+    params: &BinaryParams,
+    body: &[u8],
+) -> Result<Job, ServeError> {
+    let layout = params.layout()?;
+    let cloud = wire::decode_cloud(body, layout, limits.max_points, "body")?;
+    checked_job(limits, model, cloud, params.options(), "body")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn absent_options_take_defaults_and_present_zero_stays_zero() {
+        assert_eq!(options_from_proto(None), DetectOptions::default());
+        let o = options_from_proto(Some(pb::DetectOptions {
+            keypoint_count: Some(0),
+            sigma_threshold: Some(0.5),
+            nms_radius: None,
+            seed: Some(7),
+        }));
+        assert_eq!(o.keypoint_count, 0);
+        assert_eq!(o.sigma_threshold, Some(0.5));
+        assert_eq!(o.nms_radius, 0.0);
+        assert_eq!(o.seed, 7);
+    }
+
+    #[test]
+    fn query_strings_parse_or_name_the_query() {
+        let p = BinaryParams::from_query("keypoints=5&layout=xyz&sigma_threshold=0.5").unwrap();
+        assert_eq!(p.options().keypoint_count, 5);
+        assert_eq!(p.layout().unwrap(), Layout::Xyz);
+        assert_eq!(
+            BinaryParams::from_query("").unwrap().options(),
+            DetectOptions::default()
+        );
+        for bad in ["keypoint=4", "keypoints=many", "seed=-1"] {
+            let e = BinaryParams::from_query(bad).unwrap_err();
+            assert!(e.to_string().contains("query"), "{bad}: {e}");
+        }
+    }
+}

@@ -1,0 +1,46 @@
+#!/usr/bin/env python3
+"""Times Open3D's ISS (compute_iss_keypoints, the paper's parameters) on xyz files.
+
+Usage: iss_open3d_timing.py REPEAT FILE.xyz...  (one "x y z" line per point)
+Prints, per file, "FILE MEDIAN_SECONDS KEYPOINTS" (detection only, after one warm-up run),
+on all cores Open3D uses by default.
+"""
+import statistics
+import sys
+import time
+
+import numpy as np
+import open3d as o3d
+
+
+def iss(cloud):
+    return o3d.geometry.keypoint.compute_iss_keypoints(
+        cloud,
+        salient_radius=2.0,
+        non_max_radius=2.0,
+        gamma_21=0.975,
+        gamma_32=0.975,
+        min_neighbors=5,
+    )
+
+
+def main() -> int:
+    if len(sys.argv) < 3:
+        print(__doc__, file=sys.stderr)
+        return 2
+    repeat = int(sys.argv[1])
+    for path in sys.argv[2:]:
+        points = np.loadtxt(path, dtype=np.float64, ndmin=2)
+        cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
+        keypoints = iss(cloud)
+        times = []
+        for _ in range(repeat):
+            start = time.perf_counter()
+            keypoints = iss(cloud)
+            times.append(time.perf_counter() - start)
+        print(f"{path} {statistics.median(times):.6f} {len(keypoints.points)}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
