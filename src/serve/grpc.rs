@@ -7,8 +7,8 @@ use std::time::Duration;
 use futures::{Stream, StreamExt};
 use tokio::net::TcpListener;
 use tokio::time::Instant;
-use tokio_stream::wrappers::TcpListenerStream;
 use tonic::metadata::MetadataMap;
+use tonic::transport::server::TcpIncoming;
 use tonic::service::interceptor::InterceptedService;
 use tonic::{Request, Response, Status, Streaming};
 use tower::ServiceBuilder;
@@ -334,7 +334,14 @@ pub async fn serve(state: Arc<AppState>, listener: TcpListener) -> Result<(), St
         .add_service(reflection_v1)
         .add_service(reflection_v1alpha)
         .add_service(detector)
-        .serve_with_incoming_shutdown(TcpListenerStream::new(listener), state.stop.wait())
+        .serve_with_incoming_shutdown(
+            // The builder's tcp_nodelay covers only sockets tonic binds itself; without it on
+            // ours, Nagle's algorithm held small responses back (+14 ms p50 measured).
+            TcpIncoming::from(listener)
+                .with_nodelay(Some(true))
+                .with_keepalive(Some(Duration::from_secs(60))),
+            state.stop.wait(),
+        )
         .await
         .map_err(|e| format!("gRPC server: {e}"))
 }

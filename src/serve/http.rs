@@ -7,6 +7,7 @@ use axum::body::Body;
 use axum::extract::{MatchedPath, Request, State};
 use axum::middleware::{self, Next};
 use axum::response::{IntoResponse, Response};
+use axum::serve::ListenerExt;
 use axum::routing::{get, post};
 use axum::{Json, Router};
 use futures::StreamExt;
@@ -358,6 +359,10 @@ pub fn router(state: Arc<AppState>) -> Router {
 /// Serves the HTTP API on `listener` until the server's stop signal.
 pub async fn serve(state: Arc<AppState>, listener: TcpListener) -> Result<(), String> {
     let stop = state.stop.wait();
+    // Small JSON answers go out at once rather than waiting on Nagle's algorithm.
+    let listener = listener.tap_io(|tcp| {
+        let _ = tcp.set_nodelay(true);
+    });
     axum::serve(listener, router(state))
         .with_graceful_shutdown(stop)
         .await
