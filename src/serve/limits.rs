@@ -16,6 +16,7 @@ pub const DEFAULT_MAX_STREAM_IN_FLIGHT: usize = 4;
 pub const DEFAULT_MAX_CONCURRENT_STREAMS: u32 = 128;
 pub const DEFAULT_DEADLINE_MS: u64 = 30_000;
 pub const DEFAULT_BODY_TIMEOUT_MS: u64 = 10_000;
+pub const DEFAULT_HEADER_TIMEOUT_MS: u64 = 10_000;
 
 /// Request limits, shared by both transports.
 #[derive(Debug, Clone, PartialEq, clap::Args)]
@@ -44,6 +45,10 @@ pub struct Limits {
     /// Longest time in milliseconds to receive an HTTP request body (slow clients are cut off).
     #[arg(long, env = "USIP_BODY_TIMEOUT_MS", default_value_t = DEFAULT_BODY_TIMEOUT_MS)]
     pub body_timeout_ms: u64,
+    /// Longest time in milliseconds to receive an HTTP/1 request's headers (trickling clients are
+    /// disconnected, so they cannot hold connections open).
+    #[arg(long, env = "USIP_HEADER_TIMEOUT_MS", default_value_t = DEFAULT_HEADER_TIMEOUT_MS)]
+    pub header_timeout_ms: u64,
     /// Seconds after which a gRPC connection is closed gracefully, so clients behind a plain
     /// (connection-pinning) load balancer reconnect and spread again; 0 = never.
     #[arg(long, env = "USIP_MAX_CONNECTION_AGE_S", default_value_t = 0)]
@@ -61,6 +66,7 @@ impl Default for Limits {
             max_concurrent_streams: DEFAULT_MAX_CONCURRENT_STREAMS,
             default_deadline_ms: DEFAULT_DEADLINE_MS,
             body_timeout_ms: DEFAULT_BODY_TIMEOUT_MS,
+            header_timeout_ms: DEFAULT_HEADER_TIMEOUT_MS,
             max_connection_age_s: 0,
         }
     }
@@ -81,6 +87,7 @@ impl Limits {
             ),
             ("--default-deadline-ms", self.default_deadline_ms),
             ("--body-timeout-ms", self.body_timeout_ms),
+            ("--header-timeout-ms", self.header_timeout_ms),
         ];
         if let Some((name, _)) = positive.iter().find(|(_, v)| *v == 0) {
             return Err(format!("{name} must be at least 1"));

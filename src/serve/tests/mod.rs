@@ -5,4 +5,5 @@ mod errors;
 mod fixture;
 mod lifecycle;
 mod real_model;
+mod slow_clients;
 mod stream;
