@@ -72,6 +72,8 @@ pub struct ServeConfig {
     pub limits: Limits,
     #[command(flatten)]
     pub batching: BatchingConfig,
+    #[command(flatten)]
+    pub tls: super::tls::TlsArgs,
     /// Log format: text for people, json for log collectors.
     #[arg(long, env = "USIP_LOG_FORMAT", value_enum, default_value_t = LogFormat::Text)]
     pub log_format: LogFormat,
@@ -94,6 +96,7 @@ impl ServeConfig {
             model: None,
             limits: Limits::default(),
             batching: BatchingConfig::default(),
+            tls: super::tls::TlsArgs::default(),
             log_format: LogFormat::Text,
             api_key: None,
             drain_timeout_s: 30,

@@ -270,7 +270,11 @@ impl KeypointDetector for DetectorService {
 
 /// Serves KeypointDetector (behind the API key), grpc.health.v1 and reflection v1 + v1alpha on `listener`
 /// until the server's stop signal.
-pub async fn serve(state: Arc<AppState>, listener: TcpListener) -> Result<(), String> {
+pub async fn serve(
+    state: Arc<AppState>,
+    listener: TcpListener,
+    tls: Option<tonic::transport::ServerTlsConfig>,
+) -> Result<(), String> {
     let health = tonic_health::pb::health_server::HealthServer::new(
         tonic_health::server::HealthService::from_health_reporter(state.readiness.reporter()),
     );
@@ -320,6 +324,11 @@ pub async fn serve(state: Arc<AppState>, listener: TcpListener) -> Result<(), St
         )
         .layer(PropagateRequestIdLayer::x_request_id());
     let mut builder = tonic::transport::Server::builder();
+    if let Some(tls) = tls {
+        builder = builder
+            .tls_config(tls)
+            .map_err(|e| format!("gRPC TLS: {e}"))?;
+    }
     if state.limits.max_connection_age_s > 0 {
         builder =
             builder.max_connection_age(Duration::from_secs(state.limits.max_connection_age_s));

@@ -17,6 +17,7 @@ use hyper_util::server::graceful::GracefulShutdown;
 use hyper_util::service::TowerToHyperService;
 use tokio::net::TcpListener;
 use tokio::time::Instant;
+use tokio_rustls::TlsAcceptor;
 use tower::ServiceBuilder;
 use tower_http::request_id::{MakeRequestUuid, PropagateRequestIdLayer, SetRequestIdLayer};
 use tower_http::timeout::RequestBodyTimeoutLayer;
@@ -362,7 +363,11 @@ pub fn router(state: Arc<AppState>) -> Router {
 /// Serves the HTTP API on `listener` until the server's stop signal, then lets open connections
 /// finish. hyper's own connection builder rather than `axum::serve`, which sets no header
 /// timeout and no HTTP/2 keepalive, so slow or half-open clients could hold connections forever.
-pub async fn serve(state: Arc<AppState>, listener: TcpListener) -> Result<(), String> {
+pub async fn serve(
+    state: Arc<AppState>,
+    listener: TcpListener,
+    tls: Option<TlsAcceptor>,
+) -> Result<(), String> {
     let app = router(state.clone());
     let mut builder = auto::Builder::new(TokioExecutor::new());
     builder
@@ -394,10 +399,29 @@ pub async fn serve(state: Arc<AppState>, listener: TcpListener) -> Result<(), St
         // Small JSON answers go out at once rather than waiting on Nagle's algorithm.
         let _ = tcp.set_nodelay(true);
         let service = TowerToHyperService::new(app.clone());
-        let connection = builder.serve_connection_with_upgrades(TokioIo::new(tcp), service);
-        let connection = graceful.watch(connection.into_owned());
+        let (builder, watcher) = (builder.clone(), graceful.watcher());
+        let handshake = Duration::from_millis(state.limits.header_timeout_ms);
+        let tls = tls.clone();
         tokio::spawn(async move {
-            if let Err(e) = connection.await {
+            let result = match tls {
+                None => {
+                    let connection =
+                        builder.serve_connection_with_upgrades(TokioIo::new(tcp), service);
+                    watcher.watch(connection.into_owned()).await
+                }
+                // The handshake shares the header timeout, so a silent client cannot hold it open.
+                Some(acceptor) => match tokio::time::timeout(handshake, acceptor.accept(tcp)).await
+                {
+                    Ok(Ok(stream)) => {
+                        let connection =
+                            builder.serve_connection_with_upgrades(TokioIo::new(stream), service);
+                        watcher.watch(connection.into_owned()).await
+                    }
+                    Ok(Err(e)) => Err(e.into()),
+                    Err(_) => Err("TLS handshake timed out".into()),
+                },
+            };
+            if let Err(e) = result {
                 tracing::debug!(error = %e, "HTTP connection ended with an error");
             }
         });

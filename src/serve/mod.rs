@@ -21,6 +21,7 @@ pub mod request;
 pub mod server;
 pub mod shutdown;
 pub mod state;
+pub mod tls;
 pub mod wire;
 
 #[cfg(test)]

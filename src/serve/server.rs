@@ -64,6 +64,12 @@ impl Server {
         model: ModelInfo,
     ) -> Result<Self, StartError> {
         config.validate().map_err(StartError::Config)?;
+        let tls = config.tls.load().map_err(StartError::Config)?;
+        let http_tls = tls
+            .as_ref()
+            .map(|t| t.acceptor())
+            .transpose()
+            .map_err(StartError::Config)?;
         let metrics = Metrics::new();
         metrics.set_model(&model);
         let readiness = Arc::new(Readiness::new().await);
@@ -104,10 +110,14 @@ impl Server {
         let grpc_addr = local(&grpc_listener, config.grpc_addr)?;
         let http_addr = local(&http_listener, config.http_addr)?;
         let listeners = vec![
-            tokio::spawn(grpc::serve(state.clone(), grpc_listener)),
-            tokio::spawn(http::serve(state.clone(), http_listener)),
+            tokio::spawn(grpc::serve(
+                state.clone(),
+                grpc_listener,
+                tls.as_ref().map(|t| t.tonic_config()),
+            )),
+            tokio::spawn(http::serve(state.clone(), http_listener, http_tls)),
         ];
-        tracing::info!(%grpc_addr, %http_addr, model = %state.model.name, version = %state.model.version, "listening");
+        tracing::info!(%grpc_addr, %http_addr, tls = tls.is_some(), model = %state.model.name, version = %state.model.version, "listening");
         let warm_up = tokio::spawn(warm_up(state.clone()));
         Ok(Self {
             grpc_addr,

@@ -7,3 +7,4 @@ mod lifecycle;
 mod real_model;
 mod slow_clients;
 mod stream;
+mod tls;
