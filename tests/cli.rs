@@ -126,3 +126,42 @@ fn detect_writes_every_format_and_reports_bad_files() {
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("not found"));
 }
+
+/// A corrupt or missing model stops `usip serve` before it listens: exit non-zero, a message
+/// naming the file, and no port ever opened (so no health check can report SERVING).
+#[test]
+fn serve_refuses_a_corrupt_or_missing_model_before_listening() {
+    let dir = tempfile::tempdir().unwrap();
+    let model = tiny_model(dir.path());
+    let weights = model.join("weights.bpk");
+    let mut bytes = std::fs::read(&weights).unwrap();
+    let mid = bytes.len() / 2;
+    bytes[mid] ^= 0x5a;
+    std::fs::write(&weights, bytes).unwrap();
+    let port = std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port();
+    for (path, needle) in [
+        (model.clone(), "corrupt or truncated"),
+        (dir.path().join("absent"), "not found"),
+    ] {
+        let out = usip()
+            .args(["serve", "--grpc-addr", "127.0.0.1:0", "--http-addr"])
+            .arg(format!("127.0.0.1:{port}"))
+            .arg("--model")
+            .arg(&path)
+            .output()
+            .unwrap();
+        assert!(!out.status.success(), "serve started on a bad model");
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(
+            err.contains(needle) && err.contains(&*path.to_string_lossy()),
+            "{err}"
+        );
+        let stdout = String::from_utf8_lossy(&out.stdout);
+        assert!(!stdout.contains("listening"), "{stdout}");
+        assert!(std::net::TcpStream::connect(("127.0.0.1", port)).is_err());
+    }
+}
