@@ -12,13 +12,14 @@ use super::checks::{
 use super::harness::ServerProcess;
 use super::scans::{self, Sequence, in_process_detector, request};
 
-/// The shipped model (1800 steps) puts up to 4 of 64 keypoints a scan 1.1-3.1 m from the nearest
-/// raw point (sparse far rings), identically in process, while every keypoint under the sigma
-/// threshold (the stable half) stays within 0.75 m: so all thresholded and 90% of all keypoints
-/// within `NEAR`, every one within `FARTHEST`. A broken wire (scrambled floats, layout) fails these.
+/// The shipped model (0.2.0, fine-tuned with lambda 0.1) puts at most 2 of 64 keypoints a scan
+/// beyond 1 m of the nearest raw point (farthest 1.42 m, on sparse far rings; identically in
+/// process), while every keypoint under the sigma threshold (the stable half) stays within
+/// 0.7 m: so all thresholded and 95% of all keypoints within `NEAR`, every one within
+/// `FARTHEST`. A broken wire (scrambled floats, layout) fails these.
 const NEAR: f32 = 1.0;
-const NEAR_SHARE: f64 = 0.9;
-const FARTHEST: f32 = 5.0;
+const NEAR_SHARE: f64 = 0.95;
+const FARTHEST: f32 = 2.0;
 
 /// Keypoints asked per scan (the `usip eval` default of the shipped-model tests).
 const KEYPOINTS: usize = 64;
@@ -151,10 +152,10 @@ async fn stream_and_check(server: &ServerProcess, seq: &Sequence) -> f64 {
     rep
 }
 
-/// Half of the 0.628 the shipped model (1800 steps) gives over 6 frames of seed 0xC0FFEE.
-const SIMULATED_FLOOR: f64 = 0.31;
-/// Half of the 0.522 the shipped model gives over the 6 real scans (ICP relative poses).
-const KITTI_FLOOR: f64 = 0.26;
+/// Half of the 0.694 the shipped model (0.2.0) gives over 6 frames of seed 0xC0FFEE.
+const SIMULATED_FLOOR: f64 = 0.35;
+/// Half of the 0.547 the shipped model (0.2.0) gives over the 6 real scans (ICP relative poses).
+const KITTI_FLOOR: f64 = 0.27;
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_simulated_sequence_streams_like_in_process_detection() {
