@@ -11,14 +11,9 @@ import numpy as np
 import open3d as o3d
 
 
-def main() -> int:
-    if len(sys.argv) != 2:
-        print(__doc__, file=sys.stderr)
-        return 2
-    points = np.loadtxt(sys.argv[1], dtype=np.float64, ndmin=2)
-    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
-    start = time.perf_counter()
-    keypoints = o3d.geometry.keypoint.compute_iss_keypoints(
+def iss(cloud):
+    """Open3D's ISS with the paper's parameters (also used by iss_open3d_timing.py)."""
+    return o3d.geometry.keypoint.compute_iss_keypoints(
         cloud,
         salient_radius=2.0,
         non_max_radius=2.0,
@@ -26,6 +21,16 @@ def main() -> int:
         gamma_32=0.975,
         min_neighbors=5,
     )
+
+
+def main() -> int:
+    if len(sys.argv) != 2:
+        print(__doc__, file=sys.stderr)
+        return 2
+    points = np.loadtxt(sys.argv[1], dtype=np.float64, ndmin=2)
+    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
+    start = time.perf_counter()
+    keypoints = iss(cloud)
     seconds = time.perf_counter() - start
     for p in np.asarray(keypoints.points):
         print(f"{p[0]:.6f} {p[1]:.6f} {p[2]:.6f}")

@@ -12,16 +12,7 @@ import time
 import numpy as np
 import open3d as o3d
 
-
-def iss(cloud):
-    return o3d.geometry.keypoint.compute_iss_keypoints(
-        cloud,
-        salient_radius=2.0,
-        non_max_radius=2.0,
-        gamma_21=0.975,
-        gamma_32=0.975,
-        min_neighbors=5,
-    )
+from iss_open3d import iss
 
 
 def main() -> int:
