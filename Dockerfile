@@ -2,11 +2,11 @@
 # usip serve: build with `docker build -t usip .` from the repository root (models/default must
 # hold the shipped model: manifest.json + weights.bpk).
 
-# ---- build: the release binary; no system packages needed (protox compiles the proto in Rust,
-# and no dependency links a C library) ----
+# ---- build: the release binary; no system packages needed (protox compiles the proto in Rust;
+# ring's C and assembly build with the image's gcc) ----
 FROM rust:1.95-slim-bookworm AS build
 WORKDIR /src
-COPY Cargo.toml Cargo.lock build.rs ./
+COPY Cargo.toml Cargo.lock build.rs openapi.yaml ./
 COPY proto ./proto
 COPY src ./src
 # The registry, git checkouts and target dir persist across builds; the binary is copied out of

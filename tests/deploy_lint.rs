@@ -229,3 +229,62 @@ fn dockerfile_matches_the_server_defaults() {
     // default_model_dir() looks there in the image.
     assert!(docker.contains("/usr/share/usip/models/default"));
 }
+
+/// Every file the sources compile in with `include_str!` / `include_bytes!` (a literal path) is
+/// in the image's build context: copied by the Dockerfile and let through by .dockerignore.
+#[test]
+fn files_compiled_in_reach_the_docker_build() {
+    let dockerfile = std::fs::read_to_string(root().join("Dockerfile")).unwrap();
+    let ignore = std::fs::read_to_string(root().join(".dockerignore")).unwrap();
+    let copied: Vec<&str> = dockerfile
+        .lines()
+        .filter_map(|l| l.strip_prefix("COPY "))
+        .filter(|l| !l.starts_with("--from"))
+        .flat_map(|l| {
+            let words: Vec<&str> = l.split_whitespace().collect();
+            words[..words.len() - 1].to_vec()
+        })
+        .collect();
+    let mut checked = 0;
+    let mut stack = vec![root().join("src")];
+    while let Some(dir) = stack.pop() {
+        for entry in std::fs::read_dir(&dir).unwrap() {
+            let path = entry.unwrap().path();
+            if path.is_dir() {
+                stack.push(path);
+                continue;
+            }
+            let text = std::fs::read_to_string(&path).unwrap_or_default();
+            for macro_name in ["include_str!(\"", "include_bytes!(\""] {
+                for (at, _) in text.match_indices(macro_name) {
+                    let rest = &text[at + macro_name.len()..];
+                    let literal = &rest[..rest.find('"').unwrap()];
+                    let file = path.parent().unwrap().join(literal);
+                    let file = std::fs::canonicalize(&file)
+                        .unwrap_or_else(|e| panic!("{}: {literal}: {e}", path.display()));
+                    let rel = file
+                        .strip_prefix(std::fs::canonicalize(root()).unwrap())
+                        .unwrap();
+                    let rel = rel.to_string_lossy().to_string();
+                    let top = rel.split('/').next().unwrap().to_string();
+                    assert!(
+                        copied
+                            .iter()
+                            .any(|c| c.trim_end_matches('/') == rel
+                                || c.trim_end_matches('/') == top),
+                        "{} compiles in {rel}, which the Dockerfile does not COPY",
+                        path.display()
+                    );
+                    assert!(
+                        ignore
+                            .lines()
+                            .any(|l| l == format!("!{rel}") || l == format!("!{top}/")),
+                        "{rel} is compiled in but .dockerignore keeps it out of the context"
+                    );
+                    checked += 1;
+                }
+            }
+        }
+    }
+    assert!(checked >= 1, "expected at least openapi.yaml");
+}
