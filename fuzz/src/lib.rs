@@ -27,7 +27,10 @@ pub fn model() -> ModelInfo {
 /// Every refusal maps to an error status on both transports and says what was wrong.
 pub fn check_refusal(e: &ServeError) {
     let status = e.http_status();
-    assert!(status.is_client_error() || status.is_server_error(), "{e}: {status}");
+    assert!(
+        status.is_client_error() || status.is_server_error(),
+        "{e}: {status}"
+    );
     assert_ne!(e.grpc_code(), tonic::Code::Ok, "{e}");
     assert!(!e.to_string().is_empty());
     assert!(!e.reason().is_empty());
