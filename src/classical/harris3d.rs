@@ -4,9 +4,8 @@ use serde::{Deserialize, Serialize};
 use std::time::Instant;
 
 use super::neighbours::PointTree;
-use super::{ClassicalConfig, response_to_sigma, run_pipeline};
-use crate::cloud::PointCloud;
-use crate::detect::{DetectError, DetectOptions, Detector, Keypoint, Keypoints};
+use super::{CandidateFinder, ClassicalConfig, response_to_sigma};
+use crate::detect::{Keypoint, StageTimings};
 
 /// Harris-3D parameters (PCL HarrisKeypoint3D, method HARRIS); defaults are the paper's.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -184,31 +183,17 @@ impl Harris3d {
     }
 }
 
-impl Detector for Harris3d {
-    fn name(&self) -> &str {
-        "harris3d"
+impl CandidateFinder for Harris3d {
+    const NAME: &'static str = "harris3d";
+
+    fn config(&self) -> &ClassicalConfig {
+        &self.config
     }
 
-    fn max_keypoints(&self) -> usize {
-        self.config.n_points
-    }
-
-    fn detect(
-        &self,
-        cloud: &PointCloud,
-        options: &DetectOptions,
-    ) -> Result<Keypoints, DetectError> {
-        run_pipeline(
-            &self.config,
-            cloud,
-            options,
-            self.max_keypoints(),
-            |pts, timings| {
-                let (kps, normal_seconds) = self.candidates_timed(pts);
-                timings.normals = normal_seconds;
-                kps
-            },
-        )
+    fn find(&self, points: &[[f32; 3]], timings: &mut StageTimings) -> Vec<Keypoint> {
+        let (kps, normal_seconds) = self.candidates_timed(points);
+        timings.normals = normal_seconds;
+        kps
     }
 }
 

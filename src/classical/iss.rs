@@ -3,9 +3,8 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use super::neighbours::PointTree;
-use super::{ClassicalConfig, response_to_sigma, run_pipeline};
-use crate::cloud::PointCloud;
-use crate::detect::{DetectError, DetectOptions, Detector, Keypoint, Keypoints};
+use super::{CandidateFinder, ClassicalConfig, response_to_sigma};
+use crate::detect::{Keypoint, StageTimings};
 
 /// Intrinsic Shape Signatures parameters (Zhong 2009); defaults are the paper's.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -123,27 +122,15 @@ impl Iss {
     }
 }
 
-impl Detector for Iss {
-    fn name(&self) -> &str {
-        "iss"
+impl CandidateFinder for Iss {
+    const NAME: &'static str = "iss";
+
+    fn config(&self) -> &ClassicalConfig {
+        &self.config
     }
 
-    fn max_keypoints(&self) -> usize {
-        self.config.n_points
-    }
-
-    fn detect(
-        &self,
-        cloud: &PointCloud,
-        options: &DetectOptions,
-    ) -> Result<Keypoints, DetectError> {
-        run_pipeline(
-            &self.config,
-            cloud,
-            options,
-            self.max_keypoints(),
-            |pts, _| self.candidates(pts),
-        )
+    fn find(&self, points: &[[f32; 3]], _: &mut StageTimings) -> Vec<Keypoint> {
+        self.candidates(points)
     }
 }
 

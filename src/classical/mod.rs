@@ -32,9 +32,44 @@ use rand_pcg::Pcg64Mcg;
 use serde::{Deserialize, Serialize};
 
 use crate::cloud::PointCloud;
-use crate::detect::{DetectError, DetectOptions, Keypoint, Keypoints, StageTimings};
+use crate::detect::{DetectError, DetectOptions, Detector, Keypoint, Keypoints, StageTimings};
 use crate::geometry::greedy_nms;
 use crate::preprocess::{random_subsample, voxel_downsample};
+
+/// A classical detector as a name, its input reduction and a candidate search; the
+/// [`Detector`] impl (reduction, search, selection to k) is shared by all of them.
+pub trait CandidateFinder: Send + Sync {
+    const NAME: &'static str;
+
+    fn config(&self) -> &ClassicalConfig;
+
+    /// Candidates on the reduced points; may record the stages it times (normals).
+    fn find(&self, points: &[[f32; 3]], timings: &mut StageTimings) -> Vec<Keypoint>;
+}
+
+impl<T: CandidateFinder> Detector for T {
+    fn name(&self) -> &str {
+        T::NAME
+    }
+
+    fn max_keypoints(&self) -> usize {
+        self.config().n_points
+    }
+
+    fn detect(
+        &self,
+        cloud: &PointCloud,
+        options: &DetectOptions,
+    ) -> Result<Keypoints, DetectError> {
+        run_pipeline(
+            self.config(),
+            cloud,
+            options,
+            self.max_keypoints(),
+            |points, timings| self.find(points, timings),
+        )
+    }
+}
 
 /// Sigma of a keypoint with zero response: random samples and padding.
 pub const PAD_SIGMA: f32 = 1.0;

@@ -2,9 +2,9 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use super::neighbours::PointTree;
-use super::{ClassicalConfig, response_to_sigma, run_pipeline};
+use super::{CandidateFinder, ClassicalConfig, response_to_sigma};
 use crate::cloud::PointCloud;
-use crate::detect::{DetectError, DetectOptions, Detector, Keypoint, Keypoints};
+use crate::detect::{Keypoint, StageTimings};
 use crate::preprocess::voxel_downsample;
 
 /// SIFT-3D parameters (PCL SIFTKeypoint); defaults are the paper's.
@@ -142,27 +142,15 @@ impl Sift3d {
     }
 }
 
-impl Detector for Sift3d {
-    fn name(&self) -> &str {
-        "sift3d"
+impl CandidateFinder for Sift3d {
+    const NAME: &'static str = "sift3d";
+
+    fn config(&self) -> &ClassicalConfig {
+        &self.config
     }
 
-    fn max_keypoints(&self) -> usize {
-        self.config.n_points
-    }
-
-    fn detect(
-        &self,
-        cloud: &PointCloud,
-        options: &DetectOptions,
-    ) -> Result<Keypoints, DetectError> {
-        run_pipeline(
-            &self.config,
-            cloud,
-            options,
-            self.max_keypoints(),
-            |pts, _| self.candidates(pts),
-        )
+    fn find(&self, points: &[[f32; 3]], _: &mut StageTimings) -> Vec<Keypoint> {
+        self.candidates(points)
     }
 }
 
