@@ -14,6 +14,8 @@ use usip::detect::{DetectOptions, Detector, UsipDetector, select_keypoints};
 use usip::eval::{detector_by_name, median};
 use usip::model::FpnConfig;
 
+use super::loadgen::{bin_files, rss_mib};
+
 /// Time each detection stage on real scans beside this machine's measured SGEMM throughput, the
 /// classical detectors and Open3D's ISS, all in one run on the same scans.
 #[derive(Debug, Args)]
@@ -322,14 +324,7 @@ impl BenchArgs {
 /// The real KITTI scans beside the repository, in name order.
 fn real_scans() -> anyhow::Result<Vec<PathBuf>> {
     let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/kitti-real");
-    let mut scans: Vec<PathBuf> = std::fs::read_dir(&dir)
-        .with_context(|| format!("no --cloud given and {} is absent", dir.display()))?
-        .filter_map(|e| e.ok().map(|e| e.path()))
-        .filter(|p| p.extension().is_some_and(|x| x == "bin"))
-        .collect();
-    scans.sort();
-    anyhow::ensure!(!scans.is_empty(), "no .bin scans in {}", dir.display());
-    Ok(scans)
+    bin_files(&dir).context("no --cloud given")
 }
 
 /// Open3D's ISS detection seconds on each cloud, through tests/python/iss_open3d_timing.py.
@@ -389,15 +384,12 @@ fn default_python() -> PathBuf {
     }
 }
 
-/// Peak resident memory of this process in MB, from /proc (Linux).
-pub fn peak_rss_mb() -> Option<f64> {
-    let status = std::fs::read_to_string("/proc/self/status").ok()?;
-    let line = status.lines().find(|l| l.starts_with("VmHWM:"))?;
-    let kb: f64 = line.split_whitespace().nth(1)?.parse().ok()?;
-    Some(kb / 1024.0)
+/// Peak resident memory of this process in MiB, from /proc (Linux).
+fn peak_rss_mb() -> Option<f64> {
+    rss_mib(std::process::id()).map(|(_, peak)| peak)
 }
 
-/// Resets the kernel's peak-RSS mark to the current RSS, which it returns in MB.
+/// Resets the kernel's peak-RSS mark to the current RSS, which it returns in MiB.
 fn reset_peak_rss() -> Option<f64> {
     std::fs::write("/proc/self/clear_refs", "5").ok()?;
     peak_rss_mb()

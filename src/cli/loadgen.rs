@@ -98,7 +98,8 @@ struct Scan {
     cloud: PointCloud,
 }
 
-fn load_scans(dir: &Path) -> anyhow::Result<Vec<Scan>> {
+/// The KITTI `.bin` scans of a folder, in name order; none is an error.
+pub fn bin_files(dir: &Path) -> anyhow::Result<Vec<PathBuf>> {
     let mut paths: Vec<PathBuf> = std::fs::read_dir(dir)
         .with_context(|| format!("cannot read scans folder {}", dir.display()))?
         .filter_map(|e| e.ok().map(|e| e.path()))
@@ -108,7 +109,11 @@ fn load_scans(dir: &Path) -> anyhow::Result<Vec<Scan>> {
     if paths.is_empty() {
         bail!("no .bin scans in {}", dir.display());
     }
-    paths
+    Ok(paths)
+}
+
+fn load_scans(dir: &Path) -> anyhow::Result<Vec<Scan>> {
+    bin_files(dir)?
         .into_iter()
         .map(|p| {
             let bytes = std::fs::read(&p).with_context(|| format!("reading {}", p.display()))?;
@@ -417,7 +422,7 @@ async fn run_mode(target: &Arc<Target>, mode: Mode, concurrency: usize, total: u
 }
 
 /// Resident and peak resident memory of a process, in MiB, from /proc.
-fn rss_mib(pid: u32) -> Option<(f64, f64)> {
+pub fn rss_mib(pid: u32) -> Option<(f64, f64)> {
     let status = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
     let field = |name: &str| {
         status
