@@ -216,7 +216,9 @@ components:
         application/json:
           schema: { $ref: "#/components/schemas/Error" }
     Overloaded:
-      description: More than --max-concurrent clouds in flight; shed at once
+      description: >-
+        Shed at once: more than --max-concurrent clouds in flight (error_type overloaded), or the
+        queue ahead would outlast the request's deadline (error_type deadline_unreachable)
       headers:
         Retry-After: { $ref: "#/components/headers/RetryAfter" }
         x-usip-error-type: { $ref: "#/components/headers/ErrorType" }
@@ -364,5 +366,5 @@ components:
           enum: [empty_cloud, record_length, non_finite, too_few_points, too_many_points, invalid_cloud,
                  keypoint_count, sigma_threshold, nms_radius, unknown_layout, malformed, body_too_large,
                  body_timeout, batch_too_large, unsupported_media_type, unauthenticated, overloaded,
-                 unavailable, deadline_exceeded, internal]
+                 deadline_unreachable, unavailable, deadline_exceeded, internal]
         status: { type: integer, description: The HTTP status }

@@ -14,7 +14,8 @@ use usip::detect::{DetectOptions, Detector, UsipDetector, select_keypoints};
 use usip::eval::{detector_by_name, median};
 use usip::model::FpnConfig;
 
-use super::loadgen::{bin_files, rss_mib};
+use super::proc_stats::rss_mib;
+use super::wire::bin_files;
 
 /// Time each detection stage on real scans beside this machine's measured SGEMM throughput, the
 /// classical detectors and Open3D's ISS, all in one run on the same scans.

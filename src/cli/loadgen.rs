@@ -1,25 +1,20 @@
 //! `usip loadgen`: drives a running server with real KITTI scans over gRPC unary, gRPC stream
 //! and HTTP, beside in-process detection of the same scans, and reports throughput and latency.
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, bail};
 use clap::ValueEnum;
-use http_body_util::{BodyExt, Full};
-use hyper_util::client::legacy::Client;
-use hyper_util::rt::TokioExecutor;
-use prost::bytes::Bytes;
 use serde::Serialize;
-use tokio_stream::wrappers::ReceiverStream;
-use tonic::transport::Channel;
 
-use usip::cloud::PointCloud;
-use usip::detect::{DetectOptions, Detector};
-use usip::serve::proto as pb;
-use usip::serve::proto::keypoint_detector_client::KeypointDetectorClient;
+use usip::detect::Detector;
+
+use super::outcome::percentile;
+use super::proc_stats::rss_mib;
+use super::wire::{GrpcClient, Wire, WireArgs};
 
 /// What drives the load.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum, Serialize)]
@@ -35,23 +30,8 @@ pub enum Mode {
 /// Measure the server against in-process detection of the same scans.
 #[derive(Debug, clap::Args)]
 pub struct LoadgenArgs {
-    /// gRPC endpoint of the server.
-    #[arg(
-        long,
-        env = "USIP_LOADGEN_GRPC",
-        default_value = "http://127.0.0.1:50051"
-    )]
-    pub grpc: String,
-    /// HTTP base URL of the server.
-    #[arg(
-        long,
-        env = "USIP_LOADGEN_HTTP",
-        default_value = "http://127.0.0.1:8080"
-    )]
-    pub http: String,
-    /// Folder of KITTI Velodyne `.bin` scans, sent as is (XYZI).
-    #[arg(long, default_value = "../shared/data/kitti-real")]
-    pub scans: PathBuf,
+    #[command(flatten)]
+    pub wire: WireArgs,
     /// Concurrency levels: requests in flight at once (one stream each for grpc-stream).
     #[arg(long, value_delimiter = ',', default_value = "1,8,32")]
     pub concurrency: Vec<usize>,
@@ -61,12 +41,6 @@ pub struct LoadgenArgs {
     /// Untimed requests per mode and level first.
     #[arg(long, default_value_t = 4)]
     pub warmup: usize,
-    /// Keypoints per scan.
-    #[arg(long, default_value_t = 128)]
-    pub keypoints: u32,
-    /// Seed of the detector's subsampling (the same for every mode).
-    #[arg(long, default_value_t = 0)]
-    pub seed: u64,
     /// Modes to run, in this order at each level.
     #[arg(
         long,
@@ -81,55 +55,12 @@ pub struct LoadgenArgs {
     /// Random network of this built-in configuration for the baseline, as `usip serve --random-config`.
     #[arg(long, conflicts_with = "model")]
     pub random_config: Option<String>,
-    /// API key of the server, if it requires one.
-    #[arg(long, env = "USIP_API_KEY", hide_env_values = true)]
-    pub api_key: Option<String>,
     /// Pid of a server on this machine whose resident memory to sample from /proc.
     #[arg(long)]
     pub server_pid: Option<u32>,
     /// Also write the results as JSON to this file.
     #[arg(long)]
     pub json: Option<PathBuf>,
-}
-
-struct Scan {
-    name: String,
-    bytes: Bytes,
-    cloud: PointCloud,
-}
-
-/// The KITTI `.bin` scans of a folder, in name order; none is an error.
-pub fn bin_files(dir: &Path) -> anyhow::Result<Vec<PathBuf>> {
-    let mut paths: Vec<PathBuf> = std::fs::read_dir(dir)
-        .with_context(|| format!("cannot read scans folder {}", dir.display()))?
-        .filter_map(|e| e.ok().map(|e| e.path()))
-        .filter(|p| p.extension().is_some_and(|x| x == "bin"))
-        .collect();
-    paths.sort();
-    if paths.is_empty() {
-        bail!("no .bin scans in {}", dir.display());
-    }
-    Ok(paths)
-}
-
-fn load_scans(dir: &Path) -> anyhow::Result<Vec<Scan>> {
-    bin_files(dir)?
-        .into_iter()
-        .map(|p| {
-            let bytes = std::fs::read(&p).with_context(|| format!("reading {}", p.display()))?;
-            let cloud = usip::cloud::from_bytes(&bytes, usip::cloud::CloudFormat::KittiBin)
-                .with_context(|| format!("parsing {}", p.display()))?;
-            Ok(Scan {
-                name: p
-                    .file_name()
-                    .unwrap_or_default()
-                    .to_string_lossy()
-                    .into_owned(),
-                bytes: Bytes::from(bytes),
-                cloud,
-            })
-        })
-        .collect()
 }
 
 /// One mode at one concurrency level.
@@ -196,13 +127,7 @@ impl Recorder {
             .into_inner()
             .unwrap_or_else(|e| e.into_inner());
         l.sort_by(f64::total_cmp);
-        let q = |p: f64| {
-            if l.is_empty() {
-                f64::NAN
-            } else {
-                l[((l.len() as f64 * p).ceil() as usize).clamp(1, l.len()) - 1]
-            }
-        };
+        let q = |p: f64| percentile(&l, p);
         RunStats {
             mode,
             concurrency,
@@ -222,130 +147,33 @@ impl Recorder {
 }
 
 struct Target {
-    scans: Arc<Vec<Scan>>,
-    options: DetectOptions,
-    grpc: Option<KeypointDetectorClient<Channel>>,
-    http: String,
-    http_client: Client<hyper_util::client::legacy::connect::HttpConnector, Full<Bytes>>,
-    api_key: Option<String>,
+    wire: Wire,
+    grpc: Option<GrpcClient>,
     detector: Option<Arc<dyn Detector>>,
 }
 
 impl Target {
-    fn proto_request(&self, i: usize) -> pb::DetectRequest {
-        let scan = &self.scans[i % self.scans.len()];
-        pb::DetectRequest {
-            id: format!("{i}:{}", scan.name),
-            cloud: Some(pb::Cloud {
-                layout: pb::Layout::Xyzi as i32,
-                data: scan.bytes.clone(),
-            }),
-            options: Some(pb::DetectOptions {
-                keypoint_count: Some(self.options.keypoint_count as u32),
-                sigma_threshold: None,
-                nms_radius: Some(0.0),
-                seed: Some(self.options.seed),
-            }),
-        }
-    }
-
-    fn authorize<T>(&self, mut r: tonic::Request<T>) -> tonic::Request<T> {
-        if let Some(key) = &self.api_key
-            && let Ok(v) = format!("Bearer {key}").parse()
-        {
-            r.metadata_mut().insert("authorization", v);
-        }
-        r
-    }
-
-    fn check(&self, r: &pb::DetectResponse) -> Result<(), String> {
-        if let Some(e) = &r.error {
-            return Err(e.message.clone());
-        }
-        if r.keypoints.len() != self.options.keypoint_count {
-            return Err(format!(
-                "{} keypoints, asked {}",
-                r.keypoints.len(),
-                self.options.keypoint_count
-            ));
-        }
-        Ok(())
-    }
-
     async fn grpc_unary(&self, rec: &Recorder) -> Result<(), String> {
         let mut client = self.grpc.clone().ok_or("no gRPC endpoint")?;
         while let Some(i) = rec.take() {
             let started = Instant::now();
-            let result = client
-                .detect(self.authorize(tonic::Request::new(self.proto_request(i))))
-                .await
-                .map_err(|s| format!("{:?}: {}", s.code(), s.message()))
-                .and_then(|r| self.check(r.get_ref()));
-            rec.record(started, result);
+            let result = self.wire.grpc_once(&mut client, i, None).await;
+            rec.record(started, result.map_err(|f| f.message));
         }
         Ok(())
     }
 
     async fn grpc_stream(&self, rec: &Recorder) -> Result<(), String> {
         let mut client = self.grpc.clone().ok_or("no gRPC endpoint")?;
-        let (tx, rx) = tokio::sync::mpsc::channel(1);
-        let mut responses = client
-            .detect_stream(self.authorize(tonic::Request::new(ReceiverStream::new(rx))))
+        let mut stream = self
+            .wire
+            .open_stream(&mut client)
             .await
-            .map_err(|s| s.to_string())?
-            .into_inner();
+            .map_err(|f| f.message)?;
         while let Some(i) = rec.take() {
             let started = Instant::now();
-            let result = async {
-                tx.send(self.proto_request(i))
-                    .await
-                    .map_err(|e| e.to_string())?;
-                match responses.message().await {
-                    Ok(Some(r)) => self.check(&r),
-                    Ok(None) => Err("stream ended".to_string()),
-                    Err(s) => Err(format!("{:?}: {}", s.code(), s.message())),
-                }
-            }
-            .await;
-            rec.record(started, result);
-        }
-        Ok(())
-    }
-
-    async fn http_once(&self, i: usize) -> Result<(), String> {
-        let scan = &self.scans[i % self.scans.len()];
-        let uri = format!(
-            "{}/v1/detect?keypoints={}&seed={}&layout=xyzi",
-            self.http.trim_end_matches('/'),
-            self.options.keypoint_count,
-            self.options.seed
-        );
-        let mut req = http::Request::post(uri).header("content-type", "application/octet-stream");
-        if let Some(key) = &self.api_key {
-            req = req.header("authorization", format!("Bearer {key}"));
-        }
-        let req = req
-            .body(Full::new(scan.bytes.clone()))
-            .map_err(|e| e.to_string())?;
-        let resp = self
-            .http_client
-            .request(req)
-            .await
-            .map_err(|e| e.to_string())?;
-        let status = resp.status();
-        let body = resp
-            .into_body()
-            .collect()
-            .await
-            .map_err(|e| e.to_string())?
-            .to_bytes();
-        if !status.is_success() {
-            return Err(format!("{status}: {}", String::from_utf8_lossy(&body)));
-        }
-        let parsed: usip::serve::json::DetectResponse =
-            serde_json::from_slice(&body).map_err(|e| e.to_string())?;
-        if parsed.keypoints.len() != self.options.keypoint_count {
-            return Err(format!("{} keypoints", parsed.keypoints.len()));
+            let result = self.wire.stream_once(&mut stream, i).await;
+            rec.record(started, result.map_err(|f| f.message));
         }
         Ok(())
     }
@@ -353,8 +181,8 @@ impl Target {
     async fn http(&self, rec: &Recorder) -> Result<(), String> {
         while let Some(i) = rec.take() {
             let started = Instant::now();
-            let result = self.http_once(i).await;
-            rec.record(started, result);
+            let result = self.wire.http_once(i, None).await;
+            rec.record(started, result.map_err(|f| f.message));
         }
         Ok(())
     }
@@ -363,14 +191,15 @@ impl Target {
         let Some(detector) = &self.detector else {
             return;
         };
+        let options = &self.wire.options;
         while let Some(i) = rec.take() {
             let started = Instant::now();
-            let scan = &self.scans[i % self.scans.len()];
+            let scan = &self.wire.scans[i % self.wire.scans.len()];
             let result = detector
-                .detect(&scan.cloud, &self.options)
+                .detect(&scan.cloud, options)
                 .map_err(|e| e.to_string())
                 .and_then(|k| {
-                    (k.points.len() == self.options.keypoint_count)
+                    (k.points.len() == options.keypoint_count)
                         .then_some(())
                         .ok_or_else(|| format!("{} keypoints", k.points.len()))
                 });
@@ -421,20 +250,6 @@ async fn run_mode(target: &Arc<Target>, mode: Mode, concurrency: usize, total: u
     }
 }
 
-/// Resident and peak resident memory of a process, in MiB, from /proc.
-pub fn rss_mib(pid: u32) -> Option<(f64, f64)> {
-    let status = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
-    let field = |name: &str| {
-        status
-            .lines()
-            .find(|l| l.starts_with(name))
-            .and_then(|l| l.split_whitespace().nth(1))
-            .and_then(|kb| kb.parse::<f64>().ok())
-            .map(|kb| kb / 1024.0)
-    };
-    Some((field("VmRSS:")?, field("VmHWM:")?))
-}
-
 #[derive(Debug, Serialize)]
 struct Report {
     scans: Vec<String>,
@@ -446,7 +261,7 @@ struct Report {
 }
 
 pub fn run(args: LoadgenArgs) -> anyhow::Result<()> {
-    let scans = load_scans(&args.scans)?;
+    let wire = Wire::new(&args.wire)?;
     if args.concurrency.contains(&0) {
         bail!("--concurrency levels must be at least 1");
     }
@@ -462,31 +277,13 @@ pub fn run(args: LoadgenArgs) -> anyhow::Result<()> {
             .iter()
             .any(|m| matches!(m, Mode::GrpcUnary | Mode::GrpcStream))
         {
-            let channel = Channel::from_shared(args.grpc.clone())?
-                .tcp_nodelay(true)
-                .connect()
-                .await
-                .with_context(|| format!("cannot connect to {}", args.grpc))?;
-            Some(KeypointDetectorClient::new(channel).max_decoding_message_size(64 << 20))
+            Some(wire.connect().await?)
         } else {
             None
         };
-        let mut connector = hyper_util::client::legacy::connect::HttpConnector::new();
-        connector.set_nodelay(true);
-        let http_client = Client::builder(TokioExecutor::new())
-            .pool_max_idle_per_host(usize::MAX)
-            .build(connector);
         let target = Arc::new(Target {
-            options: DetectOptions {
-                keypoint_count: args.keypoints as usize,
-                seed: args.seed,
-                ..DetectOptions::default()
-            },
-            scans: Arc::new(scans),
+            wire,
             grpc,
-            http: args.http.clone(),
-            http_client,
-            api_key: args.api_key.clone(),
             detector,
         });
         // Sample the server's memory all along.
@@ -506,9 +303,9 @@ pub fn run(args: LoadgenArgs) -> anyhow::Result<()> {
         });
         println!(
             "{} scans ({} points on average), {} keypoints, {} timed requests per run",
-            target.scans.len(),
-            target.scans.iter().map(|s| s.cloud.len()).sum::<usize>() / target.scans.len(),
-            args.keypoints,
+            target.wire.scans.len(),
+            target.wire.mean_points(),
+            args.wire.keypoints,
             args.requests
         );
         println!(
@@ -574,9 +371,9 @@ pub fn run(args: LoadgenArgs) -> anyhow::Result<()> {
             );
         }
         let report = Report {
-            scans: target.scans.iter().map(|s| s.name.clone()).collect(),
-            points_per_scan: target.scans.iter().map(|s| s.cloud.len()).collect(),
-            keypoints: args.keypoints as usize,
+            scans: target.wire.scans.iter().map(|s| s.name.clone()).collect(),
+            points_per_scan: target.wire.scans.iter().map(|s| s.cloud.len()).collect(),
+            keypoints: args.wire.keypoints as usize,
             runs,
             server_rss_max_mib: max,
             server_rss_peak_mib: peak,
@@ -602,11 +399,5 @@ mod tests {
         let s = rec.finish(Mode::Http, 1, 2.0);
         assert_eq!((s.p50_ms, s.p95_ms, s.p99_ms), (50.0, 95.0, 99.0));
         assert_eq!(s.throughput, 50.0);
-    }
-
-    #[test]
-    fn reads_rss_of_this_process() {
-        let (rss, peak) = rss_mib(std::process::id()).unwrap();
-        assert!(rss > 0.0 && peak >= rss);
     }
 }

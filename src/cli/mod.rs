@@ -5,12 +5,17 @@ mod client;
 mod detect;
 mod eval;
 mod loadgen;
+mod outcome;
+mod overload;
 mod probe;
+mod proc_stats;
 mod render;
 mod serve;
 mod sim_compare;
 mod simulate;
+mod soak;
 mod train;
+mod wire;
 
 use clap::{Parser, Subcommand};
 
@@ -38,6 +43,10 @@ pub enum Command {
     Serve(serve::ServeArgs),
     /// Drive a running server with real KITTI scans beside in-process detection; report throughput and latency.
     Loadgen(loadgen::LoadgenArgs),
+    /// Hold a server under many streams plus HTTP for minutes; check its memory and descriptors stay flat.
+    Soak(soak::SoakArgs),
+    /// Burst a server at a multiple of its sustainable rate; check shedding, deadlines and recovery.
+    Overload(overload::OverloadArgs),
     Eval(eval::EvalArgs),
     Render(render::RenderArgs),
 }
@@ -54,6 +63,8 @@ impl Command {
             Command::SimCompare(a) => a.run(),
             Command::Serve(a) => a.run(),
             Command::Loadgen(a) => loadgen::run(a),
+            Command::Soak(a) => soak::run(a),
+            Command::Overload(a) => overload::run(a),
             Command::Eval(args) => args.run(),
             Command::Render(args) => args.run(),
         }

@@ -76,7 +76,18 @@ pub struct EngineStats {
     pub cancelled: u64,
     /// Answered DEADLINE_EXCEEDED before compute.
     pub expired: u64,
+    /// Shed on arrival: the queue ahead would have outlasted the deadline.
+    pub unreachable: u64,
 }
+
+/// What the compute pool reports when a pass ends.
+struct PassDone {
+    clouds: usize,
+    seconds: f64,
+}
+
+/// Weight of the newest pass in the running mean of seconds a cloud.
+const COMPUTE_EMA_WEIGHT: f64 = 0.2;
 
 struct Entry {
     job: Job,
@@ -127,6 +138,8 @@ impl Engine {
             metrics,
             stats: EngineStats::default(),
             done_tx,
+            seconds_per_cloud: None,
+            running: None,
         };
         let handle = tokio::spawn(batcher.run(rx, done_rx));
         Ok((Self { tx }, handle))
@@ -208,14 +221,18 @@ struct Batcher {
     max_delay: Duration,
     metrics: Metrics,
     stats: EngineStats,
-    done_tx: mpsc::UnboundedSender<usize>,
+    done_tx: mpsc::UnboundedSender<PassDone>,
+    /// Running mean of a pass's seconds per cloud; None until a pass after the first (warm-up) one.
+    seconds_per_cloud: Option<f64>,
+    /// Clouds of the pass on the pool, and when it started.
+    running: Option<(usize, Instant)>,
 }
 
 impl Batcher {
     async fn run(
         mut self,
         mut rx: mpsc::Receiver<Command>,
-        mut done_rx: mpsc::UnboundedReceiver<usize>,
+        mut done_rx: mpsc::UnboundedReceiver<PassDone>,
     ) {
         let mut queue: VecDeque<Entry> = VecDeque::new();
         let mut busy = false;
@@ -244,17 +261,27 @@ impl Batcher {
             tokio::select! {
                 command = rx.recv(), if open => match command {
                     Some(Command::Detect(entry)) => {
-                        self.metrics.queue_depth.inc();
-                        queue.push_back(*entry);
+                        if let Some(entry) = self.admit(*entry, &queue) {
+                            self.metrics.queue_depth.inc();
+                            queue.push_back(entry);
+                        }
                     }
                     Some(Command::Stats(reply)) => {
                         reply.send(self.stats).ok();
                     }
                     None => open = false,
                 },
-                clouds = done_rx.recv(), if busy => {
+                done = done_rx.recv(), if busy => {
                     busy = false;
-                    if let Some(clouds) = clouds {
+                    self.running = None;
+                    if let Some(PassDone { clouds, seconds }) = done {
+                        // The first pass (the warm-up) pays one-off costs, so it sets no estimate.
+                        if self.stats.passes > 0 {
+                            let per_cloud = seconds / clouds.max(1) as f64;
+                            self.seconds_per_cloud = Some(self.seconds_per_cloud.map_or(per_cloud, |m| {
+                                m + COMPUTE_EMA_WEIGHT * (per_cloud - m)
+                            }));
+                        }
                         self.stats.passes += 1;
                         self.stats.clouds += clouds as u64;
                         self.stats.largest_pass = self.stats.largest_pass.max(clouds);
@@ -262,6 +289,39 @@ impl Batcher {
                 },
                 () = tokio::time::sleep_until(wake.unwrap_or_else(Instant::now)), if wake.is_some() => {}
             }
+        }
+    }
+
+    /// Seconds until a cloud arriving now would have its keypoints: the clouds queued ahead and
+    /// the rest of the running pass, at the measured seconds a cloud. None before any estimate.
+    fn expected_wait(&self, queued: usize, now: Instant) -> Option<Duration> {
+        let per_cloud = self.seconds_per_cloud?;
+        let running = self.running.map_or(0.0, |(clouds, since)| {
+            (per_cloud * clouds as f64 - (now - since).as_secs_f64()).max(0.0)
+        });
+        Duration::try_from_secs_f64(per_cloud * (queued + 1) as f64 + running).ok()
+    }
+
+    /// Queues an arriving cloud, or sheds it at once when the queue ahead would outlast its
+    /// deadline: an early RESOURCE_EXHAUSTED beats a DEADLINE_EXCEEDED after a wasted wait.
+    fn admit(&mut self, entry: Entry, queue: &VecDeque<Entry>) -> Option<Entry> {
+        let now = Instant::now();
+        match self.expected_wait(queue.len(), now) {
+            Some(wait) if now + wait > entry.deadline.reply_by() => {
+                self.stats.unreachable += 1;
+                self.metrics.fail("engine", "deadline_unreachable");
+                let error = ServeError::DeadlineUnreachable {
+                    budget_ms: entry.deadline.budget_ms(),
+                    wait_ms: wait.as_millis().try_into().unwrap_or(u64::MAX),
+                };
+                entry
+                    .span
+                    .in_scope(|| tracing::debug!(%error, "shed on arrival"));
+                drop(entry.permit);
+                entry.reply.send(Err(error)).ok();
+                None
+            }
+            _ => Some(entry),
         }
     }
 
@@ -329,10 +389,13 @@ impl Batcher {
         let detector = self.detector.clone();
         let metrics = self.metrics.clone();
         let done = self.done_tx.clone();
+        self.running = Some((take, now));
         self.pool.spawn(move || {
             let clouds = batch.len();
+            let started = std::time::Instant::now();
             run_pass(detector.as_ref(), batch, now, &metrics);
-            done.send(clouds).ok();
+            let seconds = started.elapsed().as_secs_f64();
+            done.send(PassDone { clouds, seconds }).ok();
         });
     }
 }

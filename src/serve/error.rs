@@ -42,6 +42,10 @@ pub enum ServeError {
         "server is at its limit of {limit} clouds in flight (--max-concurrent); retry after {RETRY_AFTER_S} s"
     )]
     Overloaded { limit: usize },
+    #[error(
+        "deadline: the queue ahead needs about {wait_ms} ms, more than the deadline of {budget_ms} ms allows; retry after {RETRY_AFTER_S} s or with a longer deadline"
+    )]
+    DeadlineUnreachable { budget_ms: u64, wait_ms: u64 },
     #[error("server unavailable: {0}")]
     Unavailable(&'static str),
     #[error("deadline of {budget_ms} ms exceeded {stage}")]
@@ -78,6 +82,7 @@ impl ServeError {
             Self::UnsupportedMediaType { .. } => "unsupported_media_type",
             Self::Unauthenticated(_) => "unauthenticated",
             Self::Overloaded { .. } => "overloaded",
+            Self::DeadlineUnreachable { .. } => "deadline_unreachable",
             Self::Unavailable(_) => "unavailable",
             Self::DeadlineExceeded { .. } => "deadline_exceeded",
             Self::Internal(_) => "internal",
@@ -104,7 +109,9 @@ impl ServeError {
             Self::BodyTimeout { .. } => StatusCode::REQUEST_TIMEOUT,
             Self::UnsupportedMediaType { .. } => StatusCode::UNSUPPORTED_MEDIA_TYPE,
             Self::Unauthenticated(_) => StatusCode::UNAUTHORIZED,
-            Self::Overloaded { .. } => StatusCode::TOO_MANY_REQUESTS,
+            Self::Overloaded { .. } | Self::DeadlineUnreachable { .. } => {
+                StatusCode::TOO_MANY_REQUESTS
+            }
             Self::Unavailable(_) => StatusCode::SERVICE_UNAVAILABLE,
             Self::DeadlineExceeded { .. } => StatusCode::GATEWAY_TIMEOUT,
             Self::Internal(_) => StatusCode::INTERNAL_SERVER_ERROR,
@@ -120,7 +127,9 @@ impl ServeError {
             }
             | Self::Internal(_) => tonic::Code::Internal,
             Self::Unauthenticated(_) => tonic::Code::Unauthenticated,
-            Self::Overloaded { .. } => tonic::Code::ResourceExhausted,
+            Self::Overloaded { .. } | Self::DeadlineUnreachable { .. } => {
+                tonic::Code::ResourceExhausted
+            }
             Self::Unavailable(_) => tonic::Code::Unavailable,
             Self::DeadlineExceeded { .. } | Self::BodyTimeout { .. } => {
                 tonic::Code::DeadlineExceeded
@@ -208,7 +217,7 @@ impl IntoResponse for ServeError {
         let headers = response.headers_mut();
         headers.insert(ERROR_TYPE_HEADER, HeaderValue::from_static(self.reason()));
         match &self {
-            Self::Overloaded { .. } | Self::Unavailable(_) => {
+            Self::Overloaded { .. } | Self::DeadlineUnreachable { .. } | Self::Unavailable(_) => {
                 headers.insert(header::RETRY_AFTER, HeaderValue::from(RETRY_AFTER_S));
             }
             Self::Unauthenticated(_) => {
@@ -233,7 +242,9 @@ impl From<ServeError> for tonic::Status {
         );
         if matches!(
             e,
-            ServeError::Overloaded { .. } | ServeError::Unavailable(_)
+            ServeError::Overloaded { .. }
+                | ServeError::DeadlineUnreachable { .. }
+                | ServeError::Unavailable(_)
         ) {
             // The gRPC retry policy's server pushback: how long a client should wait.
             md.insert(

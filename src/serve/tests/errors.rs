@@ -565,3 +565,75 @@ async fn deadlines_are_answered_in_time_and_expired_clouds_never_computed() {
     );
     assert_eq!(stats.cancelled + stats.expired, 2, "{stats:?}");
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_deadline_the_queue_cannot_meet_is_shed_on_arrival_and_never_computed() {
+    let mut cfg = config();
+    cfg.batching.max_batch_clouds = 1;
+    let f = Fixture::start(
+        cfg,
+        super::fixture::EchoDetector::new(Duration::from_millis(200)),
+    )
+    .await;
+    let c = f.grpc().await;
+    // One pass after the warm-up teaches the engine what a cloud costs (about 200 ms).
+    c.clone()
+        .detect(request("first", &cloud(30, 1), None))
+        .await
+        .unwrap();
+    // Three clouds with time to wait: about 600 ms of work ahead of the next arrival.
+    let queued: Vec<_> = (0..3)
+        .map(|i| {
+            let mut c = c.clone();
+            tokio::spawn(async move {
+                c.detect(request(&format!("q{i}"), &cloud(30, 10 + i), None))
+                    .await
+            })
+        })
+        .collect();
+    for _ in 0..200 {
+        if f.server.metrics().in_flight.get() == 3 {
+            break;
+        }
+        tokio::time::sleep(Duration::from_millis(5)).await;
+    }
+    assert_eq!(f.server.metrics().in_flight.get(), 3);
+    let mut d = tonic::Request::new(request("d", &cloud(30, 7), None));
+    d.set_timeout(Duration::from_millis(300));
+    let started = std::time::Instant::now();
+    let s = c.clone().detect(d).await.unwrap_err();
+    let waited = started.elapsed();
+    check_status(
+        &s,
+        Code::ResourceExhausted,
+        "deadline_unreachable",
+        &["deadline of 300 ms", "retry after 1 s"],
+    );
+    assert_eq!(s.metadata().get("grpc-retry-pushback-ms").unwrap(), "1000");
+    // Answered on arrival, not when the deadline ran out (its reply-by is 270 ms).
+    assert!(waited < Duration::from_millis(200), "{waited:?}");
+    let r = f
+        .http
+        .post(f.url("/v1/detect"))
+        .header("content-type", "application/octet-stream")
+        .header("x-request-timeout-ms", "300")
+        .body(encode_cloud(&cloud(30, 8), Layout::Xyzi))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status(), StatusCode::TOO_MANY_REQUESTS);
+    assert_eq!(r.headers().get("retry-after").unwrap(), "1");
+    let body: ErrorBody = r.json().await.unwrap();
+    assert_eq!(body.error_type, "deadline_unreachable");
+    for q in queued {
+        assert!(q.await.unwrap().is_ok());
+    }
+    let stats = f.server.engine_stats().await.unwrap();
+    assert_eq!(stats.unreachable, 2, "{stats:?}");
+    assert_eq!(
+        f.detector.clouds.load(std::sync::atomic::Ordering::SeqCst),
+        5,
+        "warm-up, first and the three queued; never the shed two"
+    );
+    assert_eq!(f.server.metrics().in_flight.get(), 0);
+}

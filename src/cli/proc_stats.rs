@@ -1,0 +1,170 @@
+//! A process's resident memory and open file descriptors from /proc, and a thread that samples
+//! them (with a caller's counters) at a fixed period, for the load commands' flatness checks.
+
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+use serde::Serialize;
+
+/// Resident and peak resident memory of a process, in MiB, from /proc.
+pub fn rss_mib(pid: u32) -> Option<(f64, f64)> {
+    let status = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
+    let field = |name: &str| {
+        status
+            .lines()
+            .find(|l| l.starts_with(name))
+            .and_then(|l| l.split_whitespace().nth(1))
+            .and_then(|kb| kb.parse::<f64>().ok())
+            .map(|kb| kb / 1024.0)
+    };
+    Some((field("VmRSS:")?, field("VmHWM:")?))
+}
+
+/// Open file descriptors of a process (entries of /proc/PID/fd).
+pub fn open_fds(pid: u32) -> Option<usize> {
+    Some(std::fs::read_dir(format!("/proc/{pid}/fd")).ok()?.count())
+}
+
+/// One sample: seconds since the sampler started, the process's memory and descriptors, and
+/// whatever the caller counts (requests by ending, say).
+#[derive(Debug, Clone, Serialize)]
+pub struct ProcSample<C> {
+    pub t_s: f64,
+    pub rss_mib: Option<f64>,
+    pub fds: Option<usize>,
+    pub counts: C,
+}
+
+/// Samples a process every `period` on its own thread until stopped.
+pub struct ProcSampler<C> {
+    running: Arc<AtomicBool>,
+    thread: JoinHandle<Vec<ProcSample<C>>>,
+}
+
+impl<C: Send + 'static> ProcSampler<C> {
+    /// Starts sampling `pid` (or only the counters where there is none).
+    pub fn start(
+        pid: Option<u32>,
+        period: Duration,
+        counts: impl Fn() -> C + Send + 'static,
+    ) -> Self {
+        let running = Arc::new(AtomicBool::new(true));
+        let on = running.clone();
+        let thread = std::thread::spawn(move || {
+            let origin = Instant::now();
+            let mut samples = Vec::new();
+            let mut next = origin;
+            while on.load(Ordering::Relaxed) {
+                samples.push(ProcSample {
+                    t_s: origin.elapsed().as_secs_f64(),
+                    rss_mib: pid.and_then(rss_mib).map(|(rss, _)| rss),
+                    fds: pid.and_then(open_fds),
+                    counts: counts(),
+                });
+                next += period;
+                // sleep in short steps so that stop() returns promptly
+                while on.load(Ordering::Relaxed) && Instant::now() < next {
+                    std::thread::sleep((next - Instant::now()).min(Duration::from_millis(50)));
+                }
+            }
+            samples
+        });
+        Self { running, thread }
+    }
+
+    /// Stops the thread and returns its samples.
+    pub fn stop(self) -> Vec<ProcSample<C>> {
+        self.running.store(false, Ordering::Relaxed);
+        self.thread.join().unwrap_or_default()
+    }
+}
+
+/// How a series settled after warm-up: its first and last values, the range, and the
+/// least-squares slope per minute.
+#[derive(Debug, Clone, Copy, Serialize)]
+pub struct Drift {
+    pub first: f64,
+    pub last: f64,
+    pub min: f64,
+    pub max: f64,
+    pub slope_per_min: f64,
+}
+
+impl Drift {
+    /// The drift of `(t_s, value)` points; None with fewer than two.
+    pub fn of(points: &[(f64, f64)]) -> Option<Self> {
+        if points.len() < 2 {
+            return None;
+        }
+        let n = points.len() as f64;
+        let (mt, mv) = points
+            .iter()
+            .fold((0.0, 0.0), |(a, b), (t, v)| (a + t / n, b + v / n));
+        let (sxy, sxx) = points.iter().fold((0.0, 0.0), |(xy, xx), (t, v)| {
+            (xy + (t - mt) * (v - mv), xx + (t - mt) * (t - mt))
+        });
+        let values = points.iter().map(|p| p.1);
+        Some(Self {
+            first: points[0].1,
+            last: points[points.len() - 1].1,
+            min: values.clone().fold(f64::INFINITY, f64::min),
+            max: values.fold(f64::NEG_INFINITY, f64::max),
+            slope_per_min: if sxx > 0.0 { 60.0 * sxy / sxx } else { 0.0 },
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn reads_rss_and_descriptors_of_this_process() {
+        let (rss, peak) = rss_mib(std::process::id()).unwrap();
+        assert!(rss > 0.0 && peak >= rss);
+        let before = open_fds(std::process::id()).unwrap();
+        let file = std::fs::File::open("/proc/self/status").unwrap();
+        assert_eq!(open_fds(std::process::id()).unwrap(), before + 1);
+        drop(file);
+    }
+
+    #[test]
+    fn sampler_takes_a_sample_each_period_with_the_counters() {
+        let ticks = Arc::new(std::sync::atomic::AtomicUsize::new(0));
+        let t = ticks.clone();
+        let sampler = ProcSampler::start(
+            Some(std::process::id()),
+            Duration::from_millis(20),
+            move || t.fetch_add(1, Ordering::Relaxed),
+        );
+        std::thread::sleep(Duration::from_millis(150));
+        let samples = sampler.stop();
+        assert!(samples.len() >= 4, "{} samples", samples.len());
+        assert!(
+            samples
+                .windows(2)
+                .all(|w| w[1].t_s > w[0].t_s && w[1].counts == w[0].counts + 1)
+        );
+        assert!(
+            samples
+                .iter()
+                .all(|s| s.rss_mib.is_some() && s.fds.is_some())
+        );
+    }
+
+    #[test]
+    fn drift_fits_the_slope_per_minute() {
+        let line: Vec<(f64, f64)> = (0..10)
+            .map(|i| (i as f64, 100.0 + 0.5 * i as f64))
+            .collect();
+        let d = Drift::of(&line).unwrap();
+        assert!((d.slope_per_min - 30.0).abs() < 1e-9);
+        assert_eq!(
+            (d.first, d.last, d.min, d.max),
+            (100.0, 104.5, 100.0, 104.5)
+        );
+        assert!(Drift::of(&line[..1]).is_none());
+    }
+}
