@@ -189,3 +189,91 @@ async fn python_grpcio_and_curl_get_the_rust_clients_keypoints() {
         println!("curl: {} .bin files posted, keypoints match", files.len());
     }
 }
+
+/// Like grpcurl 1.8: no .proto, only v1alpha server reflection, then a dynamically built call.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_reflection_only_client_like_grpcurl_discovers_and_calls_detect() {
+    let python = match python() {
+        Ok(p) => p,
+        Err(why) => return println!("skipping the reflection client: {why}"),
+    };
+    let probe = Command::new(&python)
+        .args([
+            "-c",
+            "import grpc_reflection.v1alpha.proto_reflection_descriptor_database",
+        ])
+        .output()
+        .expect("python runs");
+    if !probe.status.success() {
+        return println!("skipping the reflection client: {python} lacks grpcio-reflection");
+    }
+    let seq = scans::simulated(2);
+    let dir = tempfile::tempdir().unwrap();
+    let files: Vec<PathBuf> = seq
+        .scans
+        .iter()
+        .map(|s| {
+            let f = dir.path().join(format!("{}.bin", s.id));
+            std::fs::write(&f, &s.bytes).unwrap();
+            f
+        })
+        .collect();
+    let server = ServerProcess::start(&[]).await;
+    let out = Command::new(&python)
+        .arg(repo().join("tests/python/reflection_client.py"))
+        .arg("--target")
+        .arg(server.grpc_addr.to_string())
+        .arg("--keypoints")
+        .arg(KEYPOINTS.to_string())
+        .args(&files)
+        .output()
+        .expect("the reflection client runs");
+    assert!(
+        out.status.success(),
+        "reflection client failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let summary: serde_json::Value =
+        serde_json::from_slice(&out.stdout).expect("the reflection client prints JSON");
+    let services: Vec<&str> = summary["services"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter_map(|s| s.as_str())
+        .collect();
+    for want in ["usip.v1.KeypointDetector", "grpc.health.v1.Health"] {
+        assert!(services.contains(&want), "{want} not listed: {services:?}");
+    }
+    assert_eq!(summary["request_type"], "usip.v1.DetectRequest");
+    assert_eq!(
+        summary["methods"],
+        serde_json::json!(["Detect", "DetectBatch", "DetectStream", "GetModel"])
+    );
+    let mut client = server.client().await;
+    let responses = summary["responses"].as_array().unwrap();
+    assert_eq!(responses.len(), files.len());
+    for (i, (r, s)) in responses.iter().zip(&seq.scans).enumerate() {
+        assert_eq!(r["id"], s.id.as_str());
+        let got: Vec<Kp> = r["keypoints"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|k| std::array::from_fn(|j| k[j].as_f64().unwrap() as f32))
+            .collect();
+        let want = client
+            .detect(request(&s.id, s, &options(i)))
+            .await
+            .expect("Detect succeeds")
+            .into_inner();
+        assert_same(
+            &format!("{}: reflection client vs Rust client", s.id),
+            &got,
+            &from_pb(&want.keypoints),
+        );
+    }
+    println!(
+        "reflection-only client: {} services listed, {} scans detected, keypoints match",
+        services.len(),
+        responses.len()
+    );
+}
