@@ -23,7 +23,14 @@ pub struct BatchingConfig {
     /// Threads of the compute pool that runs the model; 0 = one per core.
     #[arg(long, env = "USIP_COMPUTE_THREADS", default_value_t = 0)]
     pub compute_threads: usize,
+    /// Forward passes on the compute pool at once: with two, one pass's serial stages
+    /// (voxel grid, selection) overlap another's parallel ones.
+    #[arg(long, env = "USIP_MAX_PASSES", default_value_t = DEFAULT_MAX_PASSES)]
+    pub max_passes: usize,
 }
+
+/// Passes in flight by default (chosen by `usip loadgen`, see README "Server benchmark").
+pub const DEFAULT_MAX_PASSES: usize = 2;
 
 impl Default for BatchingConfig {
     fn default() -> Self {
@@ -32,6 +39,7 @@ impl Default for BatchingConfig {
             max_batch_points: 2_000_000,
             max_queue_delay_us: 0,
             compute_threads: 0,
+            max_passes: DEFAULT_MAX_PASSES,
         }
     }
 }

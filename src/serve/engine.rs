@@ -82,8 +82,17 @@ pub struct EngineStats {
 
 /// What the compute pool reports when a pass ends.
 struct PassDone {
+    id: u64,
     clouds: usize,
     seconds: f64,
+}
+
+/// A pass on the compute pool.
+#[derive(Debug, Clone, Copy)]
+struct RunningPass {
+    id: u64,
+    clouds: usize,
+    since: Instant,
 }
 
 /// Weight of the newest pass in the running mean of seconds a cloud.
@@ -135,11 +144,13 @@ impl Engine {
             max_clouds: batching.max_batch_clouds.max(1),
             max_points: batching.max_batch_points.max(1),
             max_delay: batching.max_queue_delay(),
+            max_passes: batching.max_passes.max(1),
             metrics,
             stats: EngineStats::default(),
             done_tx,
             seconds_per_cloud: None,
-            running: None,
+            running: Vec::new(),
+            next_pass: 0,
         };
         let handle = tokio::spawn(batcher.run(rx, done_rx));
         Ok((Self { tx }, handle))
@@ -219,13 +230,15 @@ struct Batcher {
     max_clouds: usize,
     max_points: usize,
     max_delay: Duration,
+    max_passes: usize,
     metrics: Metrics,
     stats: EngineStats,
     done_tx: mpsc::UnboundedSender<PassDone>,
     /// Running mean of a pass's seconds per cloud; None until a pass after the first (warm-up) one.
     seconds_per_cloud: Option<f64>,
-    /// Clouds of the pass on the pool, and when it started.
-    running: Option<(usize, Instant)>,
+    /// The passes on the pool.
+    running: Vec<RunningPass>,
+    next_pass: u64,
 }
 
 impl Batcher {
@@ -235,28 +248,28 @@ impl Batcher {
         mut done_rx: mpsc::UnboundedReceiver<PassDone>,
     ) {
         let mut queue: VecDeque<Entry> = VecDeque::new();
-        let mut busy = false;
         let mut open = true;
         loop {
-            if !busy && !queue.is_empty() {
+            let slot_free = self.running.len() < self.max_passes;
+            if slot_free && !queue.is_empty() {
                 let now = Instant::now();
                 let oldest = queue.front().map_or(now, |e| e.enqueued);
                 if !open || oldest + self.max_delay <= now || self.batch_full(&queue) {
                     self.prune(&mut queue, now);
                     if !queue.is_empty() {
                         self.dispatch(&mut queue, now);
-                        busy = true;
                     }
                     continue;
                 }
             }
+            let busy = !self.running.is_empty();
             if !open && queue.is_empty() && !busy {
                 break;
             }
-            // With the model idle and a partial batch, wake when its oldest cloud has waited long enough.
+            // With a pass slot free and a partial batch, wake when its oldest cloud has waited long enough.
             let wake = queue
                 .front()
-                .filter(|_| !busy)
+                .filter(|_| slot_free)
                 .map(|e| e.enqueued + self.max_delay);
             tokio::select! {
                 command = rx.recv(), if open => match command {
@@ -272,9 +285,8 @@ impl Batcher {
                     None => open = false,
                 },
                 done = done_rx.recv(), if busy => {
-                    busy = false;
-                    self.running = None;
-                    if let Some(PassDone { clouds, seconds }) = done {
+                    if let Some(PassDone { id, clouds, seconds }) = done {
+                        self.running.retain(|p| p.id != id);
                         // The first pass (the warm-up) pays one-off costs, so it sets no estimate.
                         if self.stats.passes > 0 {
                             let per_cloud = seconds / clouds.max(1) as f64;
@@ -292,14 +304,21 @@ impl Batcher {
         }
     }
 
-    /// Seconds until a cloud arriving now would have its keypoints: the clouds queued ahead and
-    /// the rest of the running pass, at the measured seconds a cloud. None before any estimate.
+    /// Seconds until a cloud arriving now would have its keypoints: the clouds queued ahead,
+    /// shared among the pass slots, plus, when every slot is taken, the rest of the pass that
+    /// ends first, at the measured seconds a cloud. None before any estimate.
     fn expected_wait(&self, queued: usize, now: Instant) -> Option<Duration> {
         let per_cloud = self.seconds_per_cloud?;
-        let running = self.running.map_or(0.0, |(clouds, since)| {
-            (per_cloud * clouds as f64 - (now - since).as_secs_f64()).max(0.0)
-        });
-        Duration::try_from_secs_f64(per_cloud * (queued + 1) as f64 + running).ok()
+        let first_free = if self.running.len() < self.max_passes {
+            0.0
+        } else {
+            self.running
+                .iter()
+                .map(|p| (per_cloud * p.clouds as f64 - (now - p.since).as_secs_f64()).max(0.0))
+                .fold(f64::INFINITY, f64::min)
+        };
+        let ahead = per_cloud * (queued + 1) as f64 / self.max_passes as f64;
+        Duration::try_from_secs_f64(ahead + first_free).ok()
     }
 
     /// Queues an arriving cloud, or sheds it at once when the queue ahead would outlast its
@@ -389,13 +408,24 @@ impl Batcher {
         let detector = self.detector.clone();
         let metrics = self.metrics.clone();
         let done = self.done_tx.clone();
-        self.running = Some((take, now));
+        let id = self.next_pass;
+        self.next_pass += 1;
+        self.running.push(RunningPass {
+            id,
+            clouds: take,
+            since: now,
+        });
         self.pool.spawn(move || {
             let clouds = batch.len();
             let started = std::time::Instant::now();
             run_pass(detector.as_ref(), batch, now, &metrics);
             let seconds = started.elapsed().as_secs_f64();
-            done.send(PassDone { clouds, seconds }).ok();
+            done.send(PassDone {
+                id,
+                clouds,
+                seconds,
+            })
+            .ok();
         });
     }
 }

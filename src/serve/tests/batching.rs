@@ -94,6 +94,49 @@ async fn concurrent_requests_share_passes_and_match_single_results() {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn passes_overlap_up_to_max_passes() {
+    for max_passes in [1, 2, 3] {
+        let mut cfg = config();
+        cfg.batching.max_batch_clouds = 1;
+        cfg.batching.compute_threads = 3;
+        cfg.batching.max_passes = max_passes;
+        let f = Fixture::start(cfg, EchoDetector::new(Duration::ZERO)).await;
+        let warm = f.detector.entered.load(Ordering::SeqCst);
+        f.detector.close();
+        let c = f.grpc().await;
+        let pending: Vec<_> = (0..4u64)
+            .map(|i| {
+                let mut c = c.clone();
+                tokio::spawn(async move {
+                    c.detect(request(&format!("p{i}"), &cloud(30, i), None))
+                        .await
+                })
+            })
+            .collect();
+        // all four admitted; as many passes begin as there are slots, the rest wait queued
+        for _ in 0..400 {
+            if f.server.metrics().in_flight.get() == 4
+                && f.detector.entered.load(Ordering::SeqCst) - warm == max_passes
+            {
+                break;
+            }
+            tokio::time::sleep(Duration::from_millis(5)).await;
+        }
+        tokio::time::sleep(Duration::from_millis(100)).await;
+        assert_eq!(
+            f.detector.entered.load(Ordering::SeqCst) - warm,
+            max_passes,
+            "passes running at once with --max-passes {max_passes}"
+        );
+        f.detector.open();
+        for p in pending {
+            assert!(p.await.unwrap().is_ok());
+        }
+        assert_eq!(f.detector.entered.load(Ordering::SeqCst) - warm, 4);
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn batch_apis_isolate_bad_clouds_and_agree_across_transports() {
     let f = Fixture::start(config(), EchoDetector::new(Duration::ZERO)).await;
     let mut c = f.grpc().await;

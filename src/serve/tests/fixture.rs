@@ -24,6 +24,8 @@ pub const MAX_KEYPOINTS: usize = 256;
 pub struct EchoDetector {
     pub delay: Duration,
     pub passes: AtomicUsize,
+    /// Passes that have begun (before the gate), finished or not.
+    pub entered: AtomicUsize,
     pub clouds: AtomicUsize,
     pub ran_on_runtime_thread: AtomicBool,
     gate: (Mutex<bool>, Condvar),
@@ -34,6 +36,7 @@ impl EchoDetector {
         Self {
             delay,
             passes: AtomicUsize::new(0),
+            entered: AtomicUsize::new(0),
             clouds: AtomicUsize::new(0),
             ran_on_runtime_thread: AtomicBool::new(false),
             gate: (Mutex::new(true), Condvar::new()),
@@ -115,6 +118,7 @@ impl Detector for EchoDetector {
         if tokio::runtime::Handle::try_current().is_ok() {
             self.ran_on_runtime_thread.store(true, Ordering::SeqCst);
         }
+        self.entered.fetch_add(1, Ordering::SeqCst);
         {
             let mut open = self.gate.0.lock().unwrap();
             while !*open {
@@ -172,6 +176,8 @@ pub fn config() -> ServeConfig {
     c.limits.max_concurrent = 16;
     c.limits.max_stream_in_flight = 2;
     c.drain_timeout_s = 5;
+    // one pass at a time, so tests can hold the model with one request (two-pass tests set 2)
+    c.batching.max_passes = 1;
     c
 }
 
