@@ -97,6 +97,9 @@ struct RunningPass {
 
 /// Weight of the newest pass in the running mean of seconds a cloud.
 const COMPUTE_EMA_WEIGHT: f64 = 0.2;
+/// Admission reckons the queue this much slower than measured: a refused caller can retry
+/// elsewhere at once, an admitted one that expires has wasted its whole wait.
+const ADMISSION_MARGIN: f64 = 1.5;
 
 struct Entry {
     job: Job,
@@ -325,7 +328,10 @@ impl Batcher {
     /// deadline: an early RESOURCE_EXHAUSTED beats a DEADLINE_EXCEEDED after a wasted wait.
     fn admit(&mut self, entry: Entry, queue: &VecDeque<Entry>) -> Option<Entry> {
         let now = Instant::now();
-        match self.expected_wait(queue.len(), now) {
+        let wait = self
+            .expected_wait(queue.len(), now)
+            .map(|w| w.mul_f64(ADMISSION_MARGIN));
+        match wait {
             Some(wait) if now + wait > entry.deadline.reply_by() => {
                 self.stats.unreachable += 1;
                 self.metrics.fail("engine", "deadline_unreachable");
@@ -355,26 +361,35 @@ impl Batcher {
         false
     }
 
-    /// Drops clouds nobody waits for, and answers those past their deadline, before any compute.
+    /// Drops clouds nobody waits for, and answers those past their deadline, before any compute;
+    /// also those the next pass would finish after their deadline, so no pass computes a cloud
+    /// whose caller has been told DEADLINE_EXCEEDED (under overload that waste starves the rest).
     fn prune(&mut self, queue: &mut VecDeque<Entry>, now: Instant) {
         let before = queue.len();
+        let pass = self.seconds_per_cloud.and_then(|per_cloud| {
+            Duration::try_from_secs_f64(per_cloud * before.min(self.max_clouds) as f64).ok()
+        });
         let mut kept = VecDeque::with_capacity(before);
         for e in queue.drain(..) {
+            let too_late = now >= e.deadline.at;
+            let cannot_finish = pass.is_some_and(|p| now + p > e.deadline.reply_by());
             if e.reply.is_closed() {
                 self.stats.cancelled += 1;
                 self.metrics.fail("engine", "cancelled");
                 e.span
                     .in_scope(|| tracing::debug!("dropped before compute: the caller went away"));
-            } else if now >= e.deadline.at {
+            } else if too_late || cannot_finish {
                 self.stats.expired += 1;
                 self.metrics.fail("engine", "deadline_exceeded");
                 let budget_ms = e.deadline.budget_ms();
                 drop(e.permit);
+                let stage = if too_late {
+                    "in the queue"
+                } else {
+                    "in the queue (the next pass would end after it)"
+                };
                 e.reply
-                    .send(Err(ServeError::DeadlineExceeded {
-                        budget_ms,
-                        stage: "in the queue",
-                    }))
+                    .send(Err(ServeError::DeadlineExceeded { budget_ms, stage }))
                     .ok();
             } else {
                 kept.push_back(e);

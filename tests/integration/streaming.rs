@@ -12,14 +12,10 @@ use super::checks::{
 use super::harness::ServerProcess;
 use super::scans::{self, Sequence, in_process_detector, request};
 
-/// The shipped model (0.2.0, fine-tuned with lambda 0.1) puts at most 2 of 64 keypoints a scan
-/// beyond 1 m of the nearest raw point (farthest 1.42 m, on sparse far rings; identically in
-/// process), while every keypoint under the sigma threshold (the stable half) stays within
-/// 0.7 m: so all thresholded and 95% of all keypoints within `NEAR`, every one within
-/// `FARTHEST`. A broken wire (scrambled floats, layout) fails these.
+/// Every keypoint within this distance of the nearest raw point of its scan: the shipped
+/// model (0.3.0) puts them 0.88 m away at most on the streamed real scans (0.58 m simulated), and a broken
+/// wire (scrambled floats, a wrong layout) puts them far off.
 const NEAR: f32 = 1.0;
-const NEAR_SHARE: f64 = 0.95;
-const FARTHEST: f32 = 2.0;
 
 /// Keypoints asked per scan (the `usip eval` default of the shipped-model tests).
 const KEYPOINTS: usize = 64;
@@ -105,12 +101,7 @@ async fn stream_and_check(server: &ServerProcess, seq: &Sequence) -> f64 {
             "{id}: {near} of {} keypoints within {NEAR} m of the cloud, farthest {far:.2} m",
             dist.len()
         );
-        let share = if o.sigma_threshold.is_some() {
-            1.0
-        } else {
-            NEAR_SHARE
-        };
-        if far >= FARTHEST || (near as f64) < share * dist.len() as f64 {
+        if near < dist.len() {
             off_cloud.push(format!(
                 "{id}: {near} of {} within {NEAR} m, farthest {far:.2} m",
                 dist.len()
@@ -152,10 +143,10 @@ async fn stream_and_check(server: &ServerProcess, seq: &Sequence) -> f64 {
     rep
 }
 
-/// Half of the 0.694 the shipped model (0.2.0) gives over 6 frames of seed 0xC0FFEE.
-const SIMULATED_FLOOR: f64 = 0.35;
-/// Half of the 0.547 the shipped model (0.2.0) gives over the 6 real scans (ICP relative poses).
-const KITTI_FLOOR: f64 = 0.27;
+/// Half of the 0.675 the shipped model (0.3.0) gives over 6 frames of seed 0xC0FFEE.
+const SIMULATED_FLOOR: f64 = 0.34;
+/// Half of the 0.566 the shipped model (0.3.0) gives over the 6 real scans (ICP relative poses).
+const KITTI_FLOOR: f64 = 0.28;
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_simulated_sequence_streams_like_in_process_detection() {

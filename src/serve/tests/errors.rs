@@ -637,3 +637,50 @@ async fn a_deadline_the_queue_cannot_meet_is_shed_on_arrival_and_never_computed(
     );
     assert_eq!(f.server.metrics().in_flight.get(), 0);
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_cloud_the_next_pass_would_finish_too_late_is_answered_not_computed() {
+    let mut cfg = config();
+    cfg.batching.max_batch_clouds = 1;
+    let f = Fixture::start(
+        cfg,
+        super::fixture::EchoDetector::new(Duration::from_millis(200)),
+    )
+    .await;
+    let c = f.grpc().await;
+    // One pass after the warm-up: the engine learns a cloud takes about 200 ms.
+    c.clone()
+        .detect(request("first", &cloud(30, 1), None))
+        .await
+        .unwrap();
+    // A holds the model behind the closed gate; B (800 ms to live) is admitted behind it,
+    // since then the queue looked short enough (1.5 x 350 ms of work < 720 ms).
+    f.detector.close();
+    let mut ca = c.clone();
+    let a = tokio::spawn(async move { ca.detect(request("a", &cloud(30, 2), None)).await });
+    for _ in 0..200 {
+        if f.detector.entered.load(std::sync::atomic::Ordering::SeqCst) == 3 {
+            break;
+        }
+        tokio::time::sleep(Duration::from_millis(5)).await;
+    }
+    let mut b = tonic::Request::new(request("b", &cloud(30, 3), None));
+    b.set_timeout(Duration::from_millis(800));
+    let mut cb = c.clone();
+    let b = tokio::spawn(async move { cb.detect(b).await });
+    // A is slower than the estimate: it ends about 650 ms after B arrived, so B's pass would
+    // end at about 850 ms, after B's reply-by time (720 ms).
+    tokio::time::sleep(Duration::from_millis(450)).await;
+    f.detector.open();
+    assert!(a.await.unwrap().is_ok());
+    let s = b.await.unwrap().unwrap_err();
+    check_status(&s, Code::DeadlineExceeded, "deadline_exceeded", &["800 ms"]);
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    let stats = f.server.engine_stats().await.unwrap();
+    assert_eq!(
+        f.detector.clouds.load(std::sync::atomic::Ordering::SeqCst),
+        3,
+        "warm-up, first and a; never b"
+    );
+    assert_eq!(stats.expired + stats.cancelled, 1, "{stats:?}");
+}
