@@ -70,6 +70,25 @@ impl fmt::Display for Failure {
     }
 }
 
+/// How a load command ends: its report written as JSON where asked, then an error naming the
+/// failed checks, if any.
+pub fn conclude(
+    command: &str,
+    report: &impl Serialize,
+    json: Option<&std::path::Path>,
+    failures: &[String],
+) -> anyhow::Result<()> {
+    use anyhow::Context;
+    if let Some(path) = json {
+        std::fs::write(path, serde_json::to_string_pretty(report)?)
+            .with_context(|| format!("writing {}", path.display()))?;
+    }
+    if !failures.is_empty() {
+        anyhow::bail!("{command} failed: {}", failures.join("; "));
+    }
+    Ok(())
+}
+
 /// The p-quantile (0..=1) of sorted values by nearest rank; NaN when empty.
 pub fn percentile(sorted: &[f64], p: f64) -> f64 {
     if sorted.is_empty() {

@@ -8,10 +8,10 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::{Duration, Instant};
 
-use anyhow::{Context, bail};
+use anyhow::bail;
 use serde::Serialize;
 
-use super::outcome::{Counts, Failure, Tally, TallySummary};
+use super::outcome::{Counts, Failure, Tally, TallySummary, conclude};
 use super::proc_stats::rss_mib;
 use super::wire::{GrpcClient, Wire, WireArgs};
 
@@ -186,14 +186,7 @@ pub fn run(args: OverloadArgs) -> anyhow::Result<()> {
         anyhow::Ok(build_report(&args, &wire, sustainable, measured, rate, sent, &burst, per_second, recovered))
     })?;
     print_report(&report);
-    if let Some(path) = &args.json {
-        std::fs::write(path, serde_json::to_string_pretty(&report)?)
-            .with_context(|| format!("writing {}", path.display()))?;
-    }
-    if !report.failures.is_empty() {
-        bail!("overload failed: {}", report.failures.join("; "));
-    }
-    Ok(())
+    conclude("overload", &report, args.json.as_deref(), &report.failures)
 }
 
 #[allow(clippy::too_many_arguments)]

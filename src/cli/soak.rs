@@ -8,10 +8,10 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::{Duration, Instant};
 
-use anyhow::{Context, bail};
+use anyhow::bail;
 use serde::Serialize;
 
-use super::outcome::{Counts, FailureKind, Tally, TallySummary};
+use super::outcome::{Counts, FailureKind, Tally, TallySummary, conclude};
 use super::proc_stats::{Drift, ProcSample, ProcSampler};
 use super::wire::{GrpcClient, Wire, WireArgs};
 
@@ -216,14 +216,7 @@ pub fn run(args: SoakArgs) -> anyhow::Result<()> {
         anyhow::Ok(build_report(&args, &wire, &tally, samples))
     })?;
     print_report(&report);
-    if let Some(path) = &args.json {
-        std::fs::write(path, serde_json::to_string_pretty(&report)?)
-            .with_context(|| format!("writing {}", path.display()))?;
-    }
-    if !report.failures.is_empty() {
-        bail!("soak failed: {}", report.failures.join("; "));
-    }
-    Ok(())
+    conclude("soak", &report, args.json.as_deref(), &report.failures)
 }
 
 fn build_report(

@@ -566,8 +566,14 @@ async fn deadlines_are_answered_in_time_and_expired_clouds_never_computed() {
     assert_eq!(stats.cancelled + stats.expired, 2, "{stats:?}");
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn a_deadline_the_queue_cannot_meet_is_shed_on_arrival_and_never_computed() {
+/// One cloud a pass, 200 ms a pass, and one pass after the warm-up done, so the engine has
+/// measured what a cloud costs.
+async fn engine_that_knows_a_cloud_takes_200_ms() -> (
+    Fixture,
+    crate::serve::proto::keypoint_detector_client::KeypointDetectorClient<
+        tonic::transport::Channel,
+    >,
+) {
     let mut cfg = config();
     cfg.batching.max_batch_clouds = 1;
     let f = Fixture::start(
@@ -576,11 +582,16 @@ async fn a_deadline_the_queue_cannot_meet_is_shed_on_arrival_and_never_computed(
     )
     .await;
     let c = f.grpc().await;
-    // One pass after the warm-up teaches the engine what a cloud costs (about 200 ms).
     c.clone()
         .detect(request("first", &cloud(30, 1), None))
         .await
         .unwrap();
+    (f, c)
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_deadline_the_queue_cannot_meet_is_shed_on_arrival_and_never_computed() {
+    let (f, c) = engine_that_knows_a_cloud_takes_200_ms().await;
     // Three clouds with time to wait: about 600 ms of work ahead of the next arrival.
     let queued: Vec<_> = (0..3)
         .map(|i| {
@@ -640,19 +651,7 @@ async fn a_deadline_the_queue_cannot_meet_is_shed_on_arrival_and_never_computed(
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_cloud_the_next_pass_would_finish_too_late_is_answered_not_computed() {
-    let mut cfg = config();
-    cfg.batching.max_batch_clouds = 1;
-    let f = Fixture::start(
-        cfg,
-        super::fixture::EchoDetector::new(Duration::from_millis(200)),
-    )
-    .await;
-    let c = f.grpc().await;
-    // One pass after the warm-up: the engine learns a cloud takes about 200 ms.
-    c.clone()
-        .detect(request("first", &cloud(30, 1), None))
-        .await
-        .unwrap();
+    let (f, c) = engine_that_knows_a_cloud_takes_200_ms().await;
     // A holds the model behind the closed gate; B (800 ms to live) is admitted behind it,
     // since then the queue looked short enough (1.5 x 350 ms of work < 720 ms).
     f.detector.close();
