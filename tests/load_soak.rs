@@ -124,10 +124,13 @@ async fn a_short_soak_and_a_4x_burst_answer_every_request_and_leak_nothing() {
                 "--deadline-ms",
                 "2000",
                 // timing targets are the documented command's; here only that it happens at all
+                // (half the rate: a 6 s rate measurement on a shared CI machine drifts by 10-20%)
                 "--max-shed-p99-ms",
                 "2000",
                 "--max-recovery-s",
                 "10",
+                "--recovered-share",
+                "0.5",
             ],
             &dir.path().join("overload.json"),
         )
