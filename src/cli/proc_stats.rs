@@ -124,10 +124,18 @@ mod tests {
     fn reads_rss_and_descriptors_of_this_process() {
         let (rss, peak) = rss_mib(std::process::id()).unwrap();
         assert!(rss > 0.0 && peak >= rss);
-        let before = open_fds(std::process::id()).unwrap();
-        let file = std::fs::File::open("/proc/self/status").unwrap();
-        assert_eq!(open_fds(std::process::id()).unwrap(), before + 1);
-        drop(file);
+        // 200 files held, then released: the other tests of this binary open a few of their own
+        // at the same time, so the difference is 200 within a small margin
+        let pid = std::process::id();
+        let files: Vec<_> = (0..200)
+            .map(|_| std::fs::File::open("/proc/self/status").unwrap())
+            .collect();
+        let held = open_fds(pid).unwrap();
+        drop(files);
+        let released = open_fds(pid).unwrap();
+        let diff = held as i64 - released as i64;
+        assert!((diff - 200).abs() <= 8, "{held} held, {released} released");
+        assert_eq!(open_fds(u32::MAX), None);
     }
 
     #[test]
