@@ -652,8 +652,8 @@ async fn a_deadline_the_queue_cannot_meet_is_shed_on_arrival_and_never_computed(
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_cloud_the_next_pass_would_finish_too_late_is_answered_not_computed() {
     let (f, c) = engine_that_knows_a_cloud_takes_200_ms().await;
-    // A holds the model behind the closed gate; B (800 ms to live) is admitted behind it,
-    // since then the queue looked short enough (1.5 x 350 ms of work < 720 ms).
+    // A holds the model behind the closed gate; B (1 s to live, reply-by 900 ms) is admitted
+    // behind it, since then the queue looked short enough (1.5 x about 400 ms of work).
     f.detector.close();
     let mut ca = c.clone();
     let a = tokio::spawn(async move { ca.detect(request("a", &cloud(30, 2), None)).await });
@@ -664,16 +664,21 @@ async fn a_cloud_the_next_pass_would_finish_too_late_is_answered_not_computed() 
         tokio::time::sleep(Duration::from_millis(5)).await;
     }
     let mut b = tonic::Request::new(request("b", &cloud(30, 3), None));
-    b.set_timeout(Duration::from_millis(800));
+    b.set_timeout(Duration::from_millis(1000));
     let mut cb = c.clone();
     let b = tokio::spawn(async move { cb.detect(b).await });
-    // A is slower than the estimate: it ends about 650 ms after B arrived, so B's pass would
-    // end at about 850 ms, after B's reply-by time (720 ms).
-    tokio::time::sleep(Duration::from_millis(450)).await;
+    // A is slower than the estimate: it ends about 850 ms after B arrived, so B's pass would
+    // end at about 1,050 ms, after B's reply-by time.
+    tokio::time::sleep(Duration::from_millis(650)).await;
     f.detector.open();
     assert!(a.await.unwrap().is_ok());
     let s = b.await.unwrap().unwrap_err();
-    check_status(&s, Code::DeadlineExceeded, "deadline_exceeded", &["800 ms"]);
+    check_status(
+        &s,
+        Code::DeadlineExceeded,
+        "deadline_exceeded",
+        &["1000 ms"],
+    );
     tokio::time::sleep(Duration::from_millis(300)).await;
     let stats = f.server.engine_stats().await.unwrap();
     assert_eq!(
