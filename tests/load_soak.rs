@@ -52,9 +52,7 @@ fn count(v: &Value, path: &str) -> u64 {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_short_soak_and_a_4x_burst_answer_every_request_and_leak_nothing() {
     let dir = tempfile::tempdir().unwrap();
-    for scan in scans::simulated(4).scans {
-        std::fs::write(dir.path().join(format!("{}.bin", scan.id)), &scan.bytes).unwrap();
-    }
+    scans::simulated(4).write_bins(dir.path());
     let scans_dir = dir.path().to_str().unwrap().to_string();
     // 16 admission slots against 64 streams plus HTTP: shedding is part of the run.
     let mut server = ServerProcess::start(&["--max-concurrent", "16"]).await;

@@ -250,17 +250,23 @@ impl Tally {
         let of = |k: Option<FailureKind>| {
             Latency::of(kept().filter(|e| e.kind == k).map(|e| e.ms).collect())
         };
-        let count = |k: Option<FailureKind>| kept().filter(|e| e.kind == k).count();
+        let (ok, shed, deadline) = (
+            of(None),
+            of(Some(FailureKind::Shed)),
+            of(Some(FailureKind::Deadline)),
+        );
         TallySummary {
             counts: Counts {
-                ok: count(None),
-                shed: count(Some(FailureKind::Shed)),
-                deadline: count(Some(FailureKind::Deadline)),
-                errors: count(Some(FailureKind::Error)),
+                ok: ok.count,
+                shed: shed.count,
+                deadline: deadline.count,
+                errors: kept()
+                    .filter(|e| e.kind == Some(FailureKind::Error))
+                    .count(),
             },
-            ok: of(None),
-            shed: of(Some(FailureKind::Shed)),
-            deadline: of(Some(FailureKind::Deadline)),
+            ok,
+            shed,
+            deadline,
             first_error: self
                 .first_error
                 .lock()

@@ -47,18 +47,6 @@ fn python() -> Result<String, String> {
     }
 }
 
-/// Writes each scan of `seq` as `ID.bin` into `dir`, for clients that read files.
-fn write_scans(seq: &scans::Sequence, dir: &Path) -> Vec<PathBuf> {
-    seq.scans
-        .iter()
-        .map(|s| {
-            let f = dir.join(format!("{}.bin", s.id));
-            std::fs::write(&f, &s.bytes).unwrap();
-            f
-        })
-        .collect()
-}
-
 fn curl_available() -> bool {
     Command::new("curl")
         .arg("--version")
@@ -152,7 +140,7 @@ async fn python_grpcio_and_curl_get_the_rust_clients_keypoints() {
     }
     let seq = scans::simulated(3);
     let dir = tempfile::tempdir().unwrap();
-    let files = write_scans(&seq, dir.path());
+    let files = seq.write_bins(dir.path());
     let server = ServerProcess::start(&[]).await;
     let reference: Vec<Vec<Kp>> = server
         .client()
@@ -213,7 +201,7 @@ async fn a_reflection_only_client_like_grpcurl_discovers_and_calls_detect() {
     }
     let seq = scans::simulated(2);
     let dir = tempfile::tempdir().unwrap();
-    let files = write_scans(&seq, dir.path());
+    let files = seq.write_bins(dir.path());
     let server = ServerProcess::start(&[]).await;
     let out = Command::new(&python)
         .arg(repo().join("tests/python/reflection_client.py"))

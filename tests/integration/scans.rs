@@ -38,6 +38,20 @@ pub struct Sequence {
     pub next: Vec<Rigid>,
 }
 
+impl Sequence {
+    /// Writes each scan as `ID.bin` (its wire bytes) into `dir`, for clients that read files.
+    pub fn write_bins(&self, dir: &std::path::Path) -> Vec<PathBuf> {
+        self.scans
+            .iter()
+            .map(|s| {
+                let f = dir.join(format!("{}.bin", s.id));
+                std::fs::write(&f, &s.bytes).unwrap();
+                f
+            })
+            .collect()
+    }
+}
+
 /// `frames` consecutive simulated HDL-64E scans of [`SIM_SEED`] with their true poses.
 pub fn simulated(frames: usize) -> Sequence {
     let seq = SimSequence::plan(SIM_SEED, frames);

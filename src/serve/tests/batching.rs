@@ -3,7 +3,7 @@
 use std::sync::atomic::Ordering;
 use std::time::Duration;
 
-use super::fixture::{EchoDetector, Fixture, cloud, config, request};
+use super::fixture::{EchoDetector, Fixture, cloud, config, request, wait_until};
 use crate::detect::{DetectOptions, Detector};
 use crate::serve::json;
 use crate::serve::proto as pb;
@@ -114,14 +114,11 @@ async fn passes_overlap_up_to_max_passes() {
             })
             .collect();
         // all four admitted; as many passes begin as there are slots, the rest wait queued
-        for _ in 0..400 {
-            if f.server.metrics().in_flight.get() == 4
+        wait_until(Duration::from_secs(2), || {
+            f.server.metrics().in_flight.get() == 4
                 && f.detector.entered.load(Ordering::SeqCst) - warm == max_passes
-            {
-                break;
-            }
-            tokio::time::sleep(Duration::from_millis(5)).await;
-        }
+        })
+        .await;
         tokio::time::sleep(Duration::from_millis(100)).await;
         assert_eq!(
             f.detector.entered.load(Ordering::SeqCst) - warm,

@@ -5,7 +5,7 @@ use std::time::Duration;
 use http::StatusCode;
 use tonic::Code;
 
-use super::fixture::{Fixture, MAX_KEYPOINTS, cloud, config, request};
+use super::fixture::{Fixture, MAX_KEYPOINTS, cloud, config, request, wait_until};
 use crate::serve::error::{ERROR_TYPE_HEADER, ErrorBody};
 use crate::serve::proto as pb;
 use crate::serve::wire::{Layout, encode_cloud};
@@ -475,12 +475,10 @@ async fn overload_is_shed_with_429_and_resource_exhausted() {
         })
         .collect();
     // Wait until both are admitted.
-    for _ in 0..200 {
-        if f.server.metrics().in_flight.get() == 2 {
-            break;
-        }
-        tokio::time::sleep(Duration::from_millis(5)).await;
-    }
+    wait_until(Duration::from_secs(1), || {
+        f.server.metrics().in_flight.get() == 2
+    })
+    .await;
     assert_eq!(f.server.metrics().in_flight.get(), 2);
     let started = std::time::Instant::now();
     let s = c
@@ -602,12 +600,10 @@ async fn a_deadline_the_queue_cannot_meet_is_shed_on_arrival_and_never_computed(
             })
         })
         .collect();
-    for _ in 0..200 {
-        if f.server.metrics().in_flight.get() == 3 {
-            break;
-        }
-        tokio::time::sleep(Duration::from_millis(5)).await;
-    }
+    wait_until(Duration::from_secs(1), || {
+        f.server.metrics().in_flight.get() == 3
+    })
+    .await;
     assert_eq!(f.server.metrics().in_flight.get(), 3);
     let mut d = tonic::Request::new(request("d", &cloud(30, 7), None));
     d.set_timeout(Duration::from_millis(300));
@@ -657,12 +653,10 @@ async fn a_cloud_the_next_pass_would_finish_too_late_is_answered_not_computed() 
     f.detector.close();
     let mut ca = c.clone();
     let a = tokio::spawn(async move { ca.detect(request("a", &cloud(30, 2), None)).await });
-    for _ in 0..200 {
-        if f.detector.entered.load(std::sync::atomic::Ordering::SeqCst) == 3 {
-            break;
-        }
-        tokio::time::sleep(Duration::from_millis(5)).await;
-    }
+    wait_until(Duration::from_secs(1), || {
+        f.detector.entered.load(std::sync::atomic::Ordering::SeqCst) == 3
+    })
+    .await;
     let mut b = tonic::Request::new(request("b", &cloud(30, 3), None));
     b.set_timeout(Duration::from_millis(1000));
     let mut cb = c.clone();

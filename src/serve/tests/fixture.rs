@@ -136,6 +136,14 @@ impl Detector for EchoDetector {
     }
 }
 
+/// Polls `cond` every 5 ms until it holds or `limit` has passed; the caller asserts afterwards.
+pub async fn wait_until(limit: Duration, mut cond: impl FnMut() -> bool) {
+    let end = std::time::Instant::now() + limit;
+    while !cond() && std::time::Instant::now() < end {
+        tokio::time::sleep(Duration::from_millis(5)).await;
+    }
+}
+
 /// A cloud of `n` points in a 20 m box with intensities; equal seeds give equal clouds.
 pub fn cloud(n: usize, seed: u64) -> PointCloud {
     let mut rng = Pcg64Mcg::seed_from_u64(seed);

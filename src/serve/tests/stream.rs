@@ -4,7 +4,7 @@ use std::time::Duration;
 
 use tokio_stream::wrappers::ReceiverStream;
 
-use super::fixture::{EchoDetector, Fixture, cloud, config, request};
+use super::fixture::{EchoDetector, Fixture, cloud, config, request, wait_until};
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn stream_answers_in_order_with_bounded_in_flight() {
@@ -70,12 +70,10 @@ async fn a_client_cancelling_mid_stream_frees_its_slots() {
     drop(responses);
     drop(tx);
     f.detector.open();
-    for _ in 0..100 {
-        if f.server.metrics().in_flight.get() == 0 {
-            break;
-        }
-        tokio::time::sleep(Duration::from_millis(10)).await;
-    }
+    wait_until(Duration::from_secs(1), || {
+        f.server.metrics().in_flight.get() == 0
+    })
+    .await;
     assert_eq!(f.server.metrics().in_flight.get(), 0);
     // The server is healthy afterwards.
     let ok = c
