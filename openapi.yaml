@@ -217,8 +217,9 @@ components:
           schema: { $ref: "#/components/schemas/Error" }
     Overloaded:
       description: >-
-        Shed at once: more than --max-concurrent clouds in flight (error_type overloaded), or the
-        queue ahead would outlast the request's deadline (error_type deadline_unreachable)
+        Shed at once, before the body is read: more than --max-concurrent clouds in flight
+        (error_type overloaded), or the clouds already admitted would, at the measured seconds a
+        cloud, outlast the request's deadline (error_type deadline_unreachable)
       headers:
         Retry-After: { $ref: "#/components/headers/RetryAfter" }
         x-usip-error-type: { $ref: "#/components/headers/ErrorType" }

@@ -41,6 +41,11 @@ pub struct LoadgenArgs {
     /// Untimed requests per mode and level first.
     #[arg(long, default_value_t = 4)]
     pub warmup: usize,
+    /// Times to run every mode at each level, interleaved (in-process, then each transport,
+    /// then again), so a machine whose speed drifts compares each transport with the baseline
+    /// run just before it; the summary takes the median over rounds.
+    #[arg(long, default_value_t = 1)]
+    pub rounds: usize,
     /// Modes to run, in this order at each level.
     #[arg(
         long,
@@ -68,6 +73,7 @@ pub struct LoadgenArgs {
 pub struct RunStats {
     pub mode: Mode,
     pub concurrency: usize,
+    pub round: usize,
     pub requests: usize,
     pub errors: usize,
     pub first_error: Option<String>,
@@ -131,6 +137,7 @@ impl Recorder {
         RunStats {
             mode,
             concurrency,
+            round: 0,
             requests: self.total,
             errors: self.errors.into_inner(),
             first_error: self
@@ -250,20 +257,89 @@ async fn run_mode(target: &Arc<Target>, mode: Mode, concurrency: usize, total: u
     }
 }
 
+/// One transport at one level over all rounds: medians, and the median of each round's share
+/// of the in-process throughput measured just before it.
+#[derive(Debug, Clone, Serialize)]
+pub struct Summary {
+    pub mode: Mode,
+    pub concurrency: usize,
+    pub rounds: usize,
+    pub throughput: f64,
+    pub p50_ms: f64,
+    pub share_of_in_process: Option<f64>,
+    pub p50_overhead_ms: Option<f64>,
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    match v.len() {
+        0 => f64::NAN,
+        n if n % 2 == 1 => v[n / 2],
+        n => 0.5 * (v[n / 2 - 1] + v[n / 2]),
+    }
+}
+
+/// Medians over rounds per (level, mode), each transport's share taken against the baseline of
+/// its own round.
+fn summarize(runs: &[RunStats]) -> Vec<Summary> {
+    let mut out: Vec<Summary> = Vec::new();
+    for r in runs {
+        if out
+            .iter()
+            .any(|s| s.mode == r.mode && s.concurrency == r.concurrency)
+        {
+            continue;
+        }
+        let same: Vec<&RunStats> = runs
+            .iter()
+            .filter(|x| x.mode == r.mode && x.concurrency == r.concurrency)
+            .collect();
+        let baseline = |x: &RunStats| {
+            runs.iter().find(|b| {
+                b.mode == Mode::InProcess && b.concurrency == x.concurrency && b.round == x.round
+            })
+        };
+        let paired: Vec<(&RunStats, &RunStats)> = same
+            .iter()
+            .filter(|x| x.mode != Mode::InProcess)
+            .filter_map(|x| baseline(x).map(|b| (*x, b)))
+            .collect();
+        out.push(Summary {
+            mode: r.mode,
+            concurrency: r.concurrency,
+            rounds: same.len(),
+            throughput: median(same.iter().map(|x| x.throughput).collect()),
+            p50_ms: median(same.iter().map(|x| x.p50_ms).collect()),
+            share_of_in_process: (!paired.is_empty()).then(|| {
+                median(
+                    paired
+                        .iter()
+                        .map(|(x, b)| x.throughput / b.throughput)
+                        .collect(),
+                )
+            }),
+            p50_overhead_ms: (!paired.is_empty())
+                .then(|| median(paired.iter().map(|(x, b)| x.p50_ms - b.p50_ms).collect())),
+        });
+    }
+    out
+}
+
 #[derive(Debug, Serialize)]
 struct Report {
     scans: Vec<String>,
     points_per_scan: Vec<usize>,
     keypoints: usize,
     runs: Vec<RunStats>,
+    summary: Vec<Summary>,
     server_rss_max_mib: Option<f64>,
     server_rss_peak_mib: Option<f64>,
 }
 
 pub fn run(args: LoadgenArgs) -> anyhow::Result<()> {
     let wire = Wire::new(&args.wire)?;
-    if args.concurrency.contains(&0) {
-        bail!("--concurrency levels must be at least 1");
+    if args.concurrency.contains(&0) || args.rounds == 0 {
+        bail!("--concurrency levels and --rounds must be at least 1");
     }
     let detector = if args.modes.contains(&Mode::InProcess) {
         Some(super::serve::load_model(args.model.as_deref(), args.random_config.as_deref())?.0)
@@ -323,39 +399,65 @@ pub fn run(args: LoadgenArgs) -> anyhow::Result<()> {
         );
         let mut runs = Vec::new();
         for &c in &args.concurrency {
-            let mut baseline: Option<RunStats> = None;
-            for &mode in &args.modes {
-                if args.warmup > 0 {
-                    run_mode(&target, mode, c.min(args.warmup), args.warmup).await;
+            for round in 0..args.rounds {
+                let mut baseline: Option<RunStats> = None;
+                for &mode in &args.modes {
+                    if args.warmup > 0 && round == 0 {
+                        run_mode(&target, mode, c.min(args.warmup), args.warmup).await;
+                    }
+                    let mut s = run_mode(&target, mode, c, args.requests).await;
+                    s.round = round;
+                    let (ratio, delta) = match &baseline {
+                        Some(b) if mode != Mode::InProcess => (
+                            format!("{:.1}%", 100.0 * s.throughput / b.throughput),
+                            format!("{:+.2}", s.p50_ms - b.p50_ms),
+                        ),
+                        _ => ("-".into(), "-".into()),
+                    };
+                    println!(
+                        "{:<12} {:>5} {:>8} {:>7} {:>9.2} {:>9.2} {:>9.2} {:>9.2} {:>9} {:>9}",
+                        format!("{mode:?}"),
+                        c,
+                        s.requests,
+                        s.errors,
+                        s.throughput,
+                        s.p50_ms,
+                        s.p95_ms,
+                        s.p99_ms,
+                        ratio,
+                        delta
+                    );
+                    if let Some(e) = &s.first_error {
+                        println!("    first error: {e}");
+                    }
+                    if mode == Mode::InProcess {
+                        baseline = Some(s.clone());
+                    }
+                    runs.push(s);
                 }
-                let s = run_mode(&target, mode, c, args.requests).await;
-                let (ratio, delta) = match &baseline {
-                    Some(b) if mode != Mode::InProcess => (
-                        format!("{:.1}%", 100.0 * s.throughput / b.throughput),
-                        format!("{:+.2}", s.p50_ms - b.p50_ms),
-                    ),
-                    _ => ("-".into(), "-".into()),
-                };
+            }
+        }
+        let summary = summarize(&runs);
+        if args.rounds > 1 {
+            println!(
+                "\nmedians over {} rounds (share: each round's against its own in-process run)",
+                args.rounds
+            );
+            println!(
+                "{:<12} {:>5} {:>9} {:>9} {:>9} {:>9}",
+                "mode", "conc", "req/s", "p50 ms", "vs local", "p50 +ms"
+            );
+            for s in &summary {
                 println!(
-                    "{:<12} {:>5} {:>8} {:>7} {:>9.2} {:>9.2} {:>9.2} {:>9.2} {:>9} {:>9}",
-                    format!("{mode:?}"),
-                    c,
-                    s.requests,
-                    s.errors,
+                    "{:<12} {:>5} {:>9.2} {:>9.2} {:>9} {:>9}",
+                    format!("{:?}", s.mode),
+                    s.concurrency,
                     s.throughput,
                     s.p50_ms,
-                    s.p95_ms,
-                    s.p99_ms,
-                    ratio,
-                    delta
+                    s.share_of_in_process
+                        .map_or("-".into(), |r| format!("{:.1}%", 100.0 * r)),
+                    s.p50_overhead_ms.map_or("-".into(), |d| format!("{d:+.2}")),
                 );
-                if let Some(e) = &s.first_error {
-                    println!("    first error: {e}");
-                }
-                if mode == Mode::InProcess {
-                    baseline = Some(s.clone());
-                }
-                runs.push(s);
             }
         }
         sampling.store(false, Ordering::Relaxed);
@@ -375,6 +477,7 @@ pub fn run(args: LoadgenArgs) -> anyhow::Result<()> {
             points_per_scan: target.wire.scans.iter().map(|s| s.cloud.len()).collect(),
             keypoints: args.wire.keypoints as usize,
             runs,
+            summary,
             server_rss_max_mib: max,
             server_rss_peak_mib: peak,
         };
@@ -399,5 +502,44 @@ mod tests {
         let s = rec.finish(Mode::Http, 1, 2.0);
         assert_eq!((s.p50_ms, s.p95_ms, s.p99_ms), (50.0, 95.0, 99.0));
         assert_eq!(s.throughput, 50.0);
+    }
+
+    fn run(mode: Mode, round: usize, throughput: f64, p50_ms: f64) -> RunStats {
+        RunStats {
+            mode,
+            concurrency: 8,
+            round,
+            requests: 10,
+            errors: 0,
+            first_error: None,
+            seconds: 1.0,
+            throughput,
+            p50_ms,
+            p95_ms: p50_ms,
+            p99_ms: p50_ms,
+        }
+    }
+
+    #[test]
+    fn each_round_is_compared_with_its_own_baseline() {
+        // The machine halves its speed in round 1: pooled medians would say 75%, pairs say 90%.
+        let runs = vec![
+            run(Mode::InProcess, 0, 40.0, 100.0),
+            run(Mode::GrpcUnary, 0, 36.0, 110.0),
+            run(Mode::InProcess, 1, 20.0, 200.0),
+            run(Mode::GrpcUnary, 1, 18.0, 230.0),
+            run(Mode::InProcess, 2, 40.0, 100.0),
+            run(Mode::GrpcUnary, 2, 36.0, 104.0),
+        ];
+        let s = summarize(&runs);
+        assert_eq!(s.len(), 2);
+        let unary = s.iter().find(|s| s.mode == Mode::GrpcUnary).unwrap();
+        assert_eq!(unary.rounds, 3);
+        assert!((unary.share_of_in_process.unwrap() - 0.9).abs() < 1e-12);
+        assert_eq!(unary.p50_overhead_ms, Some(10.0));
+        assert_eq!(unary.throughput, 36.0);
+        let local = s.iter().find(|s| s.mode == Mode::InProcess).unwrap();
+        assert_eq!(local.share_of_in_process, None);
+        assert_eq!(median(vec![3.0, 1.0, 2.0, 10.0]), 2.5);
     }
 }

@@ -1,12 +1,16 @@
-//! Admission control: a permit per cloud, taken before any other work, or a fast refusal.
+//! Admission control: a permit per cloud, taken before any other work (for gRPC unary calls,
+//! before the message is even read), or a fast refusal.
 
 use std::sync::Arc;
 
 use prometheus::IntGauge;
 use tokio::sync::{OwnedSemaphorePermit, Semaphore, TryAcquireError};
+use tokio::time::Instant;
 
 use super::ServeError;
+use super::engine::Deadline;
 use super::health::{Phase, Readiness};
+use super::pace::Pace;
 
 /// Bounds the clouds in flight (queued or computing) across both transports.
 #[derive(Clone)]
@@ -15,6 +19,7 @@ pub struct Admission {
     limit: usize,
     readiness: Arc<Readiness>,
     in_flight: IntGauge,
+    pace: Arc<Pace>,
 }
 
 /// The right to have some clouds in flight; freed when dropped. Only [`Admission`] makes one,
@@ -49,19 +54,30 @@ impl Drop for Permit {
 }
 
 impl Admission {
-    pub fn new(limit: usize, readiness: Arc<Readiness>, in_flight: IntGauge) -> Self {
+    pub fn new(
+        limit: usize,
+        readiness: Arc<Readiness>,
+        in_flight: IntGauge,
+        pace: Arc<Pace>,
+    ) -> Self {
         Self {
             semaphore: Arc::new(Semaphore::new(limit)),
             limit,
             readiness,
             in_flight,
+            pace,
         }
     }
 
-    /// A permit for `clouds` clouds, or UNAVAILABLE (not serving) / RESOURCE_EXHAUSTED (full) at once.
-    pub fn try_acquire(&self, clouds: usize) -> Result<Permit, ServeError> {
+    /// A permit for `clouds` clouds, or at once UNAVAILABLE (not serving), RESOURCE_EXHAUSTED
+    /// (full), or RESOURCE_EXHAUSTED `deadline_unreachable` when the clouds admitted before
+    /// these would, at the engine's measured pace, outlast `deadline`: an early refusal beats
+    /// a DEADLINE_EXCEEDED after a wasted wait.
+    pub fn try_acquire(&self, clouds: usize, deadline: &Deadline) -> Result<Permit, ServeError> {
         self.check_open()?;
-        self.acquire_now(clouds)
+        let permit = self.acquire_now(clouds)?;
+        self.check_reachable(&permit, deadline)?;
+        Ok(permit)
     }
 
     /// UNAVAILABLE unless the server is serving (a stream checks this once before its scans).
@@ -73,13 +89,34 @@ impl Admission {
         }
     }
 
-    /// Adds permits for `more` clouds to `permit` (a batch learns its size after admission).
-    pub fn grow(&self, permit: &mut Permit, more: usize) -> Result<(), ServeError> {
+    /// Adds permits for `more` clouds to `permit` (a batch learns its size after admission),
+    /// and checks again that all of them can meet `deadline`.
+    pub fn grow(
+        &self,
+        permit: &mut Permit,
+        more: usize,
+        deadline: &Deadline,
+    ) -> Result<(), ServeError> {
         if more > 0 {
             permit.inner.merge(self.raw(more)?);
             self.in_flight.add(more as i64);
+            self.check_reachable(permit, deadline)?;
         }
         Ok(())
+    }
+
+    fn check_reachable(&self, permit: &Permit, deadline: &Deadline) -> Result<(), ServeError> {
+        let own = permit.clouds();
+        let ahead = self.in_flight().saturating_sub(own);
+        match self.pace.expected_wait(ahead, own) {
+            Some(wait) if Instant::now() + wait > deadline.reply_by() => {
+                Err(ServeError::DeadlineUnreachable {
+                    budget_ms: deadline.budget_ms(),
+                    wait_ms: wait.as_millis().try_into().unwrap_or(u64::MAX),
+                })
+            }
+            _ => Ok(()),
+        }
     }
 
     /// For the server's own warm-up, which runs before the server is ready.

@@ -17,6 +17,7 @@ use super::ServeError;
 use super::admission::Permit;
 use super::config::BatchingConfig;
 use super::metrics::Metrics;
+use super::pace::Pace;
 
 /// One cloud to detect, already checked against the limits.
 #[derive(Debug, Clone, PartialEq)]
@@ -50,16 +51,23 @@ impl Deadline {
         }
     }
 
-    fn budget_ms(&self) -> u64 {
+    pub fn budget_ms(&self) -> u64 {
         self.budget.as_millis().try_into().unwrap_or(u64::MAX)
     }
 
     /// Gives up a little before the deadline, so our DEADLINE_EXCEEDED reaches the client
     /// before the transport's own timer (tonic's grpc-timeout) cancels the call.
-    fn reply_by(&self) -> Instant {
+    pub fn reply_by(&self) -> Instant {
         // A tenth of the budget (1..=100 ms), so even a busy machine answers first.
         let margin = (self.budget / 10).clamp(Duration::from_millis(1), Duration::from_millis(100));
         self.at.checked_sub(margin).unwrap_or(self.at)
+    }
+
+    /// When the gate answers for a call whose handler has not (its message still arriving):
+    /// after the handler's own reply-by time, still before the transport's timer.
+    pub fn cut_off(&self) -> Instant {
+        let reply_by = self.reply_by();
+        reply_by + (self.at - reply_by) / 2
     }
 }
 
@@ -76,8 +84,6 @@ pub struct EngineStats {
     pub cancelled: u64,
     /// Answered DEADLINE_EXCEEDED before compute.
     pub expired: u64,
-    /// Shed on arrival: the queue ahead would have outlasted the deadline.
-    pub unreachable: u64,
 }
 
 /// What the compute pool reports when a pass ends.
@@ -87,19 +93,8 @@ struct PassDone {
     seconds: f64,
 }
 
-/// A pass on the compute pool.
-#[derive(Debug, Clone, Copy)]
-struct RunningPass {
-    id: u64,
-    clouds: usize,
-    since: Instant,
-}
-
 /// Weight of the newest pass in the running mean of seconds a cloud.
 const COMPUTE_EMA_WEIGHT: f64 = 0.2;
-/// Admission reckons the queue this much slower than measured: a refused caller can retry
-/// elsewhere at once, an admitted one that expires has wasted its whole wait.
-const ADMISSION_MARGIN: f64 = 1.5;
 
 struct Entry {
     job: Job,
@@ -122,13 +117,15 @@ pub struct Engine {
 }
 
 impl Engine {
-    /// Starts the actor on the current tokio runtime and its compute pool.
-    /// `queue_capacity` should exceed the admission limit, so a submit never waits.
+    /// Starts the actor on the current tokio runtime and its compute pool; it publishes the
+    /// seconds a cloud it measures to `pace`. `queue_capacity` should exceed the admission
+    /// limit, so a submit never waits.
     pub fn start(
         detector: Arc<dyn Detector>,
         batching: &BatchingConfig,
         queue_capacity: usize,
         metrics: Metrics,
+        pace: Arc<Pace>,
     ) -> Result<(Self, JoinHandle<()>), String> {
         let threads = match batching.compute_threads {
             0 => std::thread::available_parallelism().map_or(1, |n| n.get()),
@@ -152,6 +149,7 @@ impl Engine {
             stats: EngineStats::default(),
             done_tx,
             seconds_per_cloud: None,
+            pace,
             running: Vec::new(),
             next_pass: 0,
         };
@@ -239,8 +237,10 @@ struct Batcher {
     done_tx: mpsc::UnboundedSender<PassDone>,
     /// Running mean of a pass's seconds per cloud; None until a pass after the first (warm-up) one.
     seconds_per_cloud: Option<f64>,
+    /// Where admission reads the pace it reckons with.
+    pace: Arc<Pace>,
     /// The passes on the pool.
-    running: Vec<RunningPass>,
+    running: Vec<u64>,
     next_pass: u64,
 }
 
@@ -277,10 +277,8 @@ impl Batcher {
             tokio::select! {
                 command = rx.recv(), if open => match command {
                     Some(Command::Detect(entry)) => {
-                        if let Some(entry) = self.admit(*entry, &queue) {
-                            self.metrics.queue_depth.inc();
-                            queue.push_back(entry);
-                        }
+                        self.metrics.queue_depth.inc();
+                        queue.push_back(*entry);
                     }
                     Some(Command::Stats(reply)) => {
                         reply.send(self.stats).ok();
@@ -289,13 +287,17 @@ impl Batcher {
                 },
                 done = done_rx.recv(), if busy => {
                     if let Some(PassDone { id, clouds, seconds }) = done {
-                        self.running.retain(|p| p.id != id);
+                        self.running.retain(|p| *p != id);
                         // The first pass (the warm-up) pays one-off costs, so it sets no estimate.
                         if self.stats.passes > 0 {
                             let per_cloud = seconds / clouds.max(1) as f64;
-                            self.seconds_per_cloud = Some(self.seconds_per_cloud.map_or(per_cloud, |m| {
+                            let mean = self.seconds_per_cloud.map_or(per_cloud, |m| {
                                 m + COMPUTE_EMA_WEIGHT * (per_cloud - m)
-                            }));
+                            });
+                            self.seconds_per_cloud = Some(mean);
+                            // Admission takes the slower of the mean and the newest pass, so it
+                            // tightens at once when the machine slows (a burst's own traffic).
+                            self.pace.record(mean.max(per_cloud));
                         }
                         self.stats.passes += 1;
                         self.stats.clouds += clouds as u64;
@@ -304,49 +306,6 @@ impl Batcher {
                 },
                 () = tokio::time::sleep_until(wake.unwrap_or_else(Instant::now)), if wake.is_some() => {}
             }
-        }
-    }
-
-    /// Seconds until a cloud arriving now would have its keypoints: the clouds queued ahead,
-    /// shared among the pass slots, plus, when every slot is taken, the rest of the pass that
-    /// ends first, at the measured seconds a cloud. None before any estimate.
-    fn expected_wait(&self, queued: usize, now: Instant) -> Option<Duration> {
-        let per_cloud = self.seconds_per_cloud?;
-        let first_free = if self.running.len() < self.max_passes {
-            0.0
-        } else {
-            self.running
-                .iter()
-                .map(|p| (per_cloud * p.clouds as f64 - (now - p.since).as_secs_f64()).max(0.0))
-                .fold(f64::INFINITY, f64::min)
-        };
-        let ahead = per_cloud * (queued + 1) as f64 / self.max_passes as f64;
-        Duration::try_from_secs_f64(ahead + first_free).ok()
-    }
-
-    /// Queues an arriving cloud, or sheds it at once when the queue ahead would outlast its
-    /// deadline: an early RESOURCE_EXHAUSTED beats a DEADLINE_EXCEEDED after a wasted wait.
-    fn admit(&mut self, entry: Entry, queue: &VecDeque<Entry>) -> Option<Entry> {
-        let now = Instant::now();
-        let wait = self
-            .expected_wait(queue.len(), now)
-            .map(|w| w.mul_f64(ADMISSION_MARGIN));
-        match wait {
-            Some(wait) if now + wait > entry.deadline.reply_by() => {
-                self.stats.unreachable += 1;
-                self.metrics.fail("engine", "deadline_unreachable");
-                let error = ServeError::DeadlineUnreachable {
-                    budget_ms: entry.deadline.budget_ms(),
-                    wait_ms: wait.as_millis().try_into().unwrap_or(u64::MAX),
-                };
-                entry
-                    .span
-                    .in_scope(|| tracing::debug!(%error, "shed on arrival"));
-                drop(entry.permit);
-                entry.reply.send(Err(error)).ok();
-                None
-            }
-            _ => Some(entry),
         }
     }
 
@@ -425,11 +384,7 @@ impl Batcher {
         let done = self.done_tx.clone();
         let id = self.next_pass;
         self.next_pass += 1;
-        self.running.push(RunningPass {
-            id,
-            clouds: take,
-            since: now,
-        });
+        self.running.push(id);
         self.pool.spawn(move || {
             let clouds = batch.len();
             let started = std::time::Instant::now();

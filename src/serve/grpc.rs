@@ -7,8 +7,6 @@ use std::time::Duration;
 use futures::{Stream, StreamExt};
 use tokio::net::TcpListener;
 use tokio::time::Instant;
-use tonic::metadata::MetadataMap;
-use tonic::service::interceptor::InterceptedService;
 use tonic::transport::server::TcpIncoming;
 use tonic::{Request, Response, Status, Streaming};
 use tower::ServiceBuilder;
@@ -17,14 +15,11 @@ use tower_http::trace::TraceLayer;
 
 use super::ServeError;
 use super::engine::Detection;
+use super::gate::{Arrival, GateLayer, admitted};
 use super::proto as pb;
 use super::proto::keypoint_detector_server::{KeypointDetector, KeypointDetectorServer};
 use super::request::job_from_proto;
 use super::state::AppState;
-
-/// When a request reached the server, stamped before tonic decodes it.
-#[derive(Debug, Clone, Copy)]
-struct Arrival(Instant);
 
 /// The KeypointDetector service.
 #[derive(Clone)]
@@ -52,33 +47,6 @@ impl DetectorService {
             started.elapsed().as_secs_f64(),
         );
     }
-}
-
-/// Parses a `grpc-timeout` value (`<= 8 digits><H|M|S|m|u|n>`).
-pub fn parse_grpc_timeout(value: &str) -> Option<Duration> {
-    if value.len() < 2 || value.len() > 9 || !value.is_ascii() {
-        return None;
-    }
-    let (digits, unit) = value.split_at(value.len() - 1);
-    if !digits.bytes().all(|b| b.is_ascii_digit()) {
-        return None;
-    }
-    let n: u64 = digits.parse().ok()?;
-    Some(match unit {
-        "H" => Duration::from_secs(n * 3600),
-        "M" => Duration::from_secs(n * 60),
-        "S" => Duration::from_secs(n),
-        "m" => Duration::from_millis(n),
-        "u" => Duration::from_micros(n),
-        "n" => Duration::from_nanos(n),
-        _ => return None,
-    })
-}
-
-fn grpc_timeout(md: &MetadataMap) -> Option<Duration> {
-    md.get("grpc-timeout")
-        .and_then(|v| v.to_str().ok())
-        .and_then(parse_grpc_timeout)
 }
 
 fn arrival<T>(request: &Request<T>) -> Instant {
@@ -137,7 +105,7 @@ async fn stream_item(service: &DetectorService, request: pb::DetectRequest) -> p
     let deadline = state.deadline(started, None);
     let pb::DetectRequest { id, cloud, options } = request;
     let result = async {
-        let permit = state.admission.try_acquire(1)?;
+        let permit = state.admission.try_acquire(1, &deadline)?;
         let job = job_from_proto(&state.limits, &state.model, cloud, options)?;
         state.engine.detect(permit, job, deadline).await
     }
@@ -159,9 +127,9 @@ impl KeypointDetector for DetectorService {
     ) -> Result<Response<pb::DetectResponse>, Status> {
         let started = arrival(&request);
         let state = &self.state;
-        let deadline = state.deadline(started, grpc_timeout(request.metadata()));
         let result = async {
-            let permit = state.admission.try_acquire(1)?;
+            let gate = admitted(&request)?;
+            let (permit, deadline) = (gate.take_permit()?, gate.deadline);
             let pb::DetectRequest { id, cloud, options } = request.into_inner();
             let job = job_from_proto(&state.limits, &state.model, cloud, options)?;
             let d = state.engine.detect(permit, job, deadline).await?;
@@ -178,9 +146,9 @@ impl KeypointDetector for DetectorService {
     ) -> Result<Response<pb::DetectBatchResponse>, Status> {
         let started = arrival(&request);
         let state = &self.state;
-        let deadline = state.deadline(started, grpc_timeout(request.metadata()));
         let result = async {
-            let permit = state.admission.try_acquire(1)?;
+            let gate = admitted(&request)?;
+            let (permit, deadline) = (gate.take_permit()?, gate.deadline);
             let requests = request.into_inner().requests;
             if requests.len() > state.limits.max_batch {
                 return Err(ServeError::BatchTooLarge {
@@ -285,27 +253,14 @@ pub async fn serve(
     };
     let reflection_v1 = reflection().build_v1().map_err(|e| e.to_string())?;
     let reflection_v1alpha = reflection().build_v1alpha().map_err(|e| e.to_string())?;
-    let auth = state.auth.clone();
-    let metrics = state.metrics.clone();
-    let check_key = move |request: Request<()>| -> Result<Request<()>, Status> {
-        match auth.check(
-            request
-                .metadata()
-                .get("authorization")
-                .map(|v| v.as_bytes()),
-        ) {
-            Ok(()) => Ok(request),
-            Err(e) => {
-                metrics.fail("grpc", e.reason());
-                Err(e.into())
-            }
-        }
-    };
-    let detector = InterceptedService::new(
-        KeypointDetectorServer::new(DetectorService::new(state.clone()))
-            .max_decoding_message_size(state.limits.max_body_bytes),
-        check_key,
-    );
+    // The gate checks the API key (health and reflection are exempt) and admits unary calls
+    // before their message is read.
+    let detector = ServiceBuilder::new()
+        .layer(GateLayer::new(state.clone()))
+        .service(
+            KeypointDetectorServer::new(DetectorService::new(state.clone()))
+                .max_decoding_message_size(state.limits.max_body_bytes),
+        );
     let layers = ServiceBuilder::new()
         .map_request(|mut r: http::Request<tonic::body::Body>| {
             r.extensions_mut().insert(Arrival(Instant::now()));
@@ -353,25 +308,4 @@ pub async fn serve(
         )
         .await
         .map_err(|e| format!("gRPC server: {e}"))
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn parses_grpc_timeouts_like_the_spec() {
-        assert_eq!(parse_grpc_timeout("250m"), Some(Duration::from_millis(250)));
-        assert_eq!(parse_grpc_timeout("2S"), Some(Duration::from_secs(2)));
-        assert_eq!(parse_grpc_timeout("1H"), Some(Duration::from_secs(3600)));
-        assert_eq!(
-            parse_grpc_timeout("99999999n"),
-            Some(Duration::from_nanos(99_999_999))
-        );
-        assert_eq!(parse_grpc_timeout("123456789m"), None);
-        assert_eq!(parse_grpc_timeout("5x"), None);
-        assert_eq!(parse_grpc_timeout("m"), None);
-        assert_eq!(parse_grpc_timeout("-5m"), None);
-        assert_eq!(parse_grpc_timeout("+5m"), None);
-    }
 }

@@ -143,9 +143,9 @@ async fn detect_one(
     request: Request,
 ) -> Result<json::DetectResponse, ServeError> {
     let arrived = Instant::now();
-    let permit = state.admission.try_acquire(1)?;
+    let deadline = state.deadline(arrived, requested_deadline(request.headers())?);
+    let permit = state.admission.try_acquire(1, &deadline)?;
     let (parts, body) = request.into_parts();
-    let deadline = state.deadline(arrived, requested_deadline(&parts.headers)?);
     let limits = &state.limits;
     let (id, job) = match body_kind(&parts.headers, false)? {
         BodyKind::Binary => {
@@ -201,9 +201,9 @@ async fn detect_many(
     request: Request,
 ) -> Result<json::DetectBatchResponse, ServeError> {
     let arrived = Instant::now();
-    let permit = state.admission.try_acquire(1)?;
+    let deadline = state.deadline(arrived, requested_deadline(request.headers())?);
+    let permit = state.admission.try_acquire(1, &deadline)?;
     let (parts, body) = request.into_parts();
-    let deadline = state.deadline(arrived, requested_deadline(&parts.headers)?);
     body_kind(&parts.headers, true)?;
     let limits = &state.limits;
     let bytes = read_body(

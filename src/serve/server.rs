@@ -22,6 +22,7 @@ use super::engine::{Deadline, Engine, EngineStats, Job};
 use super::health::Readiness;
 use super::metrics::Metrics;
 use super::model_info::ModelInfo;
+use super::pace::Pace;
 use super::shutdown::{DrainReport, Stop, drain};
 use super::state::AppState;
 use super::{grpc, http};
@@ -73,16 +74,19 @@ impl Server {
         let metrics = Metrics::new();
         metrics.set_model(&model);
         let readiness = Arc::new(Readiness::new().await);
+        let pace = Arc::new(Pace::new(config.batching.max_passes));
         let admission = Admission::new(
             config.limits.max_concurrent,
             readiness.clone(),
             metrics.in_flight.clone(),
+            pace.clone(),
         );
         let (engine, _engine_task) = Engine::start(
             detector,
             &config.batching,
             config.limits.max_concurrent + 1,
             metrics.clone(),
+            pace,
         )
         .map_err(StartError::Task)?;
         let state = Arc::new(AppState {

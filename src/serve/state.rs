@@ -66,7 +66,8 @@ impl AppState {
         }
         let mut outcomes = Vec::new().into_iter();
         if !jobs.is_empty() {
-            self.admission.grow(&mut permit, jobs.len() - 1)?;
+            self.admission
+                .grow(&mut permit, jobs.len() - 1, &deadline)?;
             outcomes = self
                 .engine
                 .detect_many(permit, jobs, deadline)

@@ -635,8 +635,14 @@ async fn a_deadline_the_queue_cannot_meet_is_shed_on_arrival_and_never_computed(
     for q in queued {
         assert!(q.await.unwrap().is_ok());
     }
-    let stats = f.server.engine_stats().await.unwrap();
-    assert_eq!(stats.unreachable, 2, "{stats:?}");
+    let shed = |transport: &str| {
+        f.server
+            .metrics()
+            .failures
+            .with_label_values(&[transport, "deadline_unreachable"])
+            .get()
+    };
+    assert_eq!((shed("grpc"), shed("http")), (1, 1));
     assert_eq!(
         f.detector.clouds.load(std::sync::atomic::Ordering::SeqCst),
         5,
@@ -649,7 +655,7 @@ async fn a_deadline_the_queue_cannot_meet_is_shed_on_arrival_and_never_computed(
 async fn a_cloud_the_next_pass_would_finish_too_late_is_answered_not_computed() {
     let (f, c) = engine_that_knows_a_cloud_takes_200_ms().await;
     // A holds the model behind the closed gate; B (1 s to live, reply-by 900 ms) is admitted
-    // behind it, since then the queue looked short enough (1.5 x about 400 ms of work).
+    // behind it, since then the queue looked short enough (2 x 400 ms of work).
     f.detector.close();
     let mut ca = c.clone();
     let a = tokio::spawn(async move { ca.detect(request("a", &cloud(30, 2), None)).await });

@@ -1,10 +1,31 @@
-//! Clients that trickle their headers cannot hold a connection; everyone else is still served.
+//! Clients that trickle their headers or their message cannot hold a connection or a slot,
+//! and a shed gRPC call is answered before its message is read; everyone else is still served.
 
 use std::time::{Duration, Instant};
 
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
+use tonic::Code;
 
-use super::fixture::{EchoDetector, Fixture, config};
+use super::fixture::{EchoDetector, Fixture, cloud, config, request};
+use crate::serve::proto as pb;
+
+/// A `Detect` call whose message never comes: the client streams nothing and never ends, the
+/// way a client trickling a large cloud looks to the server until its last byte.
+async fn detect_without_a_message(f: &Fixture) -> Result<pb::DetectResponse, tonic::Status> {
+    let channel = tonic::transport::Channel::from_shared(format!("http://{}", f.server.grpc_addr))
+        .unwrap()
+        .connect()
+        .await
+        .unwrap();
+    let mut grpc = tonic::client::Grpc::new(channel);
+    grpc.ready().await.unwrap();
+    let codec = tonic_prost::ProstCodec::<pb::DetectRequest, pb::DetectResponse>::default();
+    let path = http::uri::PathAndQuery::from_static("/usip.v1.KeypointDetector/Detect");
+    let never = tonic::Request::new(futures::stream::pending::<pb::DetectRequest>());
+    grpc.client_streaming(never, path, codec)
+        .await
+        .map(tonic::Response::into_inner)
+}
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn trickled_headers_are_cut_off_while_others_are_served() {
@@ -43,4 +64,52 @@ async fn trickled_headers_are_cut_off_while_others_are_served() {
     assert!(cut_off < Duration::from_secs(2), "{cut_off:?}");
     let r = f.http.get(f.url("/health/live")).send().await.unwrap();
     assert_eq!(r.status(), 200);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_shed_grpc_call_is_answered_before_its_message_is_read() {
+    let mut c = config();
+    c.limits.max_concurrent = 1;
+    c.limits.max_batch = 1;
+    let f = Fixture::start(c, EchoDetector::new(Duration::ZERO)).await;
+    f.detector.close();
+    let mut held = f.grpc().await;
+    let holder =
+        tokio::spawn(async move { held.detect(request("held", &cloud(30, 1), None)).await });
+    super::fixture::wait_until(Duration::from_secs(2), || {
+        f.server.metrics().in_flight.get() == 1
+    })
+    .await;
+    // Decoding first would wait for a message that never comes; the gate answers from the headers.
+    let s = tokio::time::timeout(Duration::from_secs(5), detect_without_a_message(&f))
+        .await
+        .expect("answered without the message")
+        .unwrap_err();
+    assert_eq!(s.code(), Code::ResourceExhausted, "{s:?}");
+    assert!(s.message().contains("limit of 1 clouds"), "{s:?}");
+    f.detector.open();
+    assert_eq!(holder.await.unwrap().unwrap().into_inner().id, "held");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_trickled_grpc_message_cannot_hold_its_slot_past_the_deadline() {
+    let mut c = config();
+    c.limits.max_concurrent = 1;
+    c.limits.max_batch = 1;
+    c.limits.default_deadline_ms = 400;
+    let f = Fixture::start(c, EchoDetector::new(Duration::ZERO)).await;
+    let started = Instant::now();
+    let s = tokio::time::timeout(Duration::from_secs(5), detect_without_a_message(&f))
+        .await
+        .expect("answered at the deadline")
+        .unwrap_err();
+    let waited = started.elapsed();
+    assert_eq!(s.code(), Code::DeadlineExceeded, "{s:?}");
+    assert!(s.message().contains("reading the request"), "{s:?}");
+    assert!(waited >= Duration::from_millis(350), "{waited:?}");
+    // The one slot is free again.
+    assert_eq!(f.server.metrics().in_flight.get(), 0);
+    let mut client = f.grpc().await;
+    let r = client.detect(request("next", &cloud(30, 2), None)).await;
+    assert_eq!(r.unwrap().into_inner().id, "next");
 }
