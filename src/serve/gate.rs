@@ -5,6 +5,7 @@
 
 use std::sync::{Arc, Mutex};
 use std::task::{Context, Poll};
+use std::time::Duration;
 
 use futures::FutureExt;
 use futures::future::BoxFuture;
@@ -54,8 +55,7 @@ pub fn admitted<T>(request: &tonic::Request<T>) -> Result<Admitted, ServeError> 
 }
 
 /// Parses a `grpc-timeout` value (`<= 8 digits><H|M|S|m|u|n>`).
-pub fn parse_grpc_timeout(value: &str) -> Option<std::time::Duration> {
-    use std::time::Duration;
+pub fn parse_grpc_timeout(value: &str) -> Option<Duration> {
     if value.len() < 2 || value.len() > 9 || !value.is_ascii() {
         return None;
     }
@@ -75,7 +75,7 @@ pub fn parse_grpc_timeout(value: &str) -> Option<std::time::Duration> {
     })
 }
 
-pub fn grpc_timeout(headers: &HeaderMap) -> Option<std::time::Duration> {
+pub fn grpc_timeout(headers: &HeaderMap) -> Option<Duration> {
     headers
         .get("grpc-timeout")
         .and_then(|v| v.to_str().ok())
@@ -209,7 +209,6 @@ impl<S: tonic::server::NamedService> tonic::server::NamedService for Gate<S> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use std::time::Duration;
 
     #[test]
     fn parses_grpc_timeouts_like_the_spec() {

@@ -9,6 +9,14 @@ use tonic::Code;
 use super::fixture::{EchoDetector, Fixture, cloud, config, request};
 use crate::serve::proto as pb;
 
+/// A server that admits one cloud at a time.
+fn one_slot() -> crate::serve::ServeConfig {
+    let mut c = config();
+    c.limits.max_concurrent = 1;
+    c.limits.max_batch = 1;
+    c
+}
+
 /// A `Detect` call whose message never comes: the client streams nothing and never ends, the
 /// way a client trickling a large cloud looks to the server until its last byte.
 async fn detect_without_a_message(f: &Fixture) -> Result<pb::DetectResponse, tonic::Status> {
@@ -68,9 +76,7 @@ async fn trickled_headers_are_cut_off_while_others_are_served() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_shed_grpc_call_is_answered_before_its_message_is_read() {
-    let mut c = config();
-    c.limits.max_concurrent = 1;
-    c.limits.max_batch = 1;
+    let c = one_slot();
     let f = Fixture::start(c, EchoDetector::new(Duration::ZERO)).await;
     f.detector.close();
     let mut held = f.grpc().await;
@@ -93,9 +99,7 @@ async fn a_shed_grpc_call_is_answered_before_its_message_is_read() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_trickled_grpc_message_cannot_hold_its_slot_past_the_deadline() {
-    let mut c = config();
-    c.limits.max_concurrent = 1;
-    c.limits.max_batch = 1;
+    let mut c = one_slot();
     c.limits.default_deadline_ms = 400;
     let f = Fixture::start(c, EchoDetector::new(Duration::ZERO)).await;
     let started = Instant::now();
