@@ -47,8 +47,9 @@ pub fn farthest_point_sampling(points: &[[f32; 3]], m: usize, start: usize) -> V
 }
 
 /// Lowers each point's distance-to-set by the new centre and returns the farthest point
-/// (first index on ties). The running maxima live in independent lanes so the loop vectorises.
-#[inline]
+/// (first index on ties). Two branch-free passes (update with lane-wise maxima, then the first
+/// index at the maximum) so both vectorise; compiled for AVX-512 and AVX2 and picked at run time.
+#[multiversion::multiversion(targets("x86_64+avx512f+avx512vl+avx2+fma", "x86_64+avx2+fma"))]
 fn update_chunk(
     near: &mut [f32],
     xs: &[f32],
@@ -57,32 +58,35 @@ fn update_chunk(
     c: &[f32; 3],
 ) -> (usize, f32) {
     const LANES: usize = 16;
+    let n = near.len();
+    let (xs, ys, zs) = (&xs[..n], &ys[..n], &zs[..n]);
     let mut lane_max = [f32::NEG_INFINITY; LANES];
-    let mut lane_idx = [0u32; LANES];
-    let blocks = near.len() / LANES;
-    for b in 0..blocks {
+    let blocks = n / LANES;
+    let (head, tail) = near.split_at_mut(blocks * LANES);
+    for (b, nb) in head.chunks_exact_mut(LANES).enumerate() {
         let at = b * LANES;
+        let (xb, yb, zb) = (
+            &xs[at..at + LANES],
+            &ys[at..at + LANES],
+            &zs[at..at + LANES],
+        );
         for l in 0..LANES {
-            let i = at + l;
-            let (dx, dy, dz) = (xs[i] - c[0], ys[i] - c[1], zs[i] - c[2]);
+            let (dx, dy, dz) = (xb[l] - c[0], yb[l] - c[1], zb[l] - c[2]);
             let d = dx * dx + dy * dy + dz * dz;
-            let d = if d < near[i] { d } else { near[i] };
-            near[i] = d;
-            let better = d > lane_max[l];
-            lane_max[l] = if better { d } else { lane_max[l] };
-            lane_idx[l] = if better { i as u32 } else { lane_idx[l] };
+            let v = if d < nb[l] { d } else { nb[l] };
+            nb[l] = v;
+            lane_max[l] = if v > lane_max[l] { v } else { lane_max[l] };
         }
     }
-    let mut best = (usize::MAX, f32::NEG_INFINITY);
-    for l in 0..LANES {
-        best = farther(best, (lane_idx[l] as usize, lane_max[l]));
-    }
-    for i in blocks * LANES..near.len() {
+    let mut max = lane_max.iter().fold(f32::NEG_INFINITY, |a, &b| a.max(b));
+    for (j, v) in tail.iter_mut().enumerate() {
+        let i = blocks * LANES + j;
         let (dx, dy, dz) = (xs[i] - c[0], ys[i] - c[1], zs[i] - c[2]);
-        near[i] = near[i].min(dx * dx + dy * dy + dz * dz);
-        best = farther(best, (i, near[i]));
+        *v = v.min(dx * dx + dy * dy + dz * dz);
+        max = max.max(*v);
     }
-    best
+    let at = near.iter().position(|&v| v == max).unwrap_or(usize::MAX);
+    (at, max)
 }
 
 fn farther(a: (usize, f32), b: (usize, f32)) -> (usize, f32) {

@@ -1,11 +1,13 @@
 //! Geometry on point sets: sampling, grouping, neighbours, rigid transforms and NMS.
 
+mod all_knn;
 mod fps;
 mod grouping;
 mod knn;
 mod nms;
 mod transform;
 
+pub use all_knn::all_knn;
 pub use fps::farthest_point_sampling;
 pub use grouping::{Grouping, group_points};
 pub use knn::knn_indices;

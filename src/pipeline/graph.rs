@@ -37,11 +37,7 @@ pub fn build_graph(
         grouping = Grouping::from_assignment(&cloud.points, grouping.assignment, &nodes);
     }
     let means = grouping.means;
-    let neighbors: Vec<u32> = knn_indices(&means, config.knn)
-        .into_iter()
-        .flatten()
-        .map(|i| i as u32)
-        .collect();
+    let neighbors = knn_indices(&means, config.knn);
     let mut features = Vec::with_capacity(n * 7);
     for i in 0..n {
         let (p, c) = (cloud.points[i], means[grouping.assignment[i]]);

@@ -1,10 +1,8 @@
-use std::num::NonZero;
-
-use kiddo::{ImmutableKdTree, SquaredEuclidean};
 use nalgebra::{Matrix3, Vector3};
 use rayon::prelude::*;
 
 use super::eigen3::smallest_eigen;
+use crate::geometry::all_knn;
 
 /// A unit surface normal and the surface variation lambda_min / (l0 + l1 + l2) in 0..=1/3.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -19,17 +17,13 @@ pub fn estimate_normals(points: &[[f32; 3]], k: usize, viewpoint: [f32; 3]) -> V
     if points.is_empty() {
         return Vec::new();
     }
-    let tree: ImmutableKdTree<f32, 3> =
-        ImmutableKdTree::new_from_slice(points).expect("kd-tree over a non-empty slice");
-    let k = NonZero::new(k.clamp(1, points.len())).unwrap();
+    let k = k.clamp(1, points.len());
+    let nearest = all_knn(points, k);
     points
         .par_iter()
-        .map(|p| {
-            let nn = tree
-                .query(p)
-                .nearest_n::<SquaredEuclidean<f32>>(k)
-                .execute();
-            let nbrs = nn.iter().map(|r| points[r.item as usize]);
+        .zip(nearest.par_chunks_exact(k))
+        .map(|(p, row)| {
+            let nbrs = row.iter().map(|&j| points[j as usize]);
             pca_normal(*p, nbrs, viewpoint)
         })
         .collect()

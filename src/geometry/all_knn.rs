@@ -1,0 +1,353 @@
+//! Exact k nearest neighbours of every point of a cloud among the cloud's own points.
+//!
+//! Hand-written rather than kiddo: kiddo answers one query at a time (about 2 us for k = 9 on a
+//! 16,384-point scan here), while all of a leaf's points querying together share one traversal
+//! and scan each candidate leaf as a block.
+
+use rayon::prelude::*;
+
+/// Points a leaf holds at most.
+const LEAF: usize = 16;
+/// Below this many points the leaves are answered on one thread: rayon's split costs more.
+const PARALLEL_MIN: usize = 2048;
+
+#[derive(Debug, Clone, Copy)]
+struct Node {
+    lo: [f32; 3],
+    hi: [f32; 3],
+    /// Range of the node's points in the tree order.
+    start: u32,
+    end: u32,
+    /// Children, or `u32::MAX` for a leaf.
+    left: u32,
+    right: u32,
+}
+
+impl Node {
+    fn is_leaf(&self) -> bool {
+        self.left == u32::MAX
+    }
+}
+
+/// A balanced kd-tree: points in tree order, split by axis, with every node's bounding box.
+struct Tree {
+    xs: Vec<f32>,
+    ys: Vec<f32>,
+    zs: Vec<f32>,
+    /// Input index of each point in tree order.
+    ids: Vec<u32>,
+    nodes: Vec<Node>,
+    /// Leaf node indices in tree order.
+    leaves: Vec<u32>,
+}
+
+impl Tree {
+    fn new(points: &[[f32; 3]]) -> Self {
+        let mut ids: Vec<u32> = (0..points.len() as u32).collect();
+        let mut tree = Tree {
+            xs: Vec::new(),
+            ys: Vec::new(),
+            zs: Vec::new(),
+            ids: Vec::new(),
+            nodes: Vec::with_capacity(2 * points.len() / LEAF + 2),
+            leaves: Vec::new(),
+        };
+        tree.build(points, &mut ids, 0);
+        tree.xs = ids.iter().map(|&i| points[i as usize][0]).collect();
+        tree.ys = ids.iter().map(|&i| points[i as usize][1]).collect();
+        tree.zs = ids.iter().map(|&i| points[i as usize][2]).collect();
+        tree.ids = ids;
+        tree
+    }
+
+    /// Builds the subtree over `ids` (tree positions from `offset`) and returns its node index.
+    fn build(&mut self, points: &[[f32; 3]], ids: &mut [u32], offset: usize) -> u32 {
+        let (mut lo, mut hi) = ([f32::INFINITY; 3], [f32::NEG_INFINITY; 3]);
+        for &i in ids.iter() {
+            let p = points[i as usize];
+            for a in 0..3 {
+                lo[a] = lo[a].min(p[a]);
+                hi[a] = hi[a].max(p[a]);
+            }
+        }
+        let me = self.nodes.len() as u32;
+        self.nodes.push(Node {
+            lo,
+            hi,
+            start: offset as u32,
+            end: (offset + ids.len()) as u32,
+            left: u32::MAX,
+            right: u32::MAX,
+        });
+        if ids.len() <= LEAF {
+            self.leaves.push(me);
+            return me;
+        }
+        let axis = (0..3)
+            .max_by(|&a, &b| (hi[a] - lo[a]).total_cmp(&(hi[b] - lo[b])))
+            .unwrap();
+        let mid = ids.len() / 2;
+        ids.select_nth_unstable_by(mid, |&a, &b| {
+            points[a as usize][axis].total_cmp(&points[b as usize][axis])
+        });
+        let (l, r) = ids.split_at_mut(mid);
+        let left = self.build(points, l, offset);
+        let right = self.build(points, r, offset + mid);
+        let node = &mut self.nodes[me as usize];
+        node.left = left;
+        node.right = right;
+        me
+    }
+
+    /// The k nearest of every point of `leaf`, written as `k` input indices a point (nearest
+    /// first) into `out`, in tree order.
+    fn answer_leaf(&self, leaf: u32, k: usize, scratch: &mut Scratch, out: &mut [u32]) {
+        let node = self.nodes[leaf as usize];
+        let (s, e) = (node.start as usize, node.end as usize);
+        let nq = e - s;
+        scratch.reset(nq, k);
+        // The leaf's own points first: they are near, so the bounds tighten before the search.
+        self.scan(s, e, &node, scratch);
+        scratch.stack.clear();
+        scratch.stack.push((0, 0.0));
+        while let Some((n, lower)) = scratch.stack.pop() {
+            if lower >= scratch.bound {
+                continue;
+            }
+            let cand = self.nodes[n as usize];
+            if n == leaf {
+                continue;
+            }
+            if cand.is_leaf() {
+                self.scan(s, e, &cand, scratch);
+                continue;
+            }
+            let (l, r) = (cand.left, cand.right);
+            let dl = box_gap2(&node, &self.nodes[l as usize]);
+            let dr = box_gap2(&node, &self.nodes[r as usize]);
+            // The nearer child is popped first.
+            if dl <= dr {
+                scratch.stack.push((r, dr));
+                scratch.stack.push((l, dl));
+            } else {
+                scratch.stack.push((l, dl));
+                scratch.stack.push((r, dr));
+            }
+        }
+        for (q, row) in out.chunks_exact_mut(k).take(nq).enumerate() {
+            for (slot, &pos) in row.iter_mut().zip(&scratch.pos[q * k..(q + 1) * k]) {
+                *slot = self.ids[pos as usize];
+            }
+        }
+    }
+
+    /// Offers the points of leaf `cand` to every query point in tree positions `s..e`.
+    fn scan(&self, s: usize, e: usize, cand: &Node, scratch: &mut Scratch) {
+        let (cs, ce) = (cand.start as usize, cand.end as usize);
+        let k = scratch.k;
+        let mut d = [0.0f32; LEAF];
+        for q in 0..e - s {
+            let qp = [self.xs[s + q], self.ys[s + q], self.zs[s + q]];
+            let worst = scratch.dist[q * k + k - 1];
+            if point_box_gap2(&qp, cand) >= worst {
+                continue;
+            }
+            distances(
+                &qp,
+                &self.xs[cs..ce],
+                &self.ys[cs..ce],
+                &self.zs[cs..ce],
+                &mut d,
+            );
+            for (j, &dj) in d[..ce - cs].iter().enumerate() {
+                if dj < scratch.dist[q * k + k - 1] {
+                    scratch.insert(q, dj, (cs + j) as u32);
+                }
+            }
+        }
+        scratch.bound = (0..e - s)
+            .map(|q| scratch.dist[q * k + k - 1])
+            .fold(0.0, f32::max);
+    }
+}
+
+/// Squared distances from `q` to up to `LEAF` points.
+#[inline]
+fn distances(q: &[f32; 3], xs: &[f32], ys: &[f32], zs: &[f32], d: &mut [f32; LEAF]) {
+    for (((o, &x), &y), &z) in d.iter_mut().zip(xs).zip(ys).zip(zs) {
+        let (dx, dy, dz) = (x - q[0], y - q[1], z - q[2]);
+        *o = dx * dx + dy * dy + dz * dz;
+    }
+}
+
+/// Squared gap between two boxes (0 when they overlap).
+fn box_gap2(a: &Node, b: &Node) -> f32 {
+    (0..3)
+        .map(|i| {
+            let g = (b.lo[i] - a.hi[i]).max(a.lo[i] - b.hi[i]).max(0.0);
+            g * g
+        })
+        .sum()
+}
+
+/// Squared gap between a point and a box (0 inside).
+fn point_box_gap2(p: &[f32; 3], b: &Node) -> f32 {
+    (0..3)
+        .map(|i| {
+            let g = (b.lo[i] - p[i]).max(p[i] - b.hi[i]).max(0.0);
+            g * g
+        })
+        .sum()
+}
+
+/// Per-task buffers: each query point's k best (squared distance, tree position), ascending.
+#[derive(Default)]
+struct Scratch {
+    k: usize,
+    dist: Vec<f32>,
+    pos: Vec<u32>,
+    bound: f32,
+    stack: Vec<(u32, f32)>,
+}
+
+impl Scratch {
+    fn reset(&mut self, nq: usize, k: usize) {
+        self.k = k;
+        self.dist.clear();
+        self.dist.resize(nq * k, f32::INFINITY);
+        self.pos.clear();
+        self.pos.resize(nq * k, u32::MAX);
+        self.bound = f32::INFINITY;
+    }
+
+    fn insert(&mut self, q: usize, d: f32, pos: u32) {
+        let (dist, at) = (
+            &mut self.dist[q * self.k..(q + 1) * self.k],
+            &mut self.pos[q * self.k..(q + 1) * self.k],
+        );
+        let mut i = self.k - 1;
+        while i > 0 && dist[i - 1] > d {
+            dist[i] = dist[i - 1];
+            at[i] = at[i - 1];
+            i -= 1;
+        }
+        dist[i] = d;
+        at[i] = pos;
+    }
+}
+
+/// For each point, the input indices of its `k` nearest points (itself among them, or a
+/// duplicate of it), nearest first, as `points.len()` rows of `k`. `k` must not exceed the
+/// number of points.
+pub fn all_knn(points: &[[f32; 3]], k: usize) -> Vec<u32> {
+    let n = points.len();
+    assert!(k <= n, "k = {k} neighbours of {n} points");
+    if k == 0 {
+        return Vec::new();
+    }
+    let tree = Tree::new(points);
+    let mut in_tree_order = vec![0u32; n * k];
+    // Leaves are in tree order, so each one's rows are the next slice of the output.
+    let mut rows: Vec<(u32, &mut [u32])> = Vec::with_capacity(tree.leaves.len());
+    let mut rest = in_tree_order.as_mut_slice();
+    for &leaf in &tree.leaves {
+        let node = tree.nodes[leaf as usize];
+        let (mine, tail) = rest.split_at_mut((node.end - node.start) as usize * k);
+        rows.push((leaf, mine));
+        rest = tail;
+    }
+    if n >= PARALLEL_MIN {
+        rows.par_iter_mut()
+            .for_each_init(Scratch::default, |scratch, (leaf, out)| {
+                tree.answer_leaf(*leaf, k, scratch, out)
+            });
+    } else {
+        let mut scratch = Scratch::default();
+        for (leaf, out) in rows.iter_mut() {
+            tree.answer_leaf(*leaf, k, &mut scratch, out);
+        }
+    }
+    let mut out = vec![0u32; n * k];
+    for (pos, row) in in_tree_order.chunks_exact(k).enumerate() {
+        let id = tree.ids[pos] as usize;
+        out[id * k..(id + 1) * k].copy_from_slice(row);
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::geometry::dist2;
+    use rand::{Rng, SeedableRng};
+    use rand_pcg::Pcg64Mcg;
+
+    /// Squared distances of each point's k nearest, by sorting all distances.
+    fn brute_force(points: &[[f32; 3]], k: usize) -> Vec<Vec<f32>> {
+        points
+            .iter()
+            .map(|p| {
+                let mut d: Vec<f32> = points.iter().map(|q| dist2(p, q)).collect();
+                d.sort_by(f32::total_cmp);
+                d.truncate(k);
+                d
+            })
+            .collect()
+    }
+
+    fn check(points: &[[f32; 3]], k: usize) {
+        let got = all_knn(points, k);
+        let want = brute_force(points, k);
+        for (i, (row, want)) in got.chunks_exact(k).zip(&want).enumerate() {
+            let d: Vec<f32> = row
+                .iter()
+                .map(|&j| dist2(&points[i], &points[j as usize]))
+                .collect();
+            assert_eq!(&d, want, "point {i}");
+            let mut distinct = row.to_vec();
+            distinct.sort_unstable();
+            distinct.dedup();
+            assert_eq!(distinct.len(), k, "point {i} repeats a neighbour: {row:?}");
+        }
+    }
+
+    #[test]
+    fn matches_brute_force_on_lidar_like_clouds_serial_and_parallel() {
+        let mut rng = Pcg64Mcg::seed_from_u64(5);
+        for n in [1usize, 17, 300, 3000] {
+            // A ground plane, a few walls and scattered points, so densities differ by orders.
+            let pts: Vec<[f32; 3]> = (0..n)
+                .map(|i| match i % 3 {
+                    0 => [
+                        rng.random_range(-40.0..40.0),
+                        rng.random_range(-40.0..40.0),
+                        -1.7,
+                    ],
+                    1 => [
+                        5.0,
+                        rng.random_range(-2.0..2.0),
+                        rng.random_range(-1.7..1.0),
+                    ],
+                    _ => [
+                        rng.random_range(-60.0..60.0),
+                        rng.random_range(-60.0..60.0),
+                        rng.random_range(-3.0..3.0),
+                    ],
+                })
+                .collect();
+            for k in [1, 9, 16] {
+                if k <= n {
+                    check(&pts, k);
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn duplicates_and_a_single_repeated_point() {
+        let mut pts: Vec<[f32; 3]> = (0..200).map(|i| [(i % 7) as f32, 0.0, 0.0]).collect();
+        check(&pts, 9);
+        pts = vec![[1.0, 2.0, 3.0]; 40];
+        check(&pts, 16);
+    }
+}
