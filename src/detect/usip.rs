@@ -11,7 +11,8 @@ use crate::model::{
     FoldedFpn, Fpn, FpnBatch, FpnConfig, ModelError, ModelFiles, ModelManifest, PreparedCloud,
     Provenance,
 };
-use crate::pipeline::{build_graph, sample_cloud};
+use crate::pipeline::{SampledCloud, build_nodes, sample_points};
+use crate::preprocess::estimate_normals;
 
 use super::{DetectError, DetectOptions, Detector, Keypoint, Keypoints, StageTimings};
 
@@ -85,21 +86,27 @@ impl UsipDetector {
         cloud.check_size(self.min_points(), DEFAULT_MAX_POINTS)?;
         cloud.check_finite()?;
         let mut rng = Pcg64Mcg::seed_from_u64(options.seed);
-        let (sampled, [t_sample, t_normals]) = sample_cloud(
-            cloud,
-            config.voxel,
-            config.points,
-            config.normal_neighbors,
-            &mut rng,
-        );
-        if sampled.source_points < config.nodes {
+        let (points, source_points, t_sample) =
+            sample_points(cloud, config.voxel, config.points, &mut rng);
+        if source_points < config.nodes {
             return Err(DetectError::TooFewAfterVoxel {
-                got: sampled.source_points,
+                got: source_points,
                 min: config.nodes,
                 voxel: config.voxel,
             });
         }
-        let (prepared, [t_fps, t_group]) = build_graph(&sampled, config, &mut rng, |_| {});
+        // The normals and the nodes both need only the points: they share the cores.
+        let ((normals, t_normals), (graph, [t_fps, t_group])) = rayon::join(
+            || {
+                let t = Instant::now();
+                let normals = estimate_normals(&points, config.normal_neighbors, [0.0; 3]);
+                (normals, t.elapsed().as_secs_f64())
+            },
+            || build_nodes(&points, config, &mut rng, |_| {}),
+        );
+        let t = Instant::now();
+        let prepared = graph.into_prepared(&SampledCloud::new(points, &normals, source_points));
+        let t_group = t_group + t.elapsed().as_secs_f64();
         Ok((
             prepared,
             StageTimings {

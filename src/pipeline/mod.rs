@@ -3,5 +3,5 @@
 mod graph;
 mod sample;
 
-pub use graph::build_graph;
-pub use sample::{SampledCloud, sample_cloud};
+pub use graph::{Graph, build_graph, build_nodes};
+pub use sample::{SampledCloud, sample_cloud, sample_points};

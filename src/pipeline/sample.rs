@@ -1,7 +1,7 @@
 use rand::Rng;
 
 use crate::cloud::PointCloud;
-use crate::preprocess::{estimate_normals, random_subsample, voxel_downsample};
+use crate::preprocess::{SurfaceNormal, estimate_normals, random_subsample, voxel_downsample};
 
 /// N points with their normals and curvature.
 #[derive(Debug, Clone, PartialEq)]
@@ -13,16 +13,14 @@ pub struct SampledCloud {
     pub source_points: usize,
 }
 
-/// Voxel-grid average (`voxel` m, 0 = off), random subsample to `n` points (repeating points when
-/// short), then PCA normals over `normal_k` neighbours oriented towards the sensor at the origin.
-/// Returns the cloud and the seconds spent (sampling, normals).
-pub fn sample_cloud(
+/// Voxel-grid average (`voxel` m, 0 = off), then a random subsample to `n` points (repeating
+/// points when short). Returns the points, how many the voxel grid left, and the seconds spent.
+pub fn sample_points(
     cloud: &PointCloud,
     voxel: f32,
     n: usize,
-    normal_k: usize,
     rng: &mut impl Rng,
-) -> (SampledCloud, [f64; 2]) {
+) -> (Vec<[f32; 3]>, usize, f64) {
     let t0 = std::time::Instant::now();
     let reduced;
     let source = if voxel > 0.0 {
@@ -35,14 +33,35 @@ pub fn sample_cloud(
         .into_iter()
         .map(|i| source[i])
         .collect();
-    let t1 = std::time::Instant::now();
+    (points, source.len(), t0.elapsed().as_secs_f64())
+}
+
+impl SampledCloud {
+    pub fn new(points: Vec<[f32; 3]>, normals: &[SurfaceNormal], source_points: usize) -> Self {
+        Self {
+            points,
+            normals: normals.iter().map(|n| n.normal).collect(),
+            curvature: normals.iter().map(|n| n.curvature).collect(),
+            source_points,
+        }
+    }
+}
+
+/// [`sample_points`], then PCA normals over `normal_k` neighbours oriented towards the sensor
+/// at the origin. Returns the cloud and the seconds spent (sampling, normals).
+pub fn sample_cloud(
+    cloud: &PointCloud,
+    voxel: f32,
+    n: usize,
+    normal_k: usize,
+    rng: &mut impl Rng,
+) -> (SampledCloud, [f64; 2]) {
+    let (points, source_points, t_sample) = sample_points(cloud, voxel, n, rng);
+    let t = std::time::Instant::now();
     let normals = estimate_normals(&points, normal_k, [0.0; 3]);
-    let t2 = std::time::Instant::now();
-    let sampled = SampledCloud {
-        points,
-        normals: normals.iter().map(|n| n.normal).collect(),
-        curvature: normals.iter().map(|n| n.curvature).collect(),
-        source_points: source.len(),
-    };
-    (sampled, [(t1 - t0).as_secs_f64(), (t2 - t1).as_secs_f64()])
+    let t_normals = t.elapsed().as_secs_f64();
+    (
+        SampledCloud::new(points, &normals, source_points),
+        [t_sample, t_normals],
+    )
 }

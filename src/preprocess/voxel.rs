@@ -1,5 +1,7 @@
 use std::collections::HashMap;
 
+use ahash::RandomState;
+
 use crate::cloud::PointCloud;
 
 /// Replaces the points of each occupied `voxel`-metre cell by their mean (intensity too).
@@ -9,7 +11,8 @@ pub fn voxel_downsample(cloud: &PointCloud, voxel: f32) -> PointCloud {
         return cloud.clone();
     }
     let inv = 1.0 / voxel;
-    let mut cells: HashMap<[i32; 3], usize> = HashMap::with_capacity(cloud.len() / 2);
+    let mut cells: HashMap<[i32; 3], usize, RandomState> =
+        HashMap::with_capacity_and_hasher(cloud.len() / 2, RandomState::new());
     // Per cell: sum x, y, z, intensity and count, in f64 so large clouds do not lose precision.
     let mut sums: Vec<[f64; 5]> = Vec::new();
     for (i, p) in cloud.points.iter().enumerate() {
