@@ -60,6 +60,28 @@ struct StageSamples {
     total: Vec<f64>,
 }
 
+impl StageSamples {
+    fn extend(&mut self, other: StageSamples) {
+        self.preprocess.extend(other.preprocess);
+        self.normals.extend(other.normals);
+        self.fps.extend(other.fps);
+        self.grouping.extend(other.grouping);
+        self.network.extend(other.network);
+        self.reference.extend(other.reference);
+        self.select.extend(other.select);
+        self.total.extend(other.total);
+    }
+}
+
+/// SGEMM GFLOPS at 2048^3 and at the FPN's two main layer shapes.
+fn sgemm_roof(config: &FpnConfig) -> [f64; 3] {
+    [
+        sgemm_gflops(2048, 2048, 2048, 3),
+        sgemm_gflops(config.points, 128, 128, 5),
+        sgemm_gflops(config.nodes * config.knn, 256, 256, 5),
+    ]
+}
+
 impl BenchArgs {
     pub fn run(self) -> anyhow::Result<()> {
         let paths = if self.clouds.is_empty() {
@@ -105,25 +127,36 @@ impl BenchArgs {
             rayon::current_num_threads()
         );
 
-        // The machine's own limit, measured now: the best of the square and the FPN's shapes.
-        let sgemm = [
-            sgemm_gflops(2048, 2048, 2048, 3),
-            sgemm_gflops(config.points, 128, 128, 5),
-            sgemm_gflops(config.nodes * config.knn, 256, 256, 5),
-        ];
-        let roof = sgemm.iter().cloned().fold(0.0, f64::max);
-
-        let s = self.time_usip(&detector, &reduced, &options)?;
+        // The machine's own limit, measured before each scan (this VM drifts over seconds):
+        // the best of the square and the FPN's shapes. Each scan is held to its own bound.
+        let (mut s, mut roofs, mut ratios) = (StageSamples::default(), Vec::new(), Vec::new());
+        let flops = 2.0 * config.dense_macs() as f64;
+        let work = 2.0 * config.macs() as f64;
+        for cloud in &reduced {
+            let roof = sgemm_roof(&config);
+            let scan = self.time_usip(&detector, std::slice::from_ref(cloud), &options)?;
+            let bound = flops / (roof.iter().cloned().fold(0.0, f64::max) * 1e9);
+            ratios.push([
+                median(&scan.total).unwrap_or(f64::NAN) / bound,
+                median(&scan.network).unwrap_or(f64::NAN) / bound,
+            ]);
+            roofs.push(roof);
+            s.extend(scan);
+        }
         let raw_total = self.time_raw(&detector, &raw, &options)?;
         let med = |v: &[f64]| median(v).unwrap_or(f64::NAN);
-        let flops = 2.0 * config.macs() as f64;
+        let best: Vec<f64> = roofs
+            .iter()
+            .map(|r| r.iter().cloned().fold(0.0, f64::max))
+            .collect();
+        let roof = med(&best);
         let bound = flops / (roof * 1e9);
         println!("\n| stage | median ms |\n|---|---|");
         for (name, v) in [
             ("preprocess (voxel + subsample)", &s.preprocess),
-            ("normals", &s.normals),
+            ("normals (beside FPS and grouping)", &s.normals),
             ("FPS", &s.fps),
-            ("grouping + kNN", &s.grouping),
+            ("grouping + kNN + features", &s.grouping),
             ("network (folded CPU path)", &s.network),
             ("selection", &s.select),
             ("end to end", &s.total),
@@ -132,24 +165,41 @@ impl BenchArgs {
             println!("| {name} | {:.2} |", med(v) * 1e3);
         }
         println!(
-            "\nnetwork: {:.2} GFLOP a cloud; {:.1} GFLOPS folded path, {:.1} GFLOPS burn forward",
+            "\nnetwork: {:.2} GFLOP a cloud as the paper's network computes it ({:.2} GFLOP after the exact per-node factoring, the work this path does); {:.1} GFLOPS folded path, {:.1} GFLOPS burn forward (paper FLOPs / time)",
             flops / 1e9,
+            work / 1e9,
             flops / med(&s.network) / 1e9,
             flops / med(&s.reference) / 1e9
         );
+        let column = |i: usize| med(&roofs.iter().map(|r| r[i]).collect::<Vec<_>>());
         println!(
-            "SGEMM (gemm crate, all threads): {:.1} GFLOPS at 2048^3, {:.1} at {}x128x128, {:.1} at {}x256x256",
-            sgemm[0],
-            sgemm[1],
+            "SGEMM (gemm crate, all threads, measured before each scan, median): {:.1} GFLOPS at 2048^3, {:.1} at {}x128x128, {:.1} at {}x256x256; best shape {:.1} (range {:.1}-{:.1})",
+            column(0),
+            column(1),
             config.points,
-            sgemm[2],
-            config.nodes * config.knn
+            column(2),
+            config.nodes * config.knn,
+            roof,
+            best.iter().cloned().fold(f64::INFINITY, f64::min),
+            best.iter().cloned().fold(0.0, f64::max),
         );
         println!(
-            "bound (network FLOPs / best SGEMM): {:.1} ms; end to end / bound = {:.2}x (goal 1.5x); network / bound = {:.2}x",
+            "bound (network FLOPs / SGEMM): {:.1} ms; end to end / bound = {:.2}x (goal 1.5x); network / bound = {:.2}x; each scan against its own SGEMM, median over scans",
             bound * 1e3,
-            med(&s.total) / bound,
-            med(&s.network) / bound
+            med(&ratios.iter().map(|r| r[0]).collect::<Vec<_>>()),
+            med(&ratios.iter().map(|r| r[1]).collect::<Vec<_>>()),
+        );
+        println!(
+            "against the factored work ({:.2} GFLOP): end to end / bound = {:.2}x; network / bound = {:.2}x",
+            work / 1e9,
+            med(&ratios
+                .iter()
+                .map(|r| r[0] * flops / work)
+                .collect::<Vec<_>>()),
+            med(&ratios
+                .iter()
+                .map(|r| r[1] * flops / work)
+                .collect::<Vec<_>>()),
         );
         println!(
             "end to end on the raw scans ({:.0} points on average): {:.2} ms",

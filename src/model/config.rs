@@ -128,26 +128,34 @@ impl FpnConfig {
         Ok(())
     }
 
+    /// Multiply-adds of the network as the paper defines it, every kNN-stage layer applied to
+    /// each of the K neighbours: the work before the exact per-node factoring of [`Self::macs`].
+    pub fn dense_macs(&self) -> u64 {
+        let (n, m, k) = (self.points as u64, self.nodes as u64, self.knn as u64);
+        let p1 = *self.pointnet1.last().unwrap();
+        let p2 = *self.pointnet2.last().unwrap();
+        let k1 = *self.knn1.last().unwrap();
+        let k2 = *self.knn2.last().unwrap();
+        let mut head_widths = self.head.clone();
+        head_widths.push(4);
+        n * chain_macs(7, &self.pointnet1)
+            + n * chain_macs(2 * p1, &self.pointnet2)
+            + m * k * chain_macs(3 + p2, &self.knn1)
+            + m * k * chain_macs(2 * k1, &self.knn2)
+            + m * chain_macs(p2 + k2, &head_widths)
+    }
+
     /// Multiply-adds of one forward pass for one cloud (the factored kNN stage counted as run).
     pub fn macs(&self) -> u64 {
         let (n, m, k) = (self.points as u64, self.nodes as u64, self.knn as u64);
-        let chain = |input: usize, widths: &[usize]| -> u64 {
-            let mut c = input as u64;
-            widths
-                .iter()
-                .map(|&w| {
-                    let cost = c * w as u64;
-                    c = w as u64;
-                    cost
-                })
-                .sum()
-        };
+        let chain = chain_macs;
         let p1 = *self.pointnet1.last().unwrap();
         let p2 = *self.pointnet2.last().unwrap();
         let k1 = *self.knn1.last().unwrap();
         let k2 = *self.knn2.last().unwrap();
         let pn1 = n * chain(7, &self.pointnet1);
-        let pn2 = n * chain(2 * p1, &self.pointnet2);
+        // Second PointNet's first layer: the point half per point, the pooled half per cluster.
+        let pn2 = n * chain(p1, &self.pointnet2) + m * (p1 * self.pointnet2[0]) as u64;
         // First kNN layer: the feature part once per node, the 3 offsets once per neighbour.
         let knn1_first = m * (p2 as u64) * self.knn1[0] as u64 + m * k * 3 * self.knn1[0] as u64;
         let knn1_rest = m * k * chain(self.knn1[0], &self.knn1[1..]);
@@ -162,6 +170,19 @@ impl FpnConfig {
     }
 }
 
+/// Multiply-adds a row costs through layers of `widths` starting from `input` channels.
+fn chain_macs(input: usize, widths: &[usize]) -> u64 {
+    let mut c = input as u64;
+    widths
+        .iter()
+        .map(|&w| {
+            let cost = c * w as u64;
+            c = w as u64;
+            cost
+        })
+        .sum()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -171,8 +192,14 @@ mod tests {
         for c in [FpnConfig::paper(), FpnConfig::small(), FpnConfig::tiny()] {
             c.validate().unwrap();
         }
-        // By hand: 141.6 M (pointnet1) + 805.3 M (pointnet2) + 23.1 M + 1073.7 M (kNN, factored
-        // first layer) + 67.1 M + 1073.7 M (512 layer, max half once per node) + 234.9 M (head).
-        assert_eq!(FpnConfig::paper().macs(), 3_419_930_624);
+        // By hand: 141.6 M (pointnet1) + 671.1 M + 4.2 M (pointnet2, pooled half of the first
+        // layer once per cluster) + 23.1 M + 1073.7 M (kNN, factored first layer) + 67.1 M +
+        // 1073.7 M (512 layer, max half once per node) + 235.4 M (head).
+        assert_eq!(FpnConfig::paper().macs(), 3_289_907_200);
+        // Unfactored: the kNN stage's 1,348.5 M and the 512 layer's 2,147.5 M are per neighbour.
+        assert_eq!(
+            FpnConfig::paper().dense_macs(),
+            141_557_760 + 805_306_368 + 1_348_468_736 + 2_147_483_648 + 235_405_312
+        );
     }
 }

@@ -76,7 +76,7 @@ impl FoldedFpn {
             .enumerate()
             .flat_map(|(b, o)| o.blocks(POINT_BLOCK).into_iter().map(move |r| (b, r)))
             .collect();
-        let p2 = self.pointnet2.out_width(0);
+        let p2 = self.pointnet2_rest.out_width(self.pointnet2_point.d_out);
         let pooled: Vec<(usize, usize, Vec<f32>)> = tasks
             .par_iter()
             .map_init(Scratch::default, |s, (b, range)| {
@@ -165,22 +165,30 @@ impl FoldedFpn {
         let h1 = run(&self.pointnet1, &s.input, rows, &mut s.first);
         let p1 = h1.len() / rows.max(1);
         cluster_max(h1, p1, order, range.clone(), &mut s.pooled);
-        // Second PointNet input: each point's features beside its cluster's pooled features.
-        let mut second_in = std::mem::take(&mut s.max);
-        second_in.clear();
+        // Second PointNet's first layer on [point; pooled]: the pooled half once a cluster.
+        self.pointnet2_pool
+            .apply(&s.pooled, range.len(), &mut s.max_part);
+        let w = self.pointnet2_point.d_out;
+        s.max.resize(rows * w, 0.0);
+        matmul(
+            h1,
+            rows,
+            p1,
+            &self.pointnet2_point.weight,
+            w,
+            &mut s.max,
+            false,
+        );
         let base = order.start[range.start];
         for (local, j) in range.clone().enumerate() {
-            for row in order.start[j]..order.start[j + 1] {
-                let row = row - base;
-                second_in.extend_from_slice(&h1[row * p1..(row + 1) * p1]);
-                second_in.extend_from_slice(&s.pooled[local * p1..(local + 1) * p1]);
-            }
+            let cluster = &s.max_part[local * w..(local + 1) * w];
+            let rows = &mut s.max[(order.start[j] - base) * w..(order.start[j + 1] - base) * w];
+            add_rows(rows, cluster, self.pointnet2_relu);
         }
-        let h2 = run(&self.pointnet2, &second_in, rows, &mut s.second);
-        let p2 = self.pointnet2.out_width(2 * p1);
+        let h2 = run(&self.pointnet2_rest, &s.max, rows, &mut s.second);
+        let p2 = self.pointnet2_rest.out_width(w);
         let mut g = Vec::with_capacity(range.len() * p2);
         cluster_max(h2, p2, order, range, &mut g);
-        s.max = second_in;
         g
     }
 
@@ -228,19 +236,27 @@ impl FoldedFpn {
         let w = self.knn2_own.d_out;
         s.pooled.resize(rows * w, 0.0);
         matmul(f, rows, c1, &self.knn2_own.weight, w, &mut s.pooled, false);
-        for (i, row) in s.pooled.chunks_exact_mut(w).enumerate() {
-            let node = &s.max_part[(i / k) * w..(i / k + 1) * w];
-            for (v, p) in row.iter_mut().zip(node) {
-                *v += p;
-                if self.knn2_relu {
-                    *v = v.max(0.0);
-                }
-            }
+        for (i, group) in s.pooled.chunks_exact_mut(k * w).enumerate() {
+            add_rows(group, &s.max_part[i * w..(i + 1) * w], self.knn2_relu);
         }
         let h = run(&self.knn2_rest, &s.pooled, rows, &mut s.second);
         let k2 = h.len() / rows;
         max_over_groups(h, k, k2, &mut s.max);
         out.copy_from_slice(&s.max);
+    }
+}
+
+/// Adds `part` to every row of `rows` (ReLU after when asked): a factored layer's shared half.
+#[multiversion::multiversion(targets("x86_64+avx512f+avx512vl+avx2+fma", "x86_64+avx2+fma"))]
+fn add_rows(rows: &mut [f32], part: &[f32], relu: bool) {
+    for row in rows.chunks_exact_mut(part.len()) {
+        if relu {
+            row.iter_mut()
+                .zip(part)
+                .for_each(|(v, p)| *v = (*v + p).max(0.0));
+        } else {
+            row.iter_mut().zip(part).for_each(|(v, p)| *v += p);
+        }
     }
 }
 
@@ -259,6 +275,7 @@ fn run<'a>(
 
 /// Max over each cluster's rows of `x` (rows in cluster order from `range.start`), zero for
 /// an empty cluster as in burn's `segment_max`.
+#[multiversion::multiversion(targets("x86_64+avx512f+avx512vl+avx2+fma", "x86_64+avx2+fma"))]
 fn cluster_max(
     x: &[f32],
     c: usize,

@@ -72,6 +72,7 @@ pub fn matmul(
 }
 
 /// Adds the bias to every row and applies ReLU when asked, in one pass.
+#[multiversion::multiversion(targets("x86_64+avx512f+avx512vl+avx2+fma", "x86_64+avx2+fma"))]
 pub fn bias_act(out: &mut [f32], bias: &[f32], relu: bool) {
     for row in out.chunks_exact_mut(bias.len()) {
         if relu {
@@ -122,6 +123,7 @@ impl DenseChain {
 }
 
 /// Per-group row max over `group`-row blocks: `[groups * group, c]` into `[groups, c]`.
+#[multiversion::multiversion(targets("x86_64+avx512f+avx512vl+avx2+fma", "x86_64+avx2+fma"))]
 pub fn max_over_groups(x: &[f32], group: usize, c: usize, out: &mut Vec<f32>) {
     let groups = x.len() / (group * c);
     out.clear();

@@ -11,7 +11,12 @@ use super::{Fpn, FpnConfig, Mlp};
 pub struct FoldedFpn {
     pub config: FpnConfig,
     pub pointnet1: DenseChain,
-    pub pointnet2: DenseChain,
+    /// First layer of the second PointNet, rows multiplying the point's own features, no bias.
+    pub pointnet2_point: Dense,
+    /// Same layer, rows multiplying its cluster's pooled features, with the bias (once a cluster).
+    pub pointnet2_pool: Dense,
+    pub pointnet2_relu: bool,
+    pub pointnet2_rest: DenseChain,
     /// First kNN layer, rows multiplying the neighbour offset (3 wide), no bias.
     pub knn1_offset: Dense,
     /// First kNN layer, rows multiplying the node's pooled features, with the bias (no ReLU yet).
@@ -31,6 +36,10 @@ pub struct FoldedFpn {
 impl FoldedFpn {
     /// Reads the weights (and BN running statistics) of a burn FPN.
     pub fn from_fpn(fpn: &Fpn, config: &FpnConfig) -> Self {
+        let pointnet2 = fold_mlp(&fpn.pointnet2);
+        let p1 = pointnet2[0].d_in / 2;
+        let mut pointnet2_pool = pointnet2[0].slice_inputs(p1..2 * p1);
+        pointnet2_pool.bias = pointnet2[0].bias.clone();
         let knn1 = fold_mlp(&fpn.knn1);
         let knn2 = fold_mlp(&fpn.knn2);
         let p2 = knn1[0].d_in - 3;
@@ -44,8 +53,11 @@ impl FoldedFpn {
             pointnet1: DenseChain {
                 layers: fold_mlp(&fpn.pointnet1),
             },
-            pointnet2: DenseChain {
-                layers: fold_mlp(&fpn.pointnet2),
+            pointnet2_point: pointnet2[0].slice_inputs(0..p1),
+            pointnet2_pool,
+            pointnet2_relu: pointnet2[0].relu,
+            pointnet2_rest: DenseChain {
+                layers: pointnet2[1..].to_vec(),
             },
             knn1_offset: knn1[0].slice_inputs(0..3),
             knn1_feature,
