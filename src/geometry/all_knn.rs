@@ -107,7 +107,7 @@ impl Tree {
         let nq = e - s;
         scratch.reset(nq, k);
         // The leaf's own points first: they are near, so the bounds tighten before the search.
-        self.scan(s, e, &node, scratch);
+        self.seed(s, e, scratch);
         scratch.stack.clear();
         scratch.stack.push((0, 0.0));
         while let Some((n, lower)) = scratch.stack.pop() {
@@ -119,7 +119,7 @@ impl Tree {
                 continue;
             }
             if cand.is_leaf() {
-                self.scan(s, e, &cand, scratch);
+                offer_leaf([&self.xs, &self.ys, &self.zs], s..e, &cand, scratch);
                 continue;
             }
             let (l, r) = (cand.left, cand.right);
@@ -141,27 +141,19 @@ impl Tree {
         }
     }
 
-    /// Offers the points of leaf `cand` to every query point in tree positions `s..e`.
-    fn scan(&self, s: usize, e: usize, cand: &Node, scratch: &mut Scratch) {
-        let (cs, ce) = (cand.start as usize, cand.end as usize);
+    /// Fills each query point's list from its own leaf `s..e` by ranking the leaf's distances,
+    /// branch-free, instead of inserting them one by one into an empty list.
+    fn seed(&self, s: usize, e: usize, scratch: &mut Scratch) {
         let k = scratch.k;
-        let mut d = [0.0f32; LEAF];
+        let mut d = [f32::INFINITY; LEAF];
         for q in 0..e - s {
             let qp = [self.xs[s + q], self.ys[s + q], self.zs[s + q]];
-            let worst = scratch.dist[q * k + k - 1];
-            if point_box_gap2(&qp, cand) >= worst {
-                continue;
-            }
-            distances(
-                &qp,
-                &self.xs[cs..ce],
-                &self.ys[cs..ce],
-                &self.zs[cs..ce],
-                &mut d,
-            );
-            for (j, &dj) in d[..ce - cs].iter().enumerate() {
-                if dj < scratch.dist[q * k + k - 1] {
-                    scratch.insert(q, dj, (cs + j) as u32);
+            distances(&qp, &self.xs[s..e], &self.ys[s..e], &self.zs[s..e], &mut d);
+            let rank = ranks(&d);
+            for (j, &r) in rank[..e - s].iter().enumerate() {
+                if (r as usize) < k {
+                    scratch.dist[q * k + r as usize] = d[j];
+                    scratch.pos[q * k + r as usize] = (s + j) as u32;
                 }
             }
         }
@@ -169,6 +161,56 @@ impl Tree {
             .map(|q| scratch.dist[q * k + k - 1])
             .fold(0.0, f32::max);
     }
+}
+
+/// Offers the points of leaf `cand` to every query point in tree positions `queries`. The gaps
+/// from all the queries to the candidate's box are computed first, in one vectorised pass.
+#[multiversion::multiversion(targets("x86_64+avx512f+avx512vl+avx2+fma", "x86_64+avx2+fma"))]
+fn offer_leaf(
+    coords: [&[f32]; 3],
+    queries: std::ops::Range<usize>,
+    cand: &Node,
+    scratch: &mut Scratch,
+) {
+    let [xs, ys, zs] = coords;
+    let (s, e) = (queries.start, queries.end);
+    let (cs, ce) = (cand.start as usize, cand.end as usize);
+    let k = scratch.k;
+    let mut gap = [0.0f32; LEAF];
+    for (((g, &x), &y), &z) in gap.iter_mut().zip(&xs[s..e]).zip(&ys[s..e]).zip(&zs[s..e]) {
+        let gx = (cand.lo[0] - x).max(x - cand.hi[0]).max(0.0);
+        let gy = (cand.lo[1] - y).max(y - cand.hi[1]).max(0.0);
+        let gz = (cand.lo[2] - z).max(z - cand.hi[2]).max(0.0);
+        *g = gx * gx + gy * gy + gz * gz;
+    }
+    let mut d = [0.0f32; LEAF];
+    for q in 0..e - s {
+        if gap[q] >= scratch.dist[q * k + k - 1] {
+            continue;
+        }
+        let qp = [xs[s + q], ys[s + q], zs[s + q]];
+        distances(&qp, &xs[cs..ce], &ys[cs..ce], &zs[cs..ce], &mut d);
+        for (j, &dj) in d[..ce - cs].iter().enumerate() {
+            if dj < scratch.dist[q * k + k - 1] {
+                scratch.insert(q, dj, (cs + j) as u32);
+            }
+        }
+    }
+    scratch.bound = (0..e - s)
+        .map(|q| scratch.dist[q * k + k - 1])
+        .fold(0.0, f32::max);
+}
+
+/// Each distance's place in ascending order, ties by index (padding entries are infinite).
+#[multiversion::multiversion(targets("x86_64+avx512f+avx512vl+avx2+fma", "x86_64+avx2+fma"))]
+fn ranks(d: &[f32; LEAF]) -> [u32; LEAF] {
+    let mut rank = [0u32; LEAF];
+    for (i, &di) in d.iter().enumerate() {
+        for (j, r) in rank.iter_mut().enumerate() {
+            *r += u32::from(di < d[j] || (di == d[j] && i < j));
+        }
+    }
+    rank
 }
 
 /// Squared distances from `q` to up to `LEAF` points.
@@ -185,16 +227,6 @@ fn box_gap2(a: &Node, b: &Node) -> f32 {
     (0..3)
         .map(|i| {
             let g = (b.lo[i] - a.hi[i]).max(a.lo[i] - b.hi[i]).max(0.0);
-            g * g
-        })
-        .sum()
-}
-
-/// Squared gap between a point and a box (0 inside).
-fn point_box_gap2(p: &[f32; 3], b: &Node) -> f32 {
-    (0..3)
-        .map(|i| {
-            let g = (b.lo[i] - p[i]).max(p[i] - b.hi[i]).max(0.0);
             g * g
         })
         .sum()
