@@ -369,7 +369,13 @@ fn assert_same_proposals(detector: &UsipDetector, clouds: &[PointCloud]) {
 #[test]
 fn folded_forward_equals_burn_forward_with_trained_batch_norms() {
     let device = Device::default();
-    for (config, seed) in [(FpnConfig::tiny(), 3), (FpnConfig::small(), 4)] {
+    // tiny again after small: the workers' buffers, kept across forwards, are then larger than
+    // a block needs, and only their first rows may be read.
+    for (config, seed) in [
+        (FpnConfig::tiny(), 3),
+        (FpnConfig::small(), 4),
+        (FpnConfig::tiny(), 5),
+    ] {
         device.seed(seed);
         let mut fpn = Fpn::new(&config, &device);
         perturb_batch_norms(&mut fpn, seed, &device);

@@ -11,6 +11,13 @@ const POINT_BLOCK: usize = 2048;
 /// Nodes one task sends through the kNN stage and the head.
 const NODE_BLOCK: usize = 64;
 
+thread_local! {
+    /// Each worker's buffers, kept across forwards so the hot path neither allocates nor
+    /// zeroes once they have grown to the largest block. The blocks that borrow it never call
+    /// back into rayon, so a worker cannot steal a second block while it holds the borrow.
+    static SCRATCH: std::cell::RefCell<Scratch> = std::cell::RefCell::default();
+}
+
 /// Reusable buffers of one worker, so the hot loop allocates only while they grow.
 #[derive(Default)]
 struct Scratch {
@@ -79,8 +86,10 @@ impl FoldedFpn {
         let p2 = self.pointnet2_rest.out_width(self.pointnet2_point.d_out);
         let pooled: Vec<(usize, usize, Vec<f32>)> = tasks
             .par_iter()
-            .map_init(Scratch::default, |s, (b, range)| {
-                let g = self.point_block(clouds[*b], &orders[*b], range.clone(), s);
+            .map(|(b, range)| {
+                let g = SCRATCH.with_borrow_mut(|s| {
+                    self.point_block(clouds[*b], &orders[*b], range.clone(), s)
+                });
                 (*b, range.start, g)
             })
             .collect();
@@ -107,9 +116,11 @@ impl FoldedFpn {
         aggregated
             .par_chunks_mut(NODE_BLOCK * k2)
             .enumerate()
-            .for_each_init(Scratch::default, |s, (block, out)| {
+            .for_each(|(block, out)| {
                 let first = block * NODE_BLOCK;
-                self.node_block(clouds, first, out.len() / k2, &node_part, s, out);
+                SCRATCH.with_borrow_mut(|s| {
+                    self.node_block(clouds, first, out.len() / k2, &node_part, s, out)
+                });
             });
 
         let mut proposals = vec![
@@ -122,22 +133,24 @@ impl FoldedFpn {
         proposals
             .par_chunks_mut(NODE_BLOCK)
             .enumerate()
-            .for_each_init(Scratch::default, |s, (block, out)| {
-                let first = block * NODE_BLOCK;
-                let n = out.len();
-                s.input.clear();
-                for r in first..first + n {
-                    s.input.extend_from_slice(&global[r * p2..(r + 1) * p2]);
-                    s.input.extend_from_slice(&aggregated[r * k2..(r + 1) * k2]);
-                }
-                let head = run(&self.head, &s.input, n, &mut s.first);
-                for (i, kp) in out.iter_mut().enumerate() {
-                    let r = first + i;
-                    let mean = clouds[r / m].means[r % m];
-                    let o = &head[i * 4..i * 4 + 4];
-                    kp.position = [o[0] + mean[0], o[1] + mean[1], o[2] + mean[2]];
-                    kp.sigma = softplus(o[3]) + SIGMA_FLOOR;
-                }
+            .for_each(|(block, out)| {
+                SCRATCH.with_borrow_mut(|s| {
+                    let first = block * NODE_BLOCK;
+                    let n = out.len();
+                    s.input.clear();
+                    for r in first..first + n {
+                        s.input.extend_from_slice(&global[r * p2..(r + 1) * p2]);
+                        s.input.extend_from_slice(&aggregated[r * k2..(r + 1) * k2]);
+                    }
+                    let head = run(&self.head, &s.input, p2 + k2, n, &mut s.first);
+                    for (i, kp) in out.iter_mut().enumerate() {
+                        let r = first + i;
+                        let mean = clouds[r / m].means[r % m];
+                        let o = &head[i * 4..i * 4 + 4];
+                        kp.position = [o[0] + mean[0], o[1] + mean[1], o[2] + mean[2]];
+                        kp.sigma = softplus(o[3]) + SIGMA_FLOOR;
+                    }
+                })
             });
         let mut proposals = proposals.into_iter();
         clouds
@@ -162,7 +175,7 @@ impl FoldedFpn {
             let i = i as usize;
             s.input.extend_from_slice(&cloud.features[i * 7..i * 7 + 7]);
         }
-        let h1 = run(&self.pointnet1, &s.input, rows, &mut s.first);
+        let h1 = run(&self.pointnet1, &s.input, 7, rows, &mut s.first);
         let p1 = h1.len() / rows.max(1);
         cluster_max(h1, p1, order, range.clone(), &mut s.pooled);
         // Second PointNet's first layer on [point; pooled]: the pooled half once a cluster.
@@ -185,7 +198,7 @@ impl FoldedFpn {
             let rows = &mut s.max[(order.start[j] - base) * w..(order.start[j + 1] - base) * w];
             add_rows(rows, cluster, self.pointnet2_relu);
         }
-        let h2 = run(&self.pointnet2_rest, &s.max, rows, &mut s.second);
+        let h2 = run(&self.pointnet2_rest, &s.max, w, rows, &mut s.second);
         let p2 = self.pointnet2_rest.out_width(w);
         let mut g = Vec::with_capacity(range.len() * p2);
         cluster_max(h2, p2, order, range, &mut g);
@@ -219,16 +232,11 @@ impl FoldedFpn {
                 let start = s.input.len();
                 let at = (base + nb as usize) * c0;
                 s.input.extend_from_slice(&node_part[at..at + c0]);
-                for (c, v) in s.input[start..].iter_mut().enumerate() {
-                    *v += d[0] * w_off[c] + d[1] * w_off[c0 + c] + d[2] * w_off[2 * c0 + c];
-                    if self.knn1_relu {
-                        *v = v.max(0.0);
-                    }
-                }
+                add_offset(&mut s.input[start..], d, w_off, self.knn1_relu);
             }
         }
         let rows = n * k;
-        let f = run(&self.knn1_rest, &s.input, rows, &mut s.first);
+        let f = run(&self.knn1_rest, &s.input, c0, rows, &mut s.first);
         let c1 = self.knn2_own.d_in;
         max_over_groups(f, k, c1, &mut s.max);
         self.knn2_max.apply(&s.max, n, &mut s.max_part);
@@ -239,10 +247,24 @@ impl FoldedFpn {
         for (i, group) in s.pooled.chunks_exact_mut(k * w).enumerate() {
             add_rows(group, &s.max_part[i * w..(i + 1) * w], self.knn2_relu);
         }
-        let h = run(&self.knn2_rest, &s.pooled, rows, &mut s.second);
+        let h = run(&self.knn2_rest, &s.pooled, w, rows, &mut s.second);
         let k2 = h.len() / rows;
         max_over_groups(h, k, k2, &mut s.max);
         out.copy_from_slice(&s.max);
+    }
+}
+
+/// Adds the offset half of the first kNN layer, `d W_offset`, to one neighbour's row.
+#[multiversion::multiversion(targets("x86_64+avx512f+avx512vl+avx2+fma", "x86_64+avx2+fma"))]
+fn add_offset(row: &mut [f32], d: [f32; 3], w_off: &[f32], relu: bool) {
+    let c0 = row.len();
+    let (wx, rest) = w_off.split_at(c0);
+    let (wy, wz) = rest.split_at(c0);
+    for (((v, x), y), z) in row.iter_mut().zip(wx).zip(wy).zip(&wz[..c0]) {
+        *v += d[0] * x + d[1] * y + d[2] * z;
+        if relu {
+            *v = v.max(0.0);
+        }
     }
 }
 
@@ -260,16 +282,19 @@ fn add_rows(rows: &mut [f32], part: &[f32], relu: bool) {
     }
 }
 
-/// Runs a chain and borrows its result (the input itself when the chain is empty).
+/// Runs a chain on `rows` rows of `width` channels and borrows its result (the input itself
+/// when the chain is empty).
 fn run<'a>(
     chain: &DenseChain,
     input: &'a [f32],
+    width: usize,
     rows: usize,
     scratch: &'a mut [Vec<f32>; 2],
 ) -> &'a [f32] {
+    let n = rows * chain.out_width(width);
     match chain.run(input, rows, scratch) {
-        Some(i) => &scratch[i],
-        None => input,
+        Some(i) => &scratch[i][..n],
+        None => &input[..n],
     }
 }
 

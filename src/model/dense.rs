@@ -10,9 +10,14 @@ pub struct Dense {
 }
 
 impl Dense {
-    /// `out = act(x W + b)` for `rows` rows of `x`; `out` is resized, never shrunk in capacity.
+    /// `out[..rows * d_out] = act(x W + b)` for `rows` rows of `x`. `out` only ever grows, so a
+    /// reused buffer is not zeroed again before the product overwrites it.
     pub fn apply(&self, x: &[f32], rows: usize, out: &mut Vec<f32>) {
-        out.resize(rows * self.d_out, 0.0);
+        let n = rows * self.d_out;
+        if out.len() < n {
+            out.resize(n, 0.0);
+        }
+        let out = &mut out[..n];
         matmul(x, rows, self.d_in, &self.weight, self.d_out, out, false);
         bias_act(out, &self.bias, self.relu);
     }
@@ -96,8 +101,8 @@ impl DenseChain {
         self.layers.last().map_or(input, |l| l.d_out)
     }
 
-    /// Runs the chain on `rows` rows of `x`; the result is `scratch[i]` for the returned `i`
-    /// (or `x` itself, returned as `None`, when the chain is empty).
+    /// Runs the chain on `rows` rows of `x`; the result is the first `rows` rows of `scratch[i]`
+    /// for the returned `i` (or `x` itself, returned as `None`, when the chain is empty).
     pub fn run(&self, x: &[f32], rows: usize, scratch: &mut [Vec<f32>; 2]) -> Option<usize> {
         let mut current = None;
         for layer in &self.layers {
