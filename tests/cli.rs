@@ -165,3 +165,61 @@ fn serve_refuses_a_corrupt_or_missing_model_before_listening() {
         assert!(std::net::TcpStream::connect(("127.0.0.1", port)).is_err());
     }
 }
+
+#[test]
+fn bench_prints_stage_times_and_both_bounds() {
+    let dir = tempfile::tempdir().unwrap();
+    let pts: Vec<[f32; 3]> = (0..6000)
+        .map(|i| {
+            let a = i as f32 * 0.37;
+            [
+                a.cos() * (5.0 + (i % 17) as f32),
+                a.sin() * (5.0 + (i % 13) as f32),
+                (i % 11) as f32 * 0.2 - 1.7,
+            ]
+        })
+        .collect();
+    let bin = dir.path().join("scan.bin");
+    std::fs::write(
+        &bin,
+        cloud::to_bytes(&PointCloud::new(pts), CloudFormat::KittiBin),
+    )
+    .unwrap();
+    let out = usip()
+        .args([
+            "bench",
+            "--config",
+            "tiny",
+            "--network-only",
+            "--repeat",
+            "1",
+            "--batch",
+            "2",
+            "--keypoints",
+            "16",
+            "--cloud",
+        ])
+        .arg(&bin)
+        .output()
+        .unwrap();
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{text}{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    for line in [
+        "| end to end |",
+        "| network (folded CPU path) |",
+        "end to end / bound = ",
+        "against the factored work",
+        "clouds/s batched",
+    ] {
+        assert!(text.contains(line), "no {line:?} in\n{text}");
+    }
+    // Every ratio printed is a finite positive number.
+    for part in text.split("bound = ").skip(1) {
+        let v: f64 = part.split('x').next().unwrap().parse().unwrap();
+        assert!(v.is_finite() && v > 0.0, "{text}");
+    }
+}
