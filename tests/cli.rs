@@ -11,6 +11,21 @@ fn usip() -> Command {
     Command::new(env!("CARGO_BIN_EXE_usip"))
 }
 
+/// A scan-like cloud of `n` points: rings of varying radius over a few height levels.
+fn spiral_scan(n: usize) -> PointCloud {
+    let pts = (0..n)
+        .map(|i| {
+            let a = i as f32 * 0.37;
+            [
+                a.cos() * (5.0 + (i % 17) as f32),
+                a.sin() * (5.0 + (i % 13) as f32),
+                (i % 11) as f32 * 0.2 - 1.7,
+            ]
+        })
+        .collect();
+    PointCloud::new(pts)
+}
+
 fn tiny_model(dir: &std::path::Path) -> PathBuf {
     let config = FpnConfig::tiny();
     let device = Device::flex();
@@ -32,17 +47,7 @@ fn tiny_model(dir: &std::path::Path) -> PathBuf {
 fn detect_writes_every_format_and_reports_bad_files() {
     let dir = tempfile::tempdir().unwrap();
     let model = tiny_model(dir.path());
-    let pts: Vec<[f32; 3]> = (0..3000)
-        .map(|i| {
-            let a = i as f32 * 0.37;
-            [
-                a.cos() * (5.0 + (i % 17) as f32),
-                a.sin() * (5.0 + (i % 13) as f32),
-                (i % 11) as f32 * 0.2 - 1.7,
-            ]
-        })
-        .collect();
-    let scan = PointCloud::new(pts);
+    let scan = spiral_scan(3000);
     let bin = dir.path().join("scan.bin");
     let pcd = dir.path().join("scan.pcd");
     std::fs::write(&bin, cloud::to_bytes(&scan, CloudFormat::KittiBin)).unwrap();
@@ -169,20 +174,10 @@ fn serve_refuses_a_corrupt_or_missing_model_before_listening() {
 #[test]
 fn bench_prints_stage_times_and_both_bounds() {
     let dir = tempfile::tempdir().unwrap();
-    let pts: Vec<[f32; 3]> = (0..6000)
-        .map(|i| {
-            let a = i as f32 * 0.37;
-            [
-                a.cos() * (5.0 + (i % 17) as f32),
-                a.sin() * (5.0 + (i % 13) as f32),
-                (i % 11) as f32 * 0.2 - 1.7,
-            ]
-        })
-        .collect();
     let bin = dir.path().join("scan.bin");
     std::fs::write(
         &bin,
-        cloud::to_bytes(&PointCloud::new(pts), CloudFormat::KittiBin),
+        cloud::to_bytes(&spiral_scan(6000), CloudFormat::KittiBin),
     )
     .unwrap();
     let out = usip()

@@ -1,6 +1,6 @@
 use rayon::prelude::*;
 
-use super::dense::{DenseChain, matmul, max_over_groups};
+use super::dense::{DenseChain, bias_act, matmul, max_over_groups};
 use super::folded::FoldedFpn;
 use super::{PreparedCloud, SIGMA_FLOOR};
 use crate::detect::Keypoint;
@@ -108,7 +108,7 @@ impl FoldedFpn {
             .for_each(|(out, g)| {
                 let f = &self.knn1_feature;
                 matmul(g, g.len() / p2, p2, &f.weight, c0, out, false);
-                super::dense::bias_act(out, &f.bias, false);
+                bias_act(out, &f.bias, false);
             });
 
         let k2 = self.knn2_rest.out_width(self.knn2_own.d_out);
@@ -196,7 +196,7 @@ impl FoldedFpn {
         for (local, j) in range.clone().enumerate() {
             let cluster = &s.max_part[local * w..(local + 1) * w];
             let rows = &mut s.max[(order.start[j] - base) * w..(order.start[j + 1] - base) * w];
-            add_rows(rows, cluster, self.pointnet2_relu);
+            bias_act(rows, cluster, self.pointnet2_relu);
         }
         let h2 = run(&self.pointnet2_rest, &s.max, w, rows, &mut s.second);
         let p2 = self.pointnet2_rest.out_width(w);
@@ -245,7 +245,7 @@ impl FoldedFpn {
         s.pooled.resize(rows * w, 0.0);
         matmul(f, rows, c1, &self.knn2_own.weight, w, &mut s.pooled, false);
         for (i, group) in s.pooled.chunks_exact_mut(k * w).enumerate() {
-            add_rows(group, &s.max_part[i * w..(i + 1) * w], self.knn2_relu);
+            bias_act(group, &s.max_part[i * w..(i + 1) * w], self.knn2_relu);
         }
         let h = run(&self.knn2_rest, &s.pooled, w, rows, &mut s.second);
         let k2 = h.len() / rows;
@@ -264,20 +264,6 @@ fn add_offset(row: &mut [f32], d: [f32; 3], w_off: &[f32], relu: bool) {
         *v += d[0] * x + d[1] * y + d[2] * z;
         if relu {
             *v = v.max(0.0);
-        }
-    }
-}
-
-/// Adds `part` to every row of `rows` (ReLU after when asked): a factored layer's shared half.
-#[multiversion::multiversion(targets("x86_64+avx512f+avx512vl+avx2+fma", "x86_64+avx2+fma"))]
-fn add_rows(rows: &mut [f32], part: &[f32], relu: bool) {
-    for row in rows.chunks_exact_mut(part.len()) {
-        if relu {
-            row.iter_mut()
-                .zip(part)
-                .for_each(|(v, p)| *v = (*v + p).max(0.0));
-        } else {
-            row.iter_mut().zip(part).for_each(|(v, p)| *v += p);
         }
     }
 }

@@ -76,7 +76,8 @@ pub fn matmul(
     }
 }
 
-/// Adds the bias to every row and applies ReLU when asked, in one pass.
+/// Adds the bias (or a factored layer's shared half) to every row and applies ReLU when asked,
+/// in one pass.
 #[multiversion::multiversion(targets("x86_64+avx512f+avx512vl+avx2+fma", "x86_64+avx2+fma"))]
 pub fn bias_act(out: &mut [f32], bias: &[f32], relu: bool) {
     for row in out.chunks_exact_mut(bias.len()) {
