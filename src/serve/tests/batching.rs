@@ -3,7 +3,7 @@
 use std::sync::atomic::Ordering;
 use std::time::Duration;
 
-use super::fixture::{EchoDetector, Fixture, cloud, config, request, wait_until};
+use super::fixture::{EchoDetector, Fixture, cloud, config, request, settled_stats, wait_until};
 use crate::detect::{DetectOptions, Detector};
 use crate::serve::json;
 use crate::serve::proto as pb;
@@ -49,7 +49,7 @@ async fn concurrent_requests_share_passes_and_match_single_results() {
     .await;
     let passes = f.passes_after_warm_up();
     assert!(passes < n as usize, "{n} requests took {passes} passes");
-    let stats = f.server.engine_stats().await.unwrap();
+    let stats = settled_stats(&f.server, n + 1).await;
     assert!(stats.largest_pass >= 2, "{stats:?}");
     assert_eq!(stats.clouds, n + 1);
     // One at a time: each alone in its pass; results must be identical.

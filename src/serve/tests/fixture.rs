@@ -11,6 +11,7 @@ use tonic::transport::Channel;
 use crate::cloud::PointCloud;
 use crate::detect::{DetectError, DetectOptions, Detector, Keypoint, Keypoints, StageTimings};
 use crate::geometry::greedy_nms;
+use crate::serve::engine::EngineStats;
 use crate::serve::proto as pb;
 use crate::serve::proto::keypoint_detector_client::KeypointDetectorClient;
 use crate::serve::wire::{Layout, encode_cloud};
@@ -140,6 +141,19 @@ impl Detector for EchoDetector {
 pub async fn wait_until(limit: Duration, mut cond: impl FnMut() -> bool) {
     let end = std::time::Instant::now() + limit;
     while !cond() && std::time::Instant::now() < end {
+        tokio::time::sleep(Duration::from_millis(5)).await;
+    }
+}
+
+/// The engine's counters once it has booked `clouds` clouds (or after 5 s): a reply reaches
+/// its client before the engine actor books the pass that computed it.
+pub async fn settled_stats(server: &Server, clouds: u64) -> EngineStats {
+    let end = std::time::Instant::now() + Duration::from_secs(5);
+    loop {
+        let stats = server.engine_stats().await.expect("engine running");
+        if stats.clouds >= clouds || std::time::Instant::now() >= end {
+            return stats;
+        }
         tokio::time::sleep(Duration::from_millis(5)).await;
     }
 }

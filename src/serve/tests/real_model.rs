@@ -4,7 +4,7 @@
 use std::path::PathBuf;
 use std::sync::Arc;
 
-use super::fixture::cloud;
+use super::fixture::{cloud, settled_stats};
 use crate::cloud::PointCloud;
 use crate::detect::{DetectOptions, Detector, UsipDetector};
 use crate::model::FpnConfig;
@@ -82,7 +82,8 @@ async fn usip_network_batched_equals_single_and_in_process() {
         async move { client.detect(r).await.unwrap().into_inner() }
     }))
     .await;
-    let stats = server.engine_stats().await.unwrap();
+    let stats = settled_stats(&server, 1 + clouds.len() as u64).await;
+    assert_eq!(stats.clouds, 1 + clouds.len() as u64, "{stats:?}");
     assert!(stats.passes < 1 + clouds.len() as u64, "{stats:?}");
     for (i, c) in clouds.iter().enumerate() {
         let single = client.clone().detect(req(i, c)).await.unwrap().into_inner();
