@@ -129,27 +129,26 @@ impl BenchArgs {
 
         // The machine's own limit, measured before each scan (this VM drifts over seconds):
         // the best of the square and the FPN's shapes. Each scan is held to its own bound.
-        let (mut s, mut roofs, mut ratios) = (StageSamples::default(), Vec::new(), Vec::new());
+        let med = |v: &[f64]| median(v).unwrap_or(f64::NAN);
+        let mut s = StageSamples::default();
+        let (mut roofs, mut best, mut ratios) = (Vec::new(), Vec::new(), Vec::new());
         let flops = 2.0 * config.dense_macs() as f64;
         let work = 2.0 * config.macs() as f64;
         for cloud in &reduced {
             let roof = sgemm_roof(&config);
             let scan = self.time_usip(&detector, std::slice::from_ref(cloud), &options)?;
-            let bound = flops / (roof.iter().cloned().fold(0.0, f64::max) * 1e9);
-            ratios.push([
-                median(&scan.total).unwrap_or(f64::NAN) / bound,
-                median(&scan.network).unwrap_or(f64::NAN) / bound,
-            ]);
+            let top = roof.iter().cloned().fold(0.0, f64::max);
+            let bound = flops / (top * 1e9);
+            ratios.push([med(&scan.total) / bound, med(&scan.network) / bound]);
             roofs.push(roof);
+            best.push(top);
             s.extend(scan);
         }
         let raw_total = self.time_raw(&detector, &raw, &options)?;
-        let med = |v: &[f64]| median(v).unwrap_or(f64::NAN);
-        let best: Vec<f64> = roofs
-            .iter()
-            .map(|r| r.iter().cloned().fold(0.0, f64::max))
-            .collect();
         let roof = med(&best);
+        // Median over scans of ratio `i` (0 end to end, 1 network), scaled to another FLOP count.
+        let ratio =
+            |i: usize, scale: f64| med(&ratios.iter().map(|r| r[i] * scale).collect::<Vec<_>>());
         let bound = flops / (roof * 1e9);
         println!("\n| stage | median ms |\n|---|---|");
         for (name, v) in [
@@ -186,20 +185,14 @@ impl BenchArgs {
         println!(
             "bound (network FLOPs / SGEMM): {:.1} ms; end to end / bound = {:.2}x (goal 1.5x); network / bound = {:.2}x; each scan against its own SGEMM, median over scans",
             bound * 1e3,
-            med(&ratios.iter().map(|r| r[0]).collect::<Vec<_>>()),
-            med(&ratios.iter().map(|r| r[1]).collect::<Vec<_>>()),
+            ratio(0, 1.0),
+            ratio(1, 1.0),
         );
         println!(
             "against the factored work ({:.2} GFLOP): end to end / bound = {:.2}x; network / bound = {:.2}x",
             work / 1e9,
-            med(&ratios
-                .iter()
-                .map(|r| r[0] * flops / work)
-                .collect::<Vec<_>>()),
-            med(&ratios
-                .iter()
-                .map(|r| r[1] * flops / work)
-                .collect::<Vec<_>>()),
+            ratio(0, flops / work),
+            ratio(1, flops / work),
         );
         println!(
             "end to end on the raw scans ({:.0} points on average): {:.2} ms",

@@ -157,9 +157,7 @@ impl Tree {
                 }
             }
         }
-        scratch.bound = (0..e - s)
-            .map(|q| scratch.dist[q * k + k - 1])
-            .fold(0.0, f32::max);
+        scratch.update_bound(e - s);
     }
 }
 
@@ -196,9 +194,7 @@ fn offer_leaf(
             }
         }
     }
-    scratch.bound = (0..e - s)
-        .map(|q| scratch.dist[q * k + k - 1])
-        .fold(0.0, f32::max);
+    scratch.update_bound(e - s);
 }
 
 /// Each distance's place in ascending order, ties by index (padding entries are infinite).
@@ -250,6 +246,14 @@ impl Scratch {
         self.pos.clear();
         self.pos.resize(nq * k, u32::MAX);
         self.bound = f32::INFINITY;
+    }
+
+    /// The largest k-th distance of the first `nq` query points: no farther point can enter.
+    fn update_bound(&mut self, nq: usize) {
+        let k = self.k;
+        self.bound = (0..nq)
+            .map(|q| self.dist[q * k + k - 1])
+            .fold(0.0, f32::max);
     }
 
     fn insert(&mut self, q: usize, d: f32, pos: u32) {

@@ -148,24 +148,23 @@ impl FpnConfig {
     /// Multiply-adds of one forward pass for one cloud (the factored kNN stage counted as run).
     pub fn macs(&self) -> u64 {
         let (n, m, k) = (self.points as u64, self.nodes as u64, self.knn as u64);
-        let chain = chain_macs;
         let p1 = *self.pointnet1.last().unwrap();
         let p2 = *self.pointnet2.last().unwrap();
         let k1 = *self.knn1.last().unwrap();
         let k2 = *self.knn2.last().unwrap();
-        let pn1 = n * chain(7, &self.pointnet1);
+        let pn1 = n * chain_macs(7, &self.pointnet1);
         // Second PointNet's first layer: the point half per point, the pooled half per cluster.
-        let pn2 = n * chain(p1, &self.pointnet2) + m * (p1 * self.pointnet2[0]) as u64;
+        let pn2 = n * chain_macs(p1, &self.pointnet2) + m * (p1 * self.pointnet2[0]) as u64;
         // First kNN layer: the feature part once per node, the 3 offsets once per neighbour.
         let knn1_first = m * (p2 as u64) * self.knn1[0] as u64 + m * k * 3 * self.knn1[0] as u64;
-        let knn1_rest = m * k * chain(self.knn1[0], &self.knn1[1..]);
+        let knn1_rest = m * k * chain_macs(self.knn1[0], &self.knn1[1..]);
         // First layer after the max: the max half once per node.
         let knn2_first =
             m * (k1 as u64) * self.knn2[0] as u64 + m * k * (k1 as u64) * self.knn2[0] as u64;
-        let knn2_rest = m * k * chain(self.knn2[0], &self.knn2[1..]);
+        let knn2_rest = m * k * chain_macs(self.knn2[0], &self.knn2[1..]);
         let mut head_widths = self.head.clone();
         head_widths.push(4);
-        let head = m * chain(p2 + k2, &head_widths);
+        let head = m * chain_macs(p2 + k2, &head_widths);
         pn1 + pn2 + knn1_first + knn1_rest + knn2_first + knn2_rest + head
     }
 }

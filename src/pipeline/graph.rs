@@ -15,7 +15,6 @@ pub struct Graph {
     pub means: Vec<[f32; 3]>,
     /// The K nearest means of each mean (itself first), as rows of K.
     pub neighbors: Vec<u32>,
-    pub knn: usize,
 }
 
 /// Nodes by FPS over a random 1/`fps_subset` of the points, every point grouped to its nearest
@@ -54,7 +53,6 @@ pub fn build_nodes(
         assignment: grouping.assignment,
         means: grouping.means,
         neighbors,
-        knn: config.knn,
     };
     (graph, [(t1 - t0).as_secs_f64(), t1.elapsed().as_secs_f64()])
 }
@@ -74,9 +72,9 @@ impl Graph {
             points: cloud.points.clone(),
             features,
             segment: self.assignment.iter().map(|&a| a as u32).collect(),
+            knn: self.neighbors.len() / self.means.len(),
             means: self.means,
             neighbors: self.neighbors,
-            knn: self.knn,
         }
     }
 }

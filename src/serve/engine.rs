@@ -88,7 +88,6 @@ pub struct EngineStats {
 
 /// What the compute pool reports when a pass ends.
 struct PassDone {
-    id: u64,
     clouds: usize,
     seconds: f64,
 }
@@ -150,8 +149,7 @@ impl Engine {
             done_tx,
             seconds_per_cloud: None,
             pace,
-            running: Vec::new(),
-            next_pass: 0,
+            running: 0,
         };
         let handle = tokio::spawn(batcher.run(rx, done_rx));
         Ok((Self { tx }, handle))
@@ -239,9 +237,8 @@ struct Batcher {
     seconds_per_cloud: Option<f64>,
     /// Where admission reads the pace it reckons with.
     pace: Arc<Pace>,
-    /// The passes on the pool.
-    running: Vec<u64>,
-    next_pass: u64,
+    /// Passes on the pool.
+    running: usize,
 }
 
 impl Batcher {
@@ -253,7 +250,7 @@ impl Batcher {
         let mut queue: VecDeque<Entry> = VecDeque::new();
         let mut open = true;
         loop {
-            let slot_free = self.running.len() < self.max_passes;
+            let slot_free = self.running < self.max_passes;
             if slot_free && !queue.is_empty() {
                 let now = Instant::now();
                 let oldest = queue.front().map_or(now, |e| e.enqueued);
@@ -265,7 +262,7 @@ impl Batcher {
                     continue;
                 }
             }
-            let busy = !self.running.is_empty();
+            let busy = self.running > 0;
             if !open && queue.is_empty() && !busy {
                 break;
             }
@@ -286,8 +283,8 @@ impl Batcher {
                     None => open = false,
                 },
                 done = done_rx.recv(), if busy => {
-                    if let Some(PassDone { id, clouds, seconds }) = done {
-                        self.running.retain(|p| *p != id);
+                    if let Some(PassDone { clouds, seconds }) = done {
+                        self.running -= 1;
                         // The first pass (the warm-up) pays one-off costs, so it sets no estimate.
                         if self.stats.passes > 0 {
                             let per_cloud = seconds / clouds.max(1) as f64;
@@ -382,20 +379,13 @@ impl Batcher {
         let detector = self.detector.clone();
         let metrics = self.metrics.clone();
         let done = self.done_tx.clone();
-        let id = self.next_pass;
-        self.next_pass += 1;
-        self.running.push(id);
+        self.running += 1;
         self.pool.spawn(move || {
             let clouds = batch.len();
             let started = std::time::Instant::now();
             run_pass(detector.as_ref(), batch, now, &metrics);
             let seconds = started.elapsed().as_secs_f64();
-            done.send(PassDone {
-                id,
-                clouds,
-                seconds,
-            })
-            .ok();
+            done.send(PassDone { clouds, seconds }).ok();
         });
     }
 }
