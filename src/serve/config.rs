@@ -20,11 +20,11 @@ pub struct BatchingConfig {
     /// (requests that arrive while the model computes are batched either way).
     #[arg(long, env = "USIP_MAX_QUEUE_DELAY_US", default_value_t = 0)]
     pub max_queue_delay_us: u64,
-    /// Threads of the compute pool that runs the model; 0 = one per core.
+    /// Threads of each pass slot's compute pool (see --max-passes); 0 = one per core.
     #[arg(long, env = "USIP_COMPUTE_THREADS", default_value_t = 0)]
     pub compute_threads: usize,
-    /// Forward passes on the compute pool at once: with two, one pass's serial stages
-    /// (voxel grid, selection) overlap another's parallel ones.
+    /// Forward passes at once, each on its own compute pool: with two, one pass's serial
+    /// stages (voxel grid, selection) overlap another's parallel ones.
     #[arg(long, env = "USIP_MAX_PASSES", default_value_t = DEFAULT_MAX_PASSES)]
     pub max_passes: usize,
 }

@@ -1,5 +1,5 @@
 //! The inference engine: an actor that owns the detector, groups queued clouds into forward
-//! passes (dynamic batching) and runs each pass on a dedicated compute pool, never on tokio's threads.
+//! passes (dynamic batching) and runs each pass on a compute pool of its own, never on tokio's threads.
 
 use std::collections::VecDeque;
 use std::panic::{AssertUnwindSafe, catch_unwind};
@@ -90,6 +90,7 @@ pub struct EngineStats {
 struct PassDone {
     clouds: usize,
     seconds: f64,
+    pool: Arc<rayon::ThreadPool>,
 }
 
 /// Weight of the newest pass in the running mean of seconds a cloud.
@@ -130,26 +131,33 @@ impl Engine {
             0 => std::thread::available_parallelism().map_or(1, |n| n.get()),
             n => n,
         };
-        let pool = rayon::ThreadPoolBuilder::new()
-            .num_threads(threads)
-            .thread_name(|i| format!("usip-compute-{i}"))
-            .build()
-            .map_err(|e| format!("cannot start the compute pool: {e}"))?;
+        // A pool per pass slot: rayon's join steals any queued job, so passes sharing one pool
+        // nest, and a pass stolen into an older one holds that older pass until it ends.
+        let max_passes = batching.max_passes.max(1);
+        let pools = (0..max_passes)
+            .map(|slot| {
+                rayon::ThreadPoolBuilder::new()
+                    .num_threads(threads)
+                    .thread_name(move |i| format!("usip-compute-{slot}-{i}"))
+                    .build()
+                    .map(Arc::new)
+                    .map_err(|e| format!("cannot start the compute pool: {e}"))
+            })
+            .collect::<Result<Vec<_>, _>>()?;
         let (tx, rx) = mpsc::channel(queue_capacity.max(1));
         let (done_tx, done_rx) = mpsc::unbounded_channel();
         let batcher = Batcher {
             detector,
-            pool: Arc::new(pool),
+            idle_pools: pools,
             max_clouds: batching.max_batch_clouds.max(1),
             max_points: batching.max_batch_points.max(1),
             max_delay: batching.max_queue_delay(),
-            max_passes: batching.max_passes.max(1),
+            max_passes,
             metrics,
             stats: EngineStats::default(),
             done_tx,
             seconds_per_cloud: None,
             pace,
-            running: 0,
         };
         let handle = tokio::spawn(batcher.run(rx, done_rx));
         Ok((Self { tx }, handle))
@@ -225,7 +233,8 @@ impl Engine {
 
 struct Batcher {
     detector: Arc<dyn Detector>,
-    pool: Arc<rayon::ThreadPool>,
+    /// The pass slots' pools not running a pass; a pass takes one and gives it back when done.
+    idle_pools: Vec<Arc<rayon::ThreadPool>>,
     max_clouds: usize,
     max_points: usize,
     max_delay: Duration,
@@ -237,8 +246,6 @@ struct Batcher {
     seconds_per_cloud: Option<f64>,
     /// Where admission reads the pace it reckons with.
     pace: Arc<Pace>,
-    /// Passes on the pool.
-    running: usize,
 }
 
 impl Batcher {
@@ -250,7 +257,7 @@ impl Batcher {
         let mut queue: VecDeque<Entry> = VecDeque::new();
         let mut open = true;
         loop {
-            let slot_free = self.running < self.max_passes;
+            let slot_free = !self.idle_pools.is_empty();
             if slot_free && !queue.is_empty() {
                 let now = Instant::now();
                 let oldest = queue.front().map_or(now, |e| e.enqueued);
@@ -262,7 +269,7 @@ impl Batcher {
                     continue;
                 }
             }
-            let busy = self.running > 0;
+            let busy = self.idle_pools.len() < self.max_passes;
             if !open && queue.is_empty() && !busy {
                 break;
             }
@@ -283,8 +290,8 @@ impl Batcher {
                     None => open = false,
                 },
                 done = done_rx.recv(), if busy => {
-                    if let Some(PassDone { clouds, seconds }) = done {
-                        self.running -= 1;
+                    if let Some(PassDone { clouds, seconds, pool }) = done {
+                        self.idle_pools.push(pool);
                         // The first pass (the warm-up) pays one-off costs, so it sets no estimate.
                         if self.stats.passes > 0 {
                             let per_cloud = seconds / clouds.max(1) as f64;
@@ -357,6 +364,9 @@ impl Batcher {
 
     /// Takes the longest prefix of the queue within the batch limits (at least one cloud) to the pool.
     fn dispatch(&mut self, queue: &mut VecDeque<Entry>, now: Instant) {
+        let Some(pool) = self.idle_pools.pop() else {
+            return;
+        };
         let mut points = 0;
         let mut take = 0;
         for e in queue.iter() {
@@ -379,13 +389,17 @@ impl Batcher {
         let detector = self.detector.clone();
         let metrics = self.metrics.clone();
         let done = self.done_tx.clone();
-        self.running += 1;
-        self.pool.spawn(move || {
+        pool.clone().spawn(move || {
             let clouds = batch.len();
             let started = std::time::Instant::now();
             run_pass(detector.as_ref(), batch, now, &metrics);
             let seconds = started.elapsed().as_secs_f64();
-            done.send(PassDone { clouds, seconds }).ok();
+            done.send(PassDone {
+                clouds,
+                seconds,
+                pool,
+            })
+            .ok();
         });
     }
 }

@@ -134,6 +134,39 @@ async fn passes_overlap_up_to_max_passes() {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn concurrent_passes_never_run_nested_inside_one_another() {
+    let mut cfg = config();
+    cfg.batching.max_batch_clouds = 1;
+    cfg.batching.compute_threads = 2;
+    cfg.batching.max_passes = 2;
+    cfg.limits.max_concurrent = 32;
+    let mut detector = EchoDetector::new(Duration::ZERO);
+    // Uneven parallel work inside each pass, so its workers wait in joins, where rayon steals.
+    detector.fan_out = Duration::from_millis(1);
+    let f = Fixture::start(cfg, detector).await;
+    let c = f.grpc().await;
+    let pending: Vec<_> = (0..24u64)
+        .map(|i| {
+            let mut c = c.clone();
+            tokio::spawn(async move {
+                c.detect(request(&format!("n{i}"), &cloud(30, i), None))
+                    .await
+            })
+        })
+        .collect();
+    for p in pending {
+        p.await.unwrap().expect("every cloud is served");
+    }
+    assert!(f.detector.passes() >= 24);
+    // A pass nested in an older one holds it until the newer ends: FIFO order and deadlines break.
+    assert_eq!(
+        f.detector.nested.load(Ordering::SeqCst),
+        0,
+        "passes run nested"
+    );
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn batch_apis_isolate_bad_clouds_and_agree_across_transports() {
     let f = Fixture::start(config(), EchoDetector::new(Duration::ZERO)).await;
     let mut c = f.grpc().await;

@@ -29,7 +29,15 @@ pub struct EchoDetector {
     pub entered: AtomicUsize,
     pub clouds: AtomicUsize,
     pub ran_on_runtime_thread: AtomicBool,
+    /// Parallel work a pass fans out on its pool (32 rayon tasks sleeping this long each).
+    pub fan_out: Duration,
+    /// Passes that began on a thread already inside another pass (rayon nesting).
+    pub nested: AtomicUsize,
     gate: (Mutex<bool>, Condvar),
+}
+
+thread_local! {
+    static IN_PASS: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
 }
 
 impl EchoDetector {
@@ -40,6 +48,8 @@ impl EchoDetector {
             entered: AtomicUsize::new(0),
             clouds: AtomicUsize::new(0),
             ran_on_runtime_thread: AtomicBool::new(false),
+            fan_out: Duration::ZERO,
+            nested: AtomicUsize::new(0),
             gate: (Mutex::new(true), Condvar::new()),
         }
     }
@@ -126,7 +136,17 @@ impl Detector for EchoDetector {
                 open = self.gate.1.wait(open).unwrap();
             }
         }
+        if IN_PASS.with(|p| p.replace(true)) {
+            self.nested.fetch_add(1, Ordering::SeqCst);
+        }
         std::thread::sleep(self.delay);
+        if !self.fan_out.is_zero() {
+            use rayon::prelude::*;
+            (0..32)
+                .into_par_iter()
+                .for_each(|_| std::thread::sleep(self.fan_out));
+        }
+        IN_PASS.with(|p| p.set(false));
         self.passes.fetch_add(1, Ordering::SeqCst);
         self.clouds.fetch_add(clouds.len(), Ordering::SeqCst);
         clouds
