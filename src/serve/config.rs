@@ -27,7 +27,16 @@ pub struct BatchingConfig {
     /// stages (voxel grid, selection) overlap another's parallel ones.
     #[arg(long, env = "USIP_MAX_PASSES", default_value_t = DEFAULT_MAX_PASSES)]
     pub max_passes: usize,
+    /// Niceness the compute threads add to the server's own (0-19, capped at 19), so under load
+    /// the threads that answer the network (shedding, health, metrics) run ahead of the model.
+    #[arg(long, env = "USIP_COMPUTE_NICE", default_value_t = DEFAULT_COMPUTE_NICE,
+          value_parser = clap::value_parser!(i32).range(0..=19))]
+    pub compute_nice: i32,
 }
+
+/// Measured with `usip overload`: at nice 5 a shed answer's p99 fell from 22-40 ms to 9-10 ms,
+/// with the same throughput and no admitted request expiring (docs/hardening.md).
+pub const DEFAULT_COMPUTE_NICE: i32 = 5;
 
 /// Passes in flight by default (chosen by `usip loadgen`, see README "Server benchmark").
 pub const DEFAULT_MAX_PASSES: usize = 2;
@@ -40,6 +49,7 @@ impl Default for BatchingConfig {
             max_queue_delay_us: 0,
             compute_threads: 0,
             max_passes: DEFAULT_MAX_PASSES,
+            compute_nice: DEFAULT_COMPUTE_NICE,
         }
     }
 }
@@ -52,6 +62,12 @@ impl BatchingConfig {
     pub fn validate(&self) -> Result<(), String> {
         if self.max_batch_clouds == 0 || self.max_batch_points == 0 {
             return Err("--max-batch-clouds and --max-batch-points must be at least 1".into());
+        }
+        if !(0..=19).contains(&self.compute_nice) {
+            return Err(format!(
+                "--compute-nice must be in 0..=19, got {}",
+                self.compute_nice
+            ));
         }
         Ok(())
     }

@@ -134,11 +134,13 @@ impl Engine {
         // A pool per pass slot: rayon's join steals any queued job, so passes sharing one pool
         // nest, and a pass stolen into an older one holds that older pass until it ends.
         let max_passes = batching.max_passes.max(1);
+        let nice = batching.compute_nice;
         let pools = (0..max_passes)
             .map(|slot| {
                 rayon::ThreadPoolBuilder::new()
                     .num_threads(threads)
                     .thread_name(move |i| format!("usip-compute-{slot}-{i}"))
+                    .start_handler(move |_| lower_priority(nice))
                     .build()
                     .map(Arc::new)
                     .map_err(|e| format!("cannot start the compute pool: {e}"))
@@ -401,6 +403,23 @@ impl Batcher {
             })
             .ok();
         });
+    }
+}
+
+/// Adds `nice` to the calling thread's niceness (Linux keeps one per thread); raising it needs
+/// no privilege, and a failure only costs the priority, so it is logged, not fatal.
+fn lower_priority(nice: i32) {
+    if nice == 0 {
+        return;
+    }
+    // SAFETY: getpriority and setpriority take plain integers and touch no memory of ours;
+    // who = 0 is this thread.
+    let rc = unsafe {
+        let own = libc::getpriority(libc::PRIO_PROCESS, 0);
+        libc::setpriority(libc::PRIO_PROCESS, 0, (own + nice).min(19))
+    };
+    if rc != 0 {
+        tracing::warn!(nice, error = %std::io::Error::last_os_error(), "cannot lower the compute threads' priority");
     }
 }
 

@@ -167,6 +167,24 @@ async fn concurrent_passes_never_run_nested_inside_one_another() {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn passes_run_at_the_configured_niceness() {
+    // SAFETY: getpriority reads this thread's niceness and touches no memory of ours.
+    let own = unsafe { libc::getpriority(libc::PRIO_PROCESS, 0) };
+    for nice in [0, 7] {
+        let mut cfg = config();
+        cfg.batching.compute_nice = nice;
+        let f = Fixture::start(cfg, EchoDetector::new(Duration::ZERO)).await;
+        f.grpc()
+            .await
+            .detect(request("nice", &cloud(30, 1), None))
+            .await
+            .expect("served");
+        // Compute threads are spawned from the runtime's, which run at the test's own niceness.
+        assert_eq!(f.detector.nice.load(Ordering::SeqCst), (own + nice).min(19));
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn batch_apis_isolate_bad_clouds_and_agree_across_transports() {
     let f = Fixture::start(config(), EchoDetector::new(Duration::ZERO)).await;
     let mut c = f.grpc().await;

@@ -33,6 +33,8 @@ pub struct EchoDetector {
     pub fan_out: Duration,
     /// Passes that began on a thread already inside another pass (rayon nesting).
     pub nested: AtomicUsize,
+    /// The niceness of the thread that ran the latest pass.
+    pub nice: std::sync::atomic::AtomicI32,
     gate: (Mutex<bool>, Condvar),
 }
 
@@ -50,6 +52,7 @@ impl EchoDetector {
             ran_on_runtime_thread: AtomicBool::new(false),
             fan_out: Duration::ZERO,
             nested: AtomicUsize::new(0),
+            nice: std::sync::atomic::AtomicI32::new(0),
             gate: (Mutex::new(true), Condvar::new()),
         }
     }
@@ -130,6 +133,9 @@ impl Detector for EchoDetector {
             self.ran_on_runtime_thread.store(true, Ordering::SeqCst);
         }
         self.entered.fetch_add(1, Ordering::SeqCst);
+        // SAFETY: getpriority reads this thread's niceness and touches no memory of ours.
+        let nice = unsafe { libc::getpriority(libc::PRIO_PROCESS, 0) };
+        self.nice.store(nice, Ordering::SeqCst);
         {
             let mut open = self.gate.0.lock().unwrap();
             while !*open {
