@@ -41,67 +41,95 @@ struct Tree {
     leaves: Vec<u32>,
 }
 
+/// A point with its input index, sorted in place while the tree is built, so the selections
+/// compare coordinates without an indirection.
+#[derive(Clone, Copy)]
+struct Item {
+    p: [f32; 3],
+    id: u32,
+}
+
+/// Subtrees at least this large build their two halves in parallel.
+const PARALLEL_BUILD_MIN: usize = 4096;
+
+/// Leaves of the subtree over `n` points (its nodes number twice that, less one).
+fn leaf_count(n: usize) -> usize {
+    if n <= LEAF {
+        1
+    } else {
+        leaf_count(n / 2) + leaf_count(n - n / 2)
+    }
+}
+
 impl Tree {
     fn new(points: &[[f32; 3]]) -> Self {
-        let mut ids: Vec<u32> = (0..points.len() as u32).collect();
-        let mut tree = Tree {
-            xs: Vec::new(),
-            ys: Vec::new(),
-            zs: Vec::new(),
-            ids: Vec::new(),
-            nodes: Vec::with_capacity(2 * points.len() / LEAF + 2),
-            leaves: Vec::new(),
-        };
-        tree.build(points, &mut ids, 0);
-        tree.xs = ids.iter().map(|&i| points[i as usize][0]).collect();
-        tree.ys = ids.iter().map(|&i| points[i as usize][1]).collect();
-        tree.zs = ids.iter().map(|&i| points[i as usize][2]).collect();
-        tree.ids = ids;
-        tree
-    }
-
-    /// Builds the subtree over `ids` (tree positions from `offset`) and returns its node index.
-    fn build(&mut self, points: &[[f32; 3]], ids: &mut [u32], offset: usize) -> u32 {
-        let (mut lo, mut hi) = ([f32::INFINITY; 3], [f32::NEG_INFINITY; 3]);
-        for &i in ids.iter() {
-            let p = points[i as usize];
-            for a in 0..3 {
-                lo[a] = lo[a].min(p[a]);
-                hi[a] = hi[a].max(p[a]);
-            }
-        }
-        let me = self.nodes.len() as u32;
-        self.nodes.push(Node {
-            lo,
-            hi,
-            start: offset as u32,
-            end: (offset + ids.len()) as u32,
+        let mut items: Vec<Item> = points
+            .iter()
+            .enumerate()
+            .map(|(i, &p)| Item { p, id: i as u32 })
+            .collect();
+        let placeholder = Node {
+            lo: [0.0; 3],
+            hi: [0.0; 3],
+            start: 0,
+            end: 0,
             left: u32::MAX,
             right: u32::MAX,
-        });
-        if ids.len() <= LEAF {
-            self.leaves.push(me);
-            return me;
+        };
+        // The split is always at the middle, so every subtree's node count, hence its place in
+        // the pre-order node array, is known before it is built: halves fill disjoint slices.
+        let mut nodes = vec![placeholder; 2 * leaf_count(points.len()) - 1];
+        build(&mut items, 0, &mut nodes, 0);
+        let leaves = (0..nodes.len() as u32)
+            .filter(|&i| nodes[i as usize].is_leaf())
+            .collect();
+        Tree {
+            xs: items.iter().map(|it| it.p[0]).collect(),
+            ys: items.iter().map(|it| it.p[1]).collect(),
+            zs: items.iter().map(|it| it.p[2]).collect(),
+            ids: items.iter().map(|it| it.id).collect(),
+            nodes,
+            leaves,
         }
-        let axis = (0..3)
-            .max_by(|&a, &b| (hi[a] - lo[a]).total_cmp(&(hi[b] - lo[b])))
-            .unwrap();
-        let mid = ids.len() / 2;
-        ids.select_nth_unstable_by(mid, |&a, &b| {
-            points[a as usize][axis].total_cmp(&points[b as usize][axis])
-        });
-        let (l, r) = ids.split_at_mut(mid);
-        let left = self.build(points, l, offset);
-        let right = self.build(points, r, offset + mid);
-        let node = &mut self.nodes[me as usize];
-        node.left = left;
-        node.right = right;
-        me
     }
 
     /// The k nearest of every point of `leaf`, written as `k` input indices a point (nearest
     /// first) into `out`, in tree order.
     fn answer_leaf(&self, leaf: u32, k: usize, scratch: &mut Scratch, out: &mut [u32]) {
+        let nq = self.search_leaf(leaf, k, scratch);
+        for (q, row) in out.chunks_exact_mut(k).take(nq).enumerate() {
+            for (slot, &pos) in row.iter_mut().zip(&scratch.pos[q * k..(q + 1) * k]) {
+                *slot = self.ids[pos as usize];
+            }
+        }
+    }
+
+    /// `f` of the coordinates of each point of `leaf`'s k nearest (nearest first), into `out`
+    /// in tree order.
+    fn map_leaf<T>(
+        &self,
+        leaf: u32,
+        k: usize,
+        scratch: &mut Scratch,
+        f: &impl Fn(&[[f32; 3]]) -> T,
+        out: &mut [T],
+    ) {
+        let nq = self.search_leaf(leaf, k, scratch);
+        let mut near = std::mem::take(&mut scratch.near);
+        for (q, slot) in out.iter_mut().take(nq).enumerate() {
+            near.clear();
+            near.extend(scratch.pos[q * k..(q + 1) * k].iter().map(|&pos| {
+                let pos = pos as usize;
+                [self.xs[pos], self.ys[pos], self.zs[pos]]
+            }));
+            *slot = f(&near);
+        }
+        scratch.near = near;
+    }
+
+    /// Searches the k nearest of every point of `leaf`, leaving them (tree positions, nearest
+    /// first) in `scratch.pos`; returns the leaf's point count.
+    fn search_leaf(&self, leaf: u32, k: usize, scratch: &mut Scratch) -> usize {
         let node = self.nodes[leaf as usize];
         let (s, e) = (node.start as usize, node.end as usize);
         let nq = e - s;
@@ -134,11 +162,7 @@ impl Tree {
                 scratch.stack.push((r, dr));
             }
         }
-        for (q, row) in out.chunks_exact_mut(k).take(nq).enumerate() {
-            for (slot, &pos) in row.iter_mut().zip(&scratch.pos[q * k..(q + 1) * k]) {
-                *slot = self.ids[pos as usize];
-            }
-        }
+        nq
     }
 
     /// Fills each query point's list from its own leaf `s..e` by ranking the leaf's distances,
@@ -158,6 +182,51 @@ impl Tree {
             }
         }
         scratch.update_bound(e - s);
+    }
+}
+
+/// Builds the subtree over `items` (tree positions from `offset`) into `nodes`, its pre-order
+/// slice whose first entry has index `base`: the root, then the left subtree, then the right.
+fn build(items: &mut [Item], offset: usize, nodes: &mut [Node], base: u32) {
+    let (mut lo, mut hi) = ([f32::INFINITY; 3], [f32::NEG_INFINITY; 3]);
+    for it in items.iter() {
+        for a in 0..3 {
+            lo[a] = lo[a].min(it.p[a]);
+            hi[a] = hi[a].max(it.p[a]);
+        }
+    }
+    let (me, below) = nodes.split_first_mut().expect("a node for every subtree");
+    *me = Node {
+        lo,
+        hi,
+        start: offset as u32,
+        end: (offset + items.len()) as u32,
+        left: u32::MAX,
+        right: u32::MAX,
+    };
+    if items.len() <= LEAF {
+        return;
+    }
+    let axis = (0..3)
+        .max_by(|&a, &b| (hi[a] - lo[a]).total_cmp(&(hi[b] - lo[b])))
+        .unwrap();
+    let mid = items.len() / 2;
+    items.select_nth_unstable_by(mid, |a, b| a.p[axis].total_cmp(&b.p[axis]));
+    let left_nodes = 2 * leaf_count(mid) - 1;
+    me.left = base + 1;
+    me.right = base + 1 + left_nodes as u32;
+    let (lb, rb) = (me.left, me.right);
+    let parallel = items.len() >= PARALLEL_BUILD_MIN;
+    let (l, r) = items.split_at_mut(mid);
+    let (ln, rn) = below.split_at_mut(left_nodes);
+    if parallel {
+        rayon::join(
+            || build(l, offset, ln, lb),
+            || build(r, offset + mid, rn, rb),
+        );
+    } else {
+        build(l, offset, ln, lb);
+        build(r, offset + mid, rn, rb);
     }
 }
 
@@ -236,6 +305,8 @@ struct Scratch {
     pos: Vec<u32>,
     bound: f32,
     stack: Vec<(u32, f32)>,
+    /// One point's neighbours' coordinates, for [`map_knn`].
+    near: Vec<[f32; 3]>,
 }
 
 impl Scratch {
@@ -311,6 +382,47 @@ pub fn all_knn(points: &[[f32; 3]], k: usize) -> Vec<u32> {
     out
 }
 
+/// `f` of each point's `k` nearest points' coordinates (itself, or a duplicate of it, first;
+/// nearest first), in input order. Each result is computed as its leaf's search ends, while
+/// the neighbours are still in cache, rather than from a table of indices afterwards.
+pub fn map_knn<T, F>(points: &[[f32; 3]], k: usize, f: F) -> Vec<T>
+where
+    T: Copy + Default + Send,
+    F: Fn(&[[f32; 3]]) -> T + Sync,
+{
+    let n = points.len();
+    assert!(k <= n, "k = {k} neighbours of {n} points");
+    if k == 0 || n == 0 {
+        return vec![T::default(); n];
+    }
+    let tree = Tree::new(points);
+    let mut in_tree_order = vec![T::default(); n];
+    let mut rows: Vec<(u32, &mut [T])> = Vec::with_capacity(tree.leaves.len());
+    let mut rest = in_tree_order.as_mut_slice();
+    for &leaf in &tree.leaves {
+        let node = tree.nodes[leaf as usize];
+        let (mine, tail) = rest.split_at_mut((node.end - node.start) as usize);
+        rows.push((leaf, mine));
+        rest = tail;
+    }
+    if n >= PARALLEL_MIN {
+        rows.par_iter_mut()
+            .for_each_init(Scratch::default, |scratch, (leaf, out)| {
+                tree.map_leaf(*leaf, k, scratch, &f, out)
+            });
+    } else {
+        let mut scratch = Scratch::default();
+        for (leaf, out) in rows.iter_mut() {
+            tree.map_leaf(*leaf, k, &mut scratch, &f, out);
+        }
+    }
+    let mut out = vec![T::default(); n];
+    for (&id, &value) in tree.ids.iter().zip(&in_tree_order) {
+        out[id as usize] = value;
+    }
+    out
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -350,7 +462,8 @@ mod tests {
     #[test]
     fn matches_brute_force_on_lidar_like_clouds_serial_and_parallel() {
         let mut rng = Pcg64Mcg::seed_from_u64(5);
-        for n in [1usize, 17, 300, 3000] {
+        // 9000 points also build their tree's halves in parallel.
+        for n in [1usize, 17, 300, 3000, 9000] {
             // A ground plane, a few walls and scattered points, so densities differ by orders.
             let pts: Vec<[f32; 3]> = (0..n)
                 .map(|i| match i % 3 {
@@ -372,11 +485,40 @@ mod tests {
                 })
                 .collect();
             for k in [1, 9, 16] {
-                if k <= n {
+                if k <= n && (n < 9000 || k == 9) {
                     check(&pts, k);
                 }
             }
         }
+    }
+
+    #[test]
+    fn map_knn_sees_the_same_neighbours_as_all_knn_in_input_order() {
+        let mut rng = Pcg64Mcg::seed_from_u64(11);
+        let pts: Vec<[f32; 3]> = (0..5000)
+            .map(|_| {
+                [
+                    rng.random_range(-30.0..30.0),
+                    rng.random_range(-30.0..30.0),
+                    rng.random_range(-2.0..2.0),
+                ]
+            })
+            .collect();
+        let rows = all_knn(&pts, 9);
+        let mapped = map_knn(&pts, 9, |near| {
+            let mut a = [[0.0f32; 3]; 9];
+            a.copy_from_slice(near);
+            a
+        });
+        for (i, (near, row)) in mapped.iter().zip(rows.chunks_exact(9)).enumerate() {
+            assert_eq!(
+                near[0], pts[i],
+                "point {i} comes first among its own neighbours"
+            );
+            let want: Vec<[f32; 3]> = row.iter().map(|&j| pts[j as usize]).collect();
+            assert_eq!(near.as_slice(), want.as_slice(), "point {i}");
+        }
+        assert!(map_knn(&pts[..0], 0, |near| near.len()).is_empty());
     }
 
     #[test]

@@ -7,7 +7,7 @@ mod knn;
 mod nms;
 mod transform;
 
-pub use all_knn::all_knn;
+pub use all_knn::{all_knn, map_knn};
 pub use fps::farthest_point_sampling;
 pub use grouping::{Grouping, group_points};
 pub use knn::knn_indices;

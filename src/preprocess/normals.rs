@@ -1,8 +1,7 @@
 use nalgebra::{Matrix3, Vector3};
-use rayon::prelude::*;
 
 use super::eigen3::smallest_eigen;
-use crate::geometry::all_knn;
+use crate::geometry::map_knn;
 
 /// A unit surface normal and the surface variation lambda_min / (l0 + l1 + l2) in 0..=1/3.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -18,35 +17,53 @@ pub fn estimate_normals(points: &[[f32; 3]], k: usize, viewpoint: [f32; 3]) -> V
         return Vec::new();
     }
     let k = k.clamp(1, points.len());
-    let nearest = all_knn(points, k);
-    points
-        .par_iter()
-        .zip(nearest.par_chunks_exact(k))
-        .map(|(p, row)| {
-            let nbrs = row.iter().map(|&j| points[j as usize]);
-            pca_normal(*p, nbrs, viewpoint)
-        })
-        .collect()
+    map_knn(points, k, |near| pca_normal(near, viewpoint))
 }
 
-fn pca_normal(
-    at: [f32; 3],
-    nbrs: impl Iterator<Item = [f32; 3]> + Clone,
-    viewpoint: [f32; 3],
-) -> SurfaceNormal {
-    let mut mean = Vector3::<f64>::zeros();
-    let mut n = 0.0;
-    for q in nbrs.clone() {
-        mean += Vector3::new(q[0] as f64, q[1] as f64, q[2] as f64);
-        n += 1.0;
+impl Default for SurfaceNormal {
+    fn default() -> Self {
+        Self {
+            normal: [0.0, 0.0, 1.0],
+            curvature: 0.0,
+        }
     }
-    mean /= n;
-    let mut cov = Matrix3::<f64>::zeros();
-    for q in nbrs {
-        let d = Vector3::new(q[0] as f64, q[1] as f64, q[2] as f64) - mean;
-        cov += d * d.transpose();
+}
+
+/// The normal of `near`, a point's neighbours with the point itself first. Offsets from the
+/// point are exact in f32 (close floats subtract exactly); mean and covariance are then taken
+/// in f64, in two passes (mean, then spread), so a flat patch's tiny smallest eigenvalue keeps
+/// its precision however far the patch is from the sensor.
+fn pca_normal(near: &[[f32; 3]], viewpoint: [f32; 3]) -> SurfaceNormal {
+    let at = near[0];
+    let offset = |q: &[f32; 3]| {
+        [
+            f64::from(q[0] - at[0]),
+            f64::from(q[1] - at[1]),
+            f64::from(q[2] - at[2]),
+        ]
+    };
+    let n = near.len() as f64;
+    let mut mean = [0.0f64; 3];
+    for q in near {
+        let d = offset(q);
+        for a in 0..3 {
+            mean[a] += d[a];
+        }
     }
-    cov /= n;
+    mean = mean.map(|m| m / n);
+    let [mut xx, mut xy, mut xz, mut yy, mut yz, mut zz] = [0.0f64; 6];
+    for q in near {
+        let d = offset(q);
+        let (x, y, z) = (d[0] - mean[0], d[1] - mean[1], d[2] - mean[2]);
+        xx += x * x;
+        xy += x * y;
+        xz += x * z;
+        yy += y * y;
+        yz += y * z;
+        zz += z * z;
+    }
+    let [xx, xy, xz, yy, yz, zz] = [xx, xy, xz, yy, yz, zz].map(|v| v / n);
+    let cov = Matrix3::new(xx, xy, xz, xy, yy, yz, xz, yz, zz);
     let eig = smallest_eigen(&cov);
     let sum: f64 = eig.values.iter().map(|v| v.max(0.0)).sum();
     let curvature = if sum > 0.0 {
@@ -59,9 +76,9 @@ fn pca_normal(
         normal = Vector3::z();
     }
     let to_view = Vector3::new(
-        (viewpoint[0] - at[0]) as f64,
-        (viewpoint[1] - at[1]) as f64,
-        (viewpoint[2] - at[2]) as f64,
+        f64::from(viewpoint[0] - at[0]),
+        f64::from(viewpoint[1] - at[1]),
+        f64::from(viewpoint[2] - at[2]),
     );
     if normal.dot(&to_view) < 0.0 {
         normal = -normal;
@@ -89,6 +106,58 @@ mod tests {
         for n in &normals {
             assert!((n.normal[2] - 1.0).abs() < 1e-4, "{:?}", n.normal);
             assert!(n.curvature < 1e-6);
+        }
+    }
+
+    #[test]
+    fn covariance_about_the_point_matches_an_f64_reference_far_from_the_sensor() {
+        use nalgebra::SymmetricEigen;
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(3);
+        // Noisy, tilted planar patches 40-70 m out, where f32 coordinates have ~4 um steps.
+        for _ in 0..500 {
+            let centre = [
+                rng.random_range(40.0..70.0f32),
+                rng.random_range(-20.0..20.0),
+                rng.random_range(-2.0..2.0),
+            ];
+            let tilt = rng.random_range(-0.5..0.5f32);
+            let near: Vec<[f32; 3]> = (0..9)
+                .map(|_| {
+                    let (u, v) = (
+                        rng.random_range(-0.3..0.3f32),
+                        rng.random_range(-0.3..0.3f32),
+                    );
+                    let noise = rng.random_range(-0.01..0.01f32);
+                    [centre[0] + u, centre[1] + v, centre[2] + tilt * u + noise]
+                })
+                .collect();
+            let got = pca_normal(&near, [0.0; 3]);
+            let q: Vec<Vector3<f64>> = near
+                .iter()
+                .map(|p| Vector3::new(p[0] as f64, p[1] as f64, p[2] as f64))
+                .collect();
+            let mean = q.iter().sum::<Vector3<f64>>() / 9.0;
+            let cov = q
+                .iter()
+                .map(|p| (p - mean) * (p - mean).transpose())
+                .sum::<Matrix3<f64>>()
+                / 9.0;
+            let eig = SymmetricEigen::new(cov);
+            let i = eig.eigenvalues.imin();
+            let want = eig.eigenvectors.column(i);
+            let dot: f64 = (0..3).map(|a| got.normal[a] as f64 * want[a]).sum();
+            assert!(
+                dot.abs() > 1.0 - 1e-6,
+                "normal {:?} vs {want:?}",
+                got.normal
+            );
+            let curvature = eig.eigenvalues[i] / eig.eigenvalues.sum();
+            assert!(
+                (got.curvature as f64 - curvature).abs() <= 1e-4 * curvature + 1e-9,
+                "curvature {} vs {curvature}",
+                got.curvature
+            );
         }
     }
 
