@@ -218,3 +218,62 @@ fn bench_prints_stage_times_and_both_bounds() {
         assert!(v.is_finite() && v > 0.0, "{text}");
     }
 }
+
+#[test]
+fn bench_pairs_usip_with_open3d_scan_by_scan() {
+    let python = std::env::var("USIP_PYTHON").unwrap_or_else(|_| "python3".into());
+    let has_open3d = Command::new(&python)
+        .args(["-c", "import open3d"])
+        .output()
+        .is_ok_and(|o| o.status.success());
+    if !has_open3d {
+        eprintln!(
+            "skipped: `{python} -c \"import open3d\"` failed (install open3d-cpu or set USIP_PYTHON)"
+        );
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let bin = dir.path().join("scan.bin");
+    std::fs::write(
+        &bin,
+        cloud::to_bytes(&spiral_scan(6000), CloudFormat::KittiBin),
+    )
+    .unwrap();
+    let out = usip()
+        .args([
+            "bench",
+            "--config",
+            "tiny",
+            "--repeat",
+            "1",
+            "--batch",
+            "0",
+            "--keypoints",
+            "16",
+            "--python",
+            &python,
+            "--cloud",
+        ])
+        .arg(&bin)
+        .output()
+        .unwrap();
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{text}{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    // Three rounds (the least) of one scan: three pairs, each ratio finite and positive.
+    let paired = text
+        .lines()
+        .find(|l| l.starts_with("Open3D paired: 3 rounds"))
+        .unwrap_or_else(|| panic!("no paired line in\n{text}"));
+    let median: f64 = paired
+        .split("per pair: median ")
+        .nth(1)
+        .and_then(|r| r.split('x').next())
+        .and_then(|v| v.parse().ok())
+        .unwrap_or_else(|| panic!("no median ratio in {paired:?}"));
+    assert!(median.is_finite() && median > 0.0, "{paired}");
+    assert!(text.contains("| Open3D ISS (compute_iss_keypoints, detection only) |"));
+}

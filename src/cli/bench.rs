@@ -201,7 +201,7 @@ impl BenchArgs {
         );
 
         if !self.network_only {
-            self.compare(&reduced, med(&s.total))?;
+            self.compare(&detector, &reduced, &options, med(&s.total))?;
         }
         if self.batch > 1 {
             self.time_batch(&detector, &raw, &options)?;
@@ -272,7 +272,13 @@ impl BenchArgs {
     }
 
     /// Our classical detectors and Open3D's ISS on the same reduced scans.
-    fn compare(&self, reduced: &[PointCloud], usip_total: f64) -> anyhow::Result<()> {
+    fn compare(
+        &self,
+        detector: &UsipDetector,
+        reduced: &[PointCloud],
+        options: &DetectOptions,
+        usip_total: f64,
+    ) -> anyhow::Result<()> {
         println!(
             "\n| detector (same reduced scans) | median ms a scan | USIP speed-up |\n|---|---|---|"
         );
@@ -299,18 +305,62 @@ impl BenchArgs {
                 m / usip_total
             );
         }
-        match open3d_iss(self.python.as_deref(), reduced, self.repeat.div_ceil(2)) {
-            Ok(times) => {
-                let m = median(&times).unwrap_or(f64::NAN);
+        match self.paired_open3d(detector, reduced, options) {
+            Ok(p) => {
                 println!(
                     "| Open3D ISS (compute_iss_keypoints, detection only) | {:.1} | {:.2}x (goal 3x) |",
-                    m * 1e3,
-                    m / usip_total
+                    p.open3d * 1e3,
+                    p.ratio
+                );
+                println!(
+                    "\nOpen3D paired: {} rounds over the scans, each scan's usip end to end then its Open3D ISS; \
+                     usip {:.1} ms, Open3D {:.1} ms (medians); Open3D / usip per pair: median {:.2}x, range {:.2}-{:.2}x (goal 3x)",
+                    p.rounds,
+                    p.usip * 1e3,
+                    p.open3d * 1e3,
+                    p.ratio,
+                    p.ratio_range[0],
+                    p.ratio_range[1]
                 );
             }
             Err(e) => println!("| Open3D ISS | unavailable: {e:#} | |"),
         }
         Ok(())
+    }
+
+    /// usip and Open3D's ISS alternating scan by scan, so a drift of this VM's speed (20-50%
+    /// within a minute) reaches both sides of each pair's ratio alike.
+    fn paired_open3d(
+        &self,
+        detector: &UsipDetector,
+        reduced: &[PointCloud],
+        options: &DetectOptions,
+    ) -> anyhow::Result<Paired> {
+        let mut open3d = Open3dRounds::start(self.python.as_deref(), reduced)?;
+        let rounds = self.repeat.max(3);
+        let (mut usip_all, mut open3d_all, mut ratios) = (Vec::new(), Vec::new(), Vec::new());
+        for _ in 0..rounds {
+            for (i, cloud) in reduced.iter().enumerate() {
+                std::thread::sleep(SETTLE);
+                let t = Instant::now();
+                detector.detect(cloud, options)?;
+                let usip = t.elapsed().as_secs_f64();
+                std::thread::sleep(SETTLE);
+                let theirs = open3d.time(i)?;
+                ratios.push(theirs / usip);
+                usip_all.push(usip);
+                open3d_all.push(theirs);
+            }
+        }
+        let lo = ratios.iter().copied().fold(f64::INFINITY, f64::min);
+        let hi = ratios.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+        Ok(Paired {
+            rounds,
+            usip: median(&usip_all).unwrap_or(f64::NAN),
+            open3d: median(&open3d_all).unwrap_or(f64::NAN),
+            ratio: median(&ratios).unwrap_or(f64::NAN),
+            ratio_range: [lo, hi],
+        })
     }
 
     fn time_batch(
@@ -371,51 +421,101 @@ fn real_scans() -> anyhow::Result<Vec<PathBuf>> {
     bin_files(&dir).context("no --cloud given")
 }
 
-/// Open3D's ISS detection seconds on each cloud, through tests/python/iss_open3d_timing.py.
-fn open3d_iss(
-    python: Option<&Path>,
-    clouds: &[PointCloud],
-    repeat: usize,
-) -> anyhow::Result<Vec<f64>> {
-    let python = python.map_or_else(default_python, Path::to_path_buf);
-    let dir = tempfile::tempdir()?;
-    let mut files = Vec::new();
-    for (i, c) in clouds.iter().enumerate() {
-        let path = dir.path().join(format!("{i}.xyz"));
-        let text: String = c
-            .points
-            .iter()
-            .map(|p| format!("{} {} {}\n", p[0], p[1], p[2]))
-            .collect();
-        std::fs::write(&path, text)?;
-        files.push(path);
+/// Pause before each side of a pair: worker threads spin a while after their work (OpenMP's
+/// and TBB's in Open3D, rayon's here), and would otherwise slow the other side's timing.
+const SETTLE: std::time::Duration = std::time::Duration::from_millis(300);
+
+/// Open3D's side of the paired rounds, with its medians.
+struct Paired {
+    rounds: usize,
+    usip: f64,
+    open3d: f64,
+    /// Median over the pairs (a scan's usip time, then its Open3D time) of their ratio.
+    ratio: f64,
+    ratio_range: [f64; 2],
+}
+
+/// tests/python/iss_open3d_timing.py in its `--rounds` mode: the scans loaded and warmed up
+/// once, then one timed detection of a scan on each request.
+struct Open3dRounds {
+    child: std::process::Child,
+    lines: std::io::Lines<std::io::BufReader<std::process::ChildStdout>>,
+    /// Keeps the scans' files until the script has read them.
+    _dir: tempfile::TempDir,
+}
+
+impl Open3dRounds {
+    fn start(python: Option<&Path>, clouds: &[PointCloud]) -> anyhow::Result<Self> {
+        use std::io::BufRead;
+        let python = python.map_or_else(default_python, Path::to_path_buf);
+        let dir = tempfile::tempdir()?;
+        let mut files = Vec::new();
+        for (i, c) in clouds.iter().enumerate() {
+            let path = dir.path().join(format!("{i}.xyz"));
+            let text: String = c
+                .points
+                .iter()
+                .map(|p| format!("{} {} {}\n", p[0], p[1], p[2]))
+                .collect();
+            std::fs::write(&path, text)?;
+            files.push(path);
+        }
+        let script =
+            Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/python/iss_open3d_timing.py");
+        let mut child = Command::new(&python)
+            .arg(&script)
+            .arg("--rounds")
+            .args(&files)
+            .stdin(std::process::Stdio::piped())
+            .stdout(std::process::Stdio::piped())
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .with_context(|| format!("running {}", python.display()))?;
+        let stdout = child.stdout.take().context("the script's stdout")?;
+        let mut lines = std::io::BufReader::new(stdout).lines();
+        match lines.next() {
+            Some(Ok(l)) if l == "ready" => Ok(Self {
+                child,
+                lines,
+                _dir: dir,
+            }),
+            _ => {
+                let out = child.wait_with_output()?;
+                anyhow::bail!(
+                    "{} {}: {} (tests/python/setup-open3d.sh sets Open3D up)",
+                    python.display(),
+                    script.display(),
+                    String::from_utf8_lossy(&out.stderr)
+                        .lines()
+                        .last()
+                        .unwrap_or("no output")
+                )
+            }
+        }
     }
-    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/python/iss_open3d_timing.py");
-    let out = Command::new(&python)
-        .arg(&script)
-        .arg(repeat.max(1).to_string())
-        .args(&files)
-        .output()
-        .with_context(|| format!("running {}", python.display()))?;
-    anyhow::ensure!(
-        out.status.success(),
-        "{} {}: {} (tests/python/setup-open3d.sh sets Open3D up)",
-        python.display(),
-        script.display(),
-        String::from_utf8_lossy(&out.stderr)
-            .lines()
-            .last()
-            .unwrap_or("")
-    );
-    String::from_utf8_lossy(&out.stdout)
-        .lines()
-        .map(|l| {
-            l.split_whitespace()
-                .nth(1)
-                .and_then(|s| s.parse::<f64>().ok())
-                .with_context(|| format!("unexpected line {l:?}"))
-        })
-        .collect()
+
+    /// Seconds of one Open3D detection of scan `i`.
+    fn time(&mut self, i: usize) -> anyhow::Result<f64> {
+        use std::io::Write;
+        let stdin = self.child.stdin.as_mut().context("the script's stdin")?;
+        writeln!(stdin, "{i}")?;
+        stdin.flush()?;
+        let line = self
+            .lines
+            .next()
+            .context("the Open3D script ended early")??;
+        line.trim()
+            .parse::<f64>()
+            .with_context(|| format!("unexpected line {line:?}"))
+    }
+}
+
+impl Drop for Open3dRounds {
+    fn drop(&mut self) {
+        // Closing stdin ends the script's loop.
+        drop(self.child.stdin.take());
+        self.child.wait().ok();
+    }
 }
 
 /// .ci/venv's Python when .ci/run (or setup-open3d.sh) made it, else python3.

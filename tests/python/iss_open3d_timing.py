@@ -4,6 +4,11 @@
 Usage: iss_open3d_timing.py REPEAT FILE.xyz...  (one "x y z" line per point)
 Prints, per file, "FILE MEDIAN_SECONDS KEYPOINTS" (detection only, after one warm-up run),
 on all cores Open3D uses by default.
+
+Usage: iss_open3d_timing.py --rounds FILE.xyz...
+Loads and warms up every file, prints "ready", then for each line read from stdin (a file's
+index) times one detection of that file and prints its seconds, until stdin closes: a caller
+alternates its own detector with Open3D's scan by scan, so both see the same machine.
 """
 import statistics
 import sys
@@ -19,6 +24,8 @@ def main() -> int:
     if len(sys.argv) < 3:
         print(__doc__, file=sys.stderr)
         return 2
+    if sys.argv[1] == "--rounds":
+        return rounds(sys.argv[2:])
     repeat = int(sys.argv[1])
     for path in sys.argv[2:]:
         points = np.loadtxt(path, dtype=np.float64, ndmin=2)
@@ -30,6 +37,22 @@ def main() -> int:
             keypoints = iss(cloud)
             times.append(time.perf_counter() - start)
         print(f"{path} {statistics.median(times):.6f} {len(keypoints.points)}")
+    return 0
+
+
+def rounds(paths) -> int:
+    clouds = []
+    for path in paths:
+        points = np.loadtxt(path, dtype=np.float64, ndmin=2)
+        cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
+        iss(cloud)
+        clouds.append(cloud)
+    print("ready", flush=True)
+    for line in sys.stdin:
+        cloud = clouds[int(line)]
+        start = time.perf_counter()
+        iss(cloud)
+        print(f"{time.perf_counter() - start:.6f}", flush=True)
     return 0
 
 
