@@ -26,6 +26,17 @@ fn spiral_scan(n: usize) -> PointCloud {
     PointCloud::new(pts)
 }
 
+/// A 6,000-point spiral scan written as a KITTI .bin in `dir`.
+fn spiral_bin(dir: &std::path::Path) -> PathBuf {
+    let bin = dir.join("scan.bin");
+    std::fs::write(
+        &bin,
+        cloud::to_bytes(&spiral_scan(6000), CloudFormat::KittiBin),
+    )
+    .unwrap();
+    bin
+}
+
 fn tiny_model(dir: &std::path::Path) -> PathBuf {
     let config = FpnConfig::tiny();
     let device = Device::flex();
@@ -174,12 +185,7 @@ fn serve_refuses_a_corrupt_or_missing_model_before_listening() {
 #[test]
 fn bench_prints_stage_times_and_both_bounds() {
     let dir = tempfile::tempdir().unwrap();
-    let bin = dir.path().join("scan.bin");
-    std::fs::write(
-        &bin,
-        cloud::to_bytes(&spiral_scan(6000), CloudFormat::KittiBin),
-    )
-    .unwrap();
+    let bin = spiral_bin(dir.path());
     let out = usip()
         .args([
             "bench",
@@ -233,12 +239,7 @@ fn bench_pairs_usip_with_open3d_scan_by_scan() {
         return;
     }
     let dir = tempfile::tempdir().unwrap();
-    let bin = dir.path().join("scan.bin");
-    std::fs::write(
-        &bin,
-        cloud::to_bytes(&spiral_scan(6000), CloudFormat::KittiBin),
-    )
-    .unwrap();
+    let bin = spiral_bin(dir.path());
     let out = usip()
         .args([
             "bench",

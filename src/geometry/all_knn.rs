@@ -93,6 +93,43 @@ impl Tree {
         }
     }
 
+    /// Runs `answer` on every leaf (in parallel for a large tree), each filling `width` values
+    /// a point of its own, and returns them all in input order.
+    fn per_leaf<T, A>(&self, width: usize, answer: A) -> Vec<T>
+    where
+        T: Copy + Default + Send,
+        A: Fn(u32, &mut Scratch, &mut [T]) + Sync,
+    {
+        let n = self.ids.len();
+        let mut in_tree_order = vec![T::default(); n * width];
+        // Leaves are in tree order, so each one's rows are the next slice of the output.
+        let mut rows: Vec<(u32, &mut [T])> = Vec::with_capacity(self.leaves.len());
+        let mut rest = in_tree_order.as_mut_slice();
+        for &leaf in &self.leaves {
+            let node = self.nodes[leaf as usize];
+            let (mine, tail) = rest.split_at_mut((node.end - node.start) as usize * width);
+            rows.push((leaf, mine));
+            rest = tail;
+        }
+        if n >= PARALLEL_MIN {
+            rows.par_iter_mut()
+                .for_each_init(Scratch::default, |scratch, (leaf, out)| {
+                    answer(*leaf, scratch, out)
+                });
+        } else {
+            let mut scratch = Scratch::default();
+            for (leaf, out) in rows.iter_mut() {
+                answer(*leaf, &mut scratch, out);
+            }
+        }
+        let mut out = vec![T::default(); n * width];
+        for (pos, row) in in_tree_order.chunks_exact(width).enumerate() {
+            let id = self.ids[pos] as usize;
+            out[id * width..(id + 1) * width].copy_from_slice(row);
+        }
+        out
+    }
+
     /// The k nearest of every point of `leaf`, written as `k` input indices a point (nearest
     /// first) into `out`, in tree order.
     fn answer_leaf(&self, leaf: u32, k: usize, scratch: &mut Scratch, out: &mut [u32]) {
@@ -353,33 +390,9 @@ pub fn all_knn(points: &[[f32; 3]], k: usize) -> Vec<u32> {
         return Vec::new();
     }
     let tree = Tree::new(points);
-    let mut in_tree_order = vec![0u32; n * k];
-    // Leaves are in tree order, so each one's rows are the next slice of the output.
-    let mut rows: Vec<(u32, &mut [u32])> = Vec::with_capacity(tree.leaves.len());
-    let mut rest = in_tree_order.as_mut_slice();
-    for &leaf in &tree.leaves {
-        let node = tree.nodes[leaf as usize];
-        let (mine, tail) = rest.split_at_mut((node.end - node.start) as usize * k);
-        rows.push((leaf, mine));
-        rest = tail;
-    }
-    if n >= PARALLEL_MIN {
-        rows.par_iter_mut()
-            .for_each_init(Scratch::default, |scratch, (leaf, out)| {
-                tree.answer_leaf(*leaf, k, scratch, out)
-            });
-    } else {
-        let mut scratch = Scratch::default();
-        for (leaf, out) in rows.iter_mut() {
-            tree.answer_leaf(*leaf, k, &mut scratch, out);
-        }
-    }
-    let mut out = vec![0u32; n * k];
-    for (pos, row) in in_tree_order.chunks_exact(k).enumerate() {
-        let id = tree.ids[pos] as usize;
-        out[id * k..(id + 1) * k].copy_from_slice(row);
-    }
-    out
+    tree.per_leaf(k, |leaf, scratch, out| {
+        tree.answer_leaf(leaf, k, scratch, out)
+    })
 }
 
 /// `f` of each point's `k` nearest points' coordinates (itself, or a duplicate of it, first;
@@ -396,31 +409,9 @@ where
         return vec![T::default(); n];
     }
     let tree = Tree::new(points);
-    let mut in_tree_order = vec![T::default(); n];
-    let mut rows: Vec<(u32, &mut [T])> = Vec::with_capacity(tree.leaves.len());
-    let mut rest = in_tree_order.as_mut_slice();
-    for &leaf in &tree.leaves {
-        let node = tree.nodes[leaf as usize];
-        let (mine, tail) = rest.split_at_mut((node.end - node.start) as usize);
-        rows.push((leaf, mine));
-        rest = tail;
-    }
-    if n >= PARALLEL_MIN {
-        rows.par_iter_mut()
-            .for_each_init(Scratch::default, |scratch, (leaf, out)| {
-                tree.map_leaf(*leaf, k, scratch, &f, out)
-            });
-    } else {
-        let mut scratch = Scratch::default();
-        for (leaf, out) in rows.iter_mut() {
-            tree.map_leaf(*leaf, k, &mut scratch, &f, out);
-        }
-    }
-    let mut out = vec![T::default(); n];
-    for (&id, &value) in tree.ids.iter().zip(&in_tree_order) {
-        out[id as usize] = value;
-    }
-    out
+    tree.per_leaf(1, |leaf, scratch, out| {
+        tree.map_leaf(leaf, k, scratch, &f, out)
+    })
 }
 
 #[cfg(test)]
