@@ -26,17 +26,6 @@ fn spiral_scan(n: usize) -> PointCloud {
     PointCloud::new(pts)
 }
 
-/// A 6,000-point spiral scan written as a KITTI .bin in `dir`.
-fn spiral_bin(dir: &std::path::Path) -> PathBuf {
-    let bin = dir.join("scan.bin");
-    std::fs::write(
-        &bin,
-        cloud::to_bytes(&spiral_scan(6000), CloudFormat::KittiBin),
-    )
-    .unwrap();
-    bin
-}
-
 fn tiny_model(dir: &std::path::Path) -> PathBuf {
     let config = FpnConfig::tiny();
     let device = Device::flex();
@@ -182,33 +171,43 @@ fn serve_refuses_a_corrupt_or_missing_model_before_listening() {
     }
 }
 
-#[test]
-fn bench_prints_stage_times_and_both_bounds() {
+/// `usip bench` of the tiny configuration on a 6,000-point spiral scan, with `extra` options;
+/// its stdout, once it has exited successfully.
+fn bench_on_spiral(extra: &[&str]) -> String {
     let dir = tempfile::tempdir().unwrap();
-    let bin = spiral_bin(dir.path());
+    let bin = dir.path().join("scan.bin");
+    std::fs::write(
+        &bin,
+        cloud::to_bytes(&spiral_scan(6000), CloudFormat::KittiBin),
+    )
+    .unwrap();
     let out = usip()
         .args([
             "bench",
             "--config",
             "tiny",
-            "--network-only",
             "--repeat",
             "1",
-            "--batch",
-            "2",
             "--keypoints",
             "16",
-            "--cloud",
         ])
+        .args(extra)
+        .arg("--cloud")
         .arg(&bin)
         .output()
         .unwrap();
-    let text = String::from_utf8_lossy(&out.stdout);
+    let text = String::from_utf8_lossy(&out.stdout).into_owned();
     assert!(
         out.status.success(),
         "{text}{}",
         String::from_utf8_lossy(&out.stderr)
     );
+    text
+}
+
+#[test]
+fn bench_prints_stage_times_and_both_bounds() {
+    let text = bench_on_spiral(&["--network-only", "--batch", "2"]);
     for line in [
         "| end to end |",
         "| network (folded CPU path) |",
@@ -238,32 +237,7 @@ fn bench_pairs_usip_with_open3d_scan_by_scan() {
         );
         return;
     }
-    let dir = tempfile::tempdir().unwrap();
-    let bin = spiral_bin(dir.path());
-    let out = usip()
-        .args([
-            "bench",
-            "--config",
-            "tiny",
-            "--repeat",
-            "1",
-            "--batch",
-            "0",
-            "--keypoints",
-            "16",
-            "--python",
-            &python,
-            "--cloud",
-        ])
-        .arg(&bin)
-        .output()
-        .unwrap();
-    let text = String::from_utf8_lossy(&out.stdout);
-    assert!(
-        out.status.success(),
-        "{text}{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    let text = bench_on_spiral(&["--batch", "0", "--python", &python]);
     // Three rounds (the least) of one scan: three pairs, each ratio finite and positive.
     let paired = text
         .lines()

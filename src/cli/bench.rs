@@ -336,7 +336,7 @@ impl BenchArgs {
         reduced: &[PointCloud],
         options: &DetectOptions,
     ) -> anyhow::Result<Paired> {
-        let mut open3d = Open3dRounds::start(self.python.as_deref(), reduced)?;
+        let mut open3d = Open3dTimer::start(self.python.as_deref(), reduced)?;
         let rounds = self.repeat.max(3);
         let (mut usip_all, mut open3d_all, mut ratios) = (Vec::new(), Vec::new(), Vec::new());
         for _ in 0..rounds {
@@ -425,7 +425,7 @@ fn real_scans() -> anyhow::Result<Vec<PathBuf>> {
 /// and TBB's in Open3D, rayon's here), and would otherwise slow the other side's timing.
 const SETTLE: std::time::Duration = std::time::Duration::from_millis(300);
 
-/// Open3D's side of the paired rounds, with its medians.
+/// The paired timings' medians and per-pair ratios.
 struct Paired {
     rounds: usize,
     usip: f64,
@@ -435,16 +435,16 @@ struct Paired {
     ratio_range: [f64; 2],
 }
 
-/// tests/python/iss_open3d_timing.py in its `--rounds` mode: the scans loaded and warmed up
-/// once, then one timed detection of a scan on each request.
-struct Open3dRounds {
+/// tests/python/iss_open3d_timing.py: the scans loaded and warmed up once, then one timed
+/// detection of a scan on each request.
+struct Open3dTimer {
     child: std::process::Child,
     lines: std::io::Lines<std::io::BufReader<std::process::ChildStdout>>,
     /// Keeps the scans' files until the script has read them.
     _dir: tempfile::TempDir,
 }
 
-impl Open3dRounds {
+impl Open3dTimer {
     fn start(python: Option<&Path>, clouds: &[PointCloud]) -> anyhow::Result<Self> {
         use std::io::BufRead;
         let python = python.map_or_else(default_python, Path::to_path_buf);
@@ -464,7 +464,6 @@ impl Open3dRounds {
             Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/python/iss_open3d_timing.py");
         let mut child = Command::new(&python)
             .arg(&script)
-            .arg("--rounds")
             .args(&files)
             .stdin(std::process::Stdio::piped())
             .stdout(std::process::Stdio::piped())
@@ -510,7 +509,7 @@ impl Open3dRounds {
     }
 }
 
-impl Drop for Open3dRounds {
+impl Drop for Open3dTimer {
     fn drop(&mut self) {
         // Closing stdin ends the script's loop.
         drop(self.child.stdin.take());

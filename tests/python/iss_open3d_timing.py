@@ -1,16 +1,12 @@
 #!/usr/bin/env python3
-"""Times Open3D's ISS (compute_iss_keypoints, the paper's parameters) on xyz files.
+"""Times Open3D's ISS (compute_iss_keypoints, the paper's parameters) on xyz files, on request.
 
-Usage: iss_open3d_timing.py REPEAT FILE.xyz...  (one "x y z" line per point)
-Prints, per file, "FILE MEDIAN_SECONDS KEYPOINTS" (detection only, after one warm-up run),
-on all cores Open3D uses by default.
-
-Usage: iss_open3d_timing.py --rounds FILE.xyz...
+Usage: iss_open3d_timing.py FILE.xyz...  (one "x y z" line per point)
 Loads and warms up every file, prints "ready", then for each line read from stdin (a file's
-index) times one detection of that file and prints its seconds, until stdin closes: a caller
-alternates its own detector with Open3D's scan by scan, so both see the same machine.
+index) times one detection of that file (detection only, on all cores Open3D uses by default)
+and prints its seconds, until stdin closes: `usip bench` alternates its own detector with
+Open3D's scan by scan, so both see the same machine.
 """
-import statistics
 import sys
 import time
 
@@ -21,28 +17,11 @@ from iss_open3d import iss
 
 
 def main() -> int:
-    if len(sys.argv) < 3:
+    if len(sys.argv) < 2:
         print(__doc__, file=sys.stderr)
         return 2
-    if sys.argv[1] == "--rounds":
-        return rounds(sys.argv[2:])
-    repeat = int(sys.argv[1])
-    for path in sys.argv[2:]:
-        points = np.loadtxt(path, dtype=np.float64, ndmin=2)
-        cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
-        keypoints = iss(cloud)
-        times = []
-        for _ in range(repeat):
-            start = time.perf_counter()
-            keypoints = iss(cloud)
-            times.append(time.perf_counter() - start)
-        print(f"{path} {statistics.median(times):.6f} {len(keypoints.points)}")
-    return 0
-
-
-def rounds(paths) -> int:
     clouds = []
-    for path in paths:
+    for path in sys.argv[1:]:
         points = np.loadtxt(path, dtype=np.float64, ndmin=2)
         cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
         iss(cloud)
