@@ -6,8 +6,13 @@ use burn::tensor::{Device, Int, Tensor, TensorData};
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64Mcg;
 use usip::cloud::{self, PointCloud};
-use usip::detect::{DetectError, DetectOptions, Detector, UsipDetector};
-use usip::model::{Fpn, FpnBatch, FpnConfig, ModelError, ModelFiles, Provenance, segment_max};
+use usip::detect::{
+    DetectError, DetectOptions, Detector, TILE_TOLERANCE, UsipDetector, proposal_difference,
+};
+use usip::model::{
+    Fpn, FpnBatch, FpnConfig, Matmul, ModelError, ModelFiles, Provenance, segment_max,
+    tiles_available,
+};
 use usip::pipeline::{SampledCloud, build_graph, sample_cloud};
 
 fn kitti(name: &str) -> Option<PathBuf> {
@@ -330,7 +335,8 @@ fn perturb_batch_norms(fpn: &mut Fpn, seed: u64, device: &Device) {
     }
 }
 
-fn assert_same_proposals(detector: &UsipDetector, clouds: &[PointCloud]) {
+/// The folded path on each of `kernels` against burn's forward, on the same prepared clouds.
+fn assert_same_proposals(detector: &mut UsipDetector, clouds: &[PointCloud], kernels: &[Matmul]) {
     let prepared: Vec<_> = clouds
         .iter()
         .enumerate()
@@ -344,26 +350,25 @@ fn assert_same_proposals(detector: &UsipDetector, clouds: &[PointCloud]) {
         })
         .collect();
     let refs: Vec<_> = prepared.iter().collect();
-    let fast = detector.propose(&refs).unwrap();
     let reference = detector.propose_reference(&refs).unwrap();
-    assert_eq!(fast.len(), clouds.len());
-    let mut worst = 0.0f32;
-    for (f, r) in fast.iter().zip(&reference) {
-        assert_eq!(f.len(), detector.config().nodes);
-        for (a, b) in f.iter().zip(r) {
-            for (x, y) in a.position.iter().zip(&b.position) {
-                worst = worst.max((x - y).abs() / y.abs().max(1.0));
-            }
-            worst = worst.max((a.sigma - b.sigma).abs() / b.sigma.abs().max(1.0));
-        }
+    for &matmul in kernels {
+        detector.set_matmul(matmul);
+        let fast = detector.propose(&refs).unwrap();
+        assert_eq!(fast.len(), clouds.len());
+        assert!(fast.iter().all(|f| f.len() == detector.config().nodes));
+        let worst = proposal_difference(&fast, &reference);
+        eprintln!(
+            "{matmul:?} ({} tiled layers): worst relative difference {worst:.2e}",
+            detector.tiled_layers()
+        );
+        assert!(
+            worst <= 1e-4,
+            "folded CPU forward ({matmul:?}) differs from burn's by {worst}"
+        );
+        // Not vacuous: the proposals moved away from the cluster means and sigmas vary.
+        let sig: Vec<f32> = fast[0].iter().map(|k| k.sigma).collect();
+        assert!(sig.iter().any(|&s| (s - sig[0]).abs() > 1e-6));
     }
-    assert!(
-        worst <= 1e-4,
-        "folded CPU forward differs from burn's by {worst}"
-    );
-    // Not vacuous: the proposals moved away from the cluster means and sigmas vary.
-    let sig: Vec<f32> = fast[0].iter().map(|k| k.sigma).collect();
-    assert!(sig.iter().any(|&s| (s - sig[0]).abs() > 1e-6));
 }
 
 #[test]
@@ -387,18 +392,44 @@ fn folded_forward_equals_burn_forward_with_trained_batch_norms() {
             provenance: Provenance::default(),
             weights_sha256: String::new(),
         };
-        let detector = UsipDetector::from_parts(fpn, manifest, device.clone());
+        let mut detector = UsipDetector::from_parts(fpn, manifest, device.clone());
         // A batch of three clouds, so block boundaries fall between clouds too.
         let clouds: Vec<PointCloud> = (0..3).map(|s| scene(12_000, 40 + s)).collect();
-        assert_same_proposals(&detector, &clouds);
+        assert_same_proposals(&mut detector, &clouds, &[Matmul::F32, Matmul::Tiles]);
     }
 }
 
 #[test]
 fn folded_forward_equals_burn_forward_for_the_shipped_model_on_real_scans() {
-    let detector = UsipDetector::load(&usip::model::default_model_dir()).unwrap();
+    let mut detector = UsipDetector::load(&usip::model::default_model_dir()).unwrap();
     let Some(a) = kitti("000000.bin") else { return };
     let Some(b) = kitti("000001.bin") else { return };
     let clouds = vec![cloud::read(&a).unwrap(), cloud::read(&b).unwrap()];
-    assert_same_proposals(&detector, &clouds);
+    assert_same_proposals(&mut detector, &clouds, &[Matmul::F32, Matmul::Auto]);
+}
+
+#[test]
+fn auto_matmul_keeps_the_tiles_only_where_calibration_finds_them_within_tolerance() {
+    if !tiles_available() {
+        eprintln!("skipped: this machine has no usable AMX-BF16 tiles");
+        return;
+    }
+    let random = UsipDetector::random(FpnConfig::paper(), 1);
+    let shipped = UsipDetector::load(&usip::model::default_model_dir()).unwrap();
+    for (name, detector) in [("random paper", &random), ("shipped", &shipped)] {
+        let difference = detector.tile_difference().expect("auto measured the tiles");
+        eprintln!(
+            "{name}: calibration difference {difference:.2e}, {} tiled layers",
+            detector.tiled_layers()
+        );
+        assert_eq!(detector.tiled_layers() > 0, difference <= TILE_TOLERANCE);
+    }
+    // An untrained network does not amplify the tiles' rounding: it keeps them.
+    assert!(random.tiled_layers() > 0);
+    let mut forced = UsipDetector::random(FpnConfig::paper(), 1);
+    forced.set_matmul(Matmul::F32);
+    assert_eq!((forced.tiled_layers(), forced.tile_difference()), (0, None));
+    forced.set_matmul(Matmul::Tiles);
+    assert_eq!(forced.tiled_layers(), random.tiled_layers());
+    assert_eq!(forced.tile_difference(), None);
 }

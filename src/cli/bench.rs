@@ -10,9 +10,9 @@ use rand_pcg::Pcg64Mcg;
 use usip::bench::sgemm_gflops;
 use usip::classical::ClassicalConfig;
 use usip::cloud::{self, PointCloud};
-use usip::detect::{DetectOptions, Detector, UsipDetector, select_keypoints};
+use usip::detect::{DetectOptions, Detector, TILE_TOLERANCE, UsipDetector, select_keypoints};
 use usip::eval::{detector_by_name, median};
-use usip::model::FpnConfig;
+use usip::model::{FpnConfig, Matmul, tile_peak_gflops, tiles_available};
 
 use super::proc_stats::rss_mib;
 use super::wire::bin_files;
@@ -45,6 +45,10 @@ pub struct BenchArgs {
     /// Skip the classical detectors and Open3D.
     #[arg(long)]
     pub network_only: bool,
+    /// Matrix-product kernel of the timed detector (auto, f32, tiles); with tiles in use, the
+    /// network is also timed in f32 on the same weights.
+    #[arg(long, env = "USIP_MATMUL", value_enum, default_value_t = Matmul::Auto)]
+    pub matmul: Matmul,
 }
 
 /// Median seconds of each USIP stage over all scans and repetitions.
@@ -55,6 +59,7 @@ struct StageSamples {
     fps: Vec<f64>,
     grouping: Vec<f64>,
     network: Vec<f64>,
+    network_f32: Vec<f64>,
     reference: Vec<f64>,
     select: Vec<f64>,
     total: Vec<f64>,
@@ -67,6 +72,7 @@ impl StageSamples {
         self.fps.extend(other.fps);
         self.grouping.extend(other.grouping);
         self.network.extend(other.network);
+        self.network_f32.extend(other.network_f32);
         self.reference.extend(other.reference);
         self.select.extend(other.select);
         self.total.extend(other.total);
@@ -103,13 +109,18 @@ impl BenchArgs {
                 PointCloud::new(reduction.prepare(c, &mut Pcg64Mcg::seed_from_u64(i as u64)))
             })
             .collect();
-        let detector = match &self.model {
-            Some(dir) => UsipDetector::load(dir)?,
-            None => UsipDetector::random(
-                FpnConfig::by_name(&self.config)
-                    .with_context(|| format!("unknown config {}", self.config))?,
-                1,
-            ),
+        let mut detector = self.load_detector()?;
+        if self.matmul != Matmul::Auto {
+            detector.set_matmul(self.matmul);
+        }
+        // The same weights in f32, to time the network both ways.
+        let f32_twin = match detector.tiled_layers() {
+            0 => None,
+            _ => {
+                let mut twin = self.load_detector()?;
+                twin.set_matmul(Matmul::F32);
+                Some(twin)
+            }
         };
         let config = detector.config().clone();
         let options = DetectOptions {
@@ -136,7 +147,12 @@ impl BenchArgs {
         let work = 2.0 * config.macs() as f64;
         for cloud in &reduced {
             let roof = sgemm_roof(&config);
-            let scan = self.time_usip(&detector, std::slice::from_ref(cloud), &options)?;
+            let scan = self.time_usip(
+                &detector,
+                f32_twin.as_ref(),
+                std::slice::from_ref(cloud),
+                &options,
+            )?;
             let top = roof.iter().cloned().fold(0.0, f64::max);
             let bound = flops / (top * 1e9);
             ratios.push([med(&scan.total) / bound, med(&scan.network) / bound]);
@@ -157,12 +173,19 @@ impl BenchArgs {
             ("FPS", &s.fps),
             ("grouping + kNN + features", &s.grouping),
             ("network (folded CPU path)", &s.network),
+            ("network, f32 FMA (same weights)", &s.network_f32),
             ("selection", &s.select),
             ("end to end", &s.total),
             ("network, burn reference forward", &s.reference),
         ] {
-            println!("| {name} | {:.2} |", med(v) * 1e3);
+            if !v.is_empty() {
+                println!("| {name} | {:.2} |", med(v) * 1e3);
+            }
         }
+        println!(
+            "\nmatrix products: {}",
+            describe_matmul(&detector, work, med(&s.network))
+        );
         println!(
             "\nnetwork: {:.2} GFLOP a cloud as the paper's network computes it ({:.2} GFLOP after the exact per-node factoring, the work this path does); {:.1} GFLOPS folded path, {:.1} GFLOPS burn forward (paper FLOPs / time)",
             flops / 1e9,
@@ -209,9 +232,21 @@ impl BenchArgs {
         Ok(())
     }
 
+    fn load_detector(&self) -> anyhow::Result<UsipDetector> {
+        Ok(match &self.model {
+            Some(dir) => UsipDetector::load(dir)?,
+            None => UsipDetector::random(
+                FpnConfig::by_name(&self.config)
+                    .with_context(|| format!("unknown config {}", self.config))?,
+                1,
+            ),
+        })
+    }
+
     fn time_usip(
         &self,
         detector: &UsipDetector,
+        f32_twin: Option<&UsipDetector>,
         clouds: &[PointCloud],
         options: &DetectOptions,
     ) -> anyhow::Result<StageSamples> {
@@ -234,6 +269,11 @@ impl BenchArgs {
                 anyhow::ensure!(kps.len() == o.keypoint_count, "too few keypoints");
                 if i == 0 {
                     continue;
+                }
+                if let Some(twin) = f32_twin {
+                    let t = Instant::now();
+                    twin.propose(&[&prepared])?;
+                    s.network_f32.push(t.elapsed().as_secs_f64());
                 }
                 // The reference forward every other repetition: it is slow and only a comparison.
                 if i % 2 == 1 {
@@ -413,6 +453,34 @@ impl BenchArgs {
         }
         Ok(())
     }
+}
+
+/// Which kernel the timed network used and, for AMX tiles, their measured peak beside the
+/// network's achieved rate.
+fn describe_matmul(detector: &UsipDetector, work: f64, network: f64) -> String {
+    let check = match detector.tile_difference() {
+        Some(d) => {
+            format!("calibration difference {d:.1e} against f32, tolerance {TILE_TOLERANCE:.0e}")
+        }
+        None => "unchecked".into(),
+    };
+    if detector.tiled_layers() == 0 {
+        let why = if tiles_available() {
+            check
+        } else {
+            "no AMX tiles on this CPU".into()
+        };
+        return format!("f32 FMA (gemm crate) on every layer ({why})");
+    }
+    let peak = tile_peak_gflops();
+    format!(
+        "AMX tiles on {} layers, three bf16 products per f32 product ({check}); tile peak {:.0} bf16 GFLOPS on all threads, so {:.0} f32-equivalent; the network's factored work runs at {:.0} ({:.0}% of that)",
+        detector.tiled_layers(),
+        peak,
+        peak / 3.0,
+        work / network / 1e9,
+        100.0 * work / network / 1e9 / (peak / 3.0)
+    )
 }
 
 /// The real KITTI scans beside the repository, in name order.

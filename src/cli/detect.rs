@@ -6,7 +6,7 @@ use clap::{Args, ValueEnum};
 
 use usip::cloud::{self, PointCloud};
 use usip::detect::{DetectOptions, Detector, Keypoints, UsipDetector};
-use usip::model::default_model_dir;
+use usip::model::{Matmul, default_model_dir};
 
 /// Detect keypoints in point cloud files (.bin, .pcd, .ply).
 #[derive(Debug, Args)]
@@ -17,6 +17,10 @@ pub struct DetectArgs {
     /// Model directory (manifest.json + weights.bpk); defaults to the shipped model.
     #[arg(long, env = "USIP_MODEL")]
     pub model: Option<PathBuf>,
+    /// Matrix-product kernel: auto runs on AMX tiles where the CPU has them and a check at load
+    /// finds them within 1e-5 of f32 for this model; f32 and tiles force one or the other.
+    #[arg(long, env = "USIP_MATMUL", value_enum, default_value_t = Matmul::Auto)]
+    pub matmul: Matmul,
     /// Keypoints to return per cloud (1..=M).
     #[arg(long, default_value_t = 128)]
     pub keypoints: usize,
@@ -47,8 +51,9 @@ pub enum OutputFormat {
 impl DetectArgs {
     pub fn run(self) -> anyhow::Result<()> {
         let dir = self.model.clone().unwrap_or_else(default_model_dir);
-        let detector =
+        let mut detector =
             UsipDetector::load(&dir).with_context(|| format!("loading model {}", dir.display()))?;
+        detector.set_matmul(self.matmul);
         let options = DetectOptions {
             keypoint_count: self.keypoints,
             sigma_threshold: self.sigma_threshold,

@@ -342,7 +342,8 @@ pub fn run(args: LoadgenArgs) -> anyhow::Result<()> {
         bail!("--concurrency levels and --rounds must be at least 1");
     }
     let detector = if args.modes.contains(&Mode::InProcess) {
-        Some(super::serve::load_model(args.model.as_deref(), args.random_config.as_deref())?.0)
+        let (model, random) = (args.model.as_deref(), args.random_config.as_deref());
+        Some(super::serve::load_model(model, random, usip::model::Matmul::Auto)?.0)
     } else {
         None
     };

@@ -5,7 +5,7 @@ use anyhow::Context;
 use clap::Args;
 
 use usip::detect::{Detector, UsipDetector};
-use usip::model::{FpnConfig, default_model_dir};
+use usip::model::{FpnConfig, Matmul, default_model_dir};
 use usip::serve::{LogFormat, ModelInfo, ServeConfig, Server};
 
 /// Serve the detector over gRPC and HTTP until SIGTERM or SIGINT, then drain and exit 0.
@@ -24,8 +24,9 @@ pub struct ServeArgs {
 pub fn load_model(
     model: Option<&Path>,
     random_config: Option<&str>,
+    matmul: Matmul,
 ) -> anyhow::Result<(Arc<dyn Detector>, ModelInfo)> {
-    let detector = match random_config {
+    let mut detector = match random_config {
         Some(name) => UsipDetector::random(
             FpnConfig::by_name(name).with_context(|| format!("unknown config {name}"))?,
             1,
@@ -35,6 +36,13 @@ pub fn load_model(
             UsipDetector::load(&dir).with_context(|| format!("loading model {}", dir.display()))?
         }
     };
+    detector.set_matmul(matmul);
+    tracing::info!(
+        ?matmul,
+        tiled_layers = detector.tiled_layers(),
+        calibration_difference = ?detector.tile_difference(),
+        "matrix-product kernel"
+    );
     let m = detector.manifest();
     let info = ModelInfo {
         name: m.name.clone(),
@@ -62,8 +70,11 @@ impl ServeArgs {
         init_logs(self.config.log_format);
         // ApiKey's Debug is redacted, so the whole configuration can be logged.
         tracing::info!(config = ?self.config, "starting");
-        let (detector, info) =
-            load_model(self.config.model.as_deref(), self.random_config.as_deref())?;
+        let (detector, info) = load_model(
+            self.config.model.as_deref(),
+            self.random_config.as_deref(),
+            self.config.matmul,
+        )?;
         tracing::info!(name = %info.name, version = %info.version, sha256 = %info.sha256, "model loaded");
         let runtime = tokio::runtime::Builder::new_multi_thread()
             .enable_all()

@@ -1,10 +1,12 @@
 //! The detection API shared by the USIP network and the classical detectors.
 
+mod calibration;
 mod error;
 mod keypoints;
 mod options;
 mod usip;
 
+pub use calibration::{TILE_TOLERANCE, calibration_scene, proposal_difference};
 pub use error::DetectError;
 pub use keypoints::{Keypoint, Keypoints, StageTimings};
 pub use options::DetectOptions;

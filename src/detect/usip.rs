@@ -8,13 +8,16 @@ use rayon::prelude::*;
 use crate::cloud::PointCloud;
 use crate::geometry::greedy_nms;
 use crate::model::{
-    FoldedFpn, Fpn, FpnBatch, FpnConfig, ModelError, ModelFiles, ModelManifest, PreparedCloud,
-    Provenance,
+    FoldedFpn, Fpn, FpnBatch, FpnConfig, Matmul, ModelError, ModelFiles, ModelManifest,
+    PreparedCloud, Provenance,
 };
 use crate::pipeline::{SampledCloud, build_nodes, sample_points};
 use crate::preprocess::estimate_normals;
 
-use super::{DetectError, DetectOptions, Detector, Keypoint, Keypoints, StageTimings};
+use super::{
+    DetectError, DetectOptions, Detector, Keypoint, Keypoints, StageTimings, TILE_TOLERANCE,
+    calibration_scene, proposal_difference,
+};
 
 /// Most points a single cloud may carry into detection (a full KITTI scan holds ~125,000).
 pub const DEFAULT_MAX_POINTS: usize = 2_000_000;
@@ -25,6 +28,9 @@ pub struct UsipDetector {
     fpn: Fpn,
     /// The same weights, BN folded, for the CPU inference path.
     folded: FoldedFpn,
+    /// The tiled proposals' difference from the f32 ones on the calibration scene, when
+    /// [`Matmul::Auto`] measured it.
+    tile_difference: Option<f32>,
     manifest: ModelManifest,
     device: Device,
 }
@@ -53,13 +59,61 @@ impl UsipDetector {
         Self::from_parts(fpn, manifest, device)
     }
 
+    /// The detector of these weights, its matrix products chosen by [`Matmul::Auto`].
     pub fn from_parts(fpn: Fpn, manifest: ModelManifest, device: Device) -> Self {
-        Self {
+        let mut detector = Self {
             folded: FoldedFpn::from_fpn(&fpn, &manifest.config),
+            tile_difference: None,
             fpn,
             manifest,
             device,
+        };
+        detector.set_matmul(Matmul::Auto);
+        detector
+    }
+
+    /// Chooses how the CPU path computes its matrix products (see [`Matmul`]).
+    pub fn set_matmul(&mut self, matmul: Matmul) {
+        self.folded.set_tiles(matmul != Matmul::F32);
+        self.tile_difference = None;
+        if matmul == Matmul::Auto && self.folded.tiled_layers > 0 {
+            let difference = self.calibrate_tiles();
+            self.tile_difference = Some(difference);
+            // NaN (a diverging scene) fails the check too.
+            if difference.is_nan() || difference > TILE_TOLERANCE {
+                self.folded.set_tiles(false);
+            }
         }
+    }
+
+    /// The tiled path's proposals against the f32 path's on the calibration scene (infinite
+    /// where the scene cannot be detected on, which keeps the model in f32).
+    fn calibrate_tiles(&self) -> f32 {
+        let config = &self.manifest.config;
+        let scene = calibration_scene(config.points.max(4 * config.nodes));
+        let options = DetectOptions {
+            keypoint_count: config.nodes,
+            ..Default::default()
+        };
+        let Ok((prepared, _)) = self.prepare(&scene, &options) else {
+            return f32::INFINITY;
+        };
+        let mut plain = self.folded.clone();
+        plain.set_tiles(false);
+        proposal_difference(
+            &self.folded.forward(&[&prepared]),
+            &plain.forward(&[&prepared]),
+        )
+    }
+
+    /// What [`Matmul::Auto`] measured on the calibration scene (see [`TILE_TOLERANCE`]).
+    pub fn tile_difference(&self) -> Option<f32> {
+        self.tile_difference
+    }
+
+    /// Layers of the CPU path whose products run on AMX tiles (0: all f32).
+    pub fn tiled_layers(&self) -> usize {
+        self.folded.tiled_layers
     }
 
     pub fn manifest(&self) -> &ModelManifest {

@@ -1,6 +1,6 @@
 use rayon::prelude::*;
 
-use super::dense::{DenseChain, bias_act, matmul, max_over_groups};
+use super::dense::{DenseChain, bias_act, max_over_groups};
 use super::folded::FoldedFpn;
 use super::{PreparedCloud, SIGMA_FLOOR};
 use crate::detect::Keypoint;
@@ -107,7 +107,7 @@ impl FoldedFpn {
             .zip(global.par_chunks(NODE_BLOCK * p2))
             .for_each(|(out, g)| {
                 let f = &self.knn1_feature;
-                matmul(g, g.len() / p2, p2, &f.weight, c0, out, false);
+                f.product(g, g.len() / p2, out);
                 bias_act(out, &f.bias, false);
             });
 
@@ -183,15 +183,7 @@ impl FoldedFpn {
             .apply(&s.pooled, range.len(), &mut s.max_part);
         let w = self.pointnet2_point.d_out;
         s.max.resize(rows * w, 0.0);
-        matmul(
-            h1,
-            rows,
-            p1,
-            &self.pointnet2_point.weight,
-            w,
-            &mut s.max,
-            false,
-        );
+        self.pointnet2_point.product(h1, rows, &mut s.max);
         let base = order.start[range.start];
         for (local, j) in range.clone().enumerate() {
             let cluster = &s.max_part[local * w..(local + 1) * w];
@@ -243,7 +235,7 @@ impl FoldedFpn {
         // After the max: each neighbour's own half plus the node's max half, once per node.
         let w = self.knn2_own.d_out;
         s.pooled.resize(rows * w, 0.0);
-        matmul(f, rows, c1, &self.knn2_own.weight, w, &mut s.pooled, false);
+        self.knn2_own.product(f, rows, &mut s.pooled);
         for (i, group) in s.pooled.chunks_exact_mut(k * w).enumerate() {
             bias_act(group, &s.max_part[i * w..(i + 1) * w], self.knn2_relu);
         }

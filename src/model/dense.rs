@@ -1,3 +1,19 @@
+use super::amx::{self, PackedWeight};
+
+/// How the CPU inference path computes its matrix products.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum)]
+pub enum Matmul {
+    /// AMX tiles where the CPU has them and, checked when the model loads, they reproduce the f32
+    /// proposals on a calibration scene within 1e-5; f32 FMA otherwise.
+    #[default]
+    Auto,
+    /// f32 FMA throughout.
+    F32,
+    /// AMX tiles wherever the CPU has them, unchecked: three bf16 products per f32 product, a
+    /// relative error of about 1e-5 a product, which a trained network may amplify.
+    Tiles,
+}
+
 /// One linear layer of the CPU inference path, batch norm already folded in: `act(x W + b)`.
 /// The weight is row-major `[d_in, d_out]`, as burn's `Linear` stores it.
 #[derive(Debug, Clone, PartialEq)]
@@ -7,9 +23,45 @@ pub struct Dense {
     pub weight: Vec<f32>,
     pub bias: Vec<f32>,
     pub relu: bool,
+    /// The weight laid out for AMX tiles, when [`Self::set_tiles`] chose them.
+    pub tiles: Option<PackedWeight>,
 }
 
+/// Layers narrower than one tile's depth or width would mostly multiply padding.
+const MIN_TILE_D_IN: usize = 32;
+const MIN_TILE_D_OUT: usize = 16;
+
 impl Dense {
+    /// A layer computed in f32 until [`Self::set_tiles`] says otherwise.
+    pub fn new(d_in: usize, d_out: usize, weight: Vec<f32>, bias: Vec<f32>, relu: bool) -> Self {
+        assert_eq!(weight.len(), d_in * d_out);
+        assert_eq!(bias.len(), d_out);
+        Self {
+            d_in,
+            d_out,
+            weight,
+            bias,
+            relu,
+            tiles: None,
+        }
+    }
+
+    /// Packs the weight for AMX tiles (where the CPU has them and the shape suits them), or
+    /// drops the packed copy.
+    pub fn set_tiles(&mut self, tiles: bool) {
+        let tiles =
+            tiles && amx::available() && self.d_in >= MIN_TILE_D_IN && self.d_out >= MIN_TILE_D_OUT;
+        self.tiles = tiles.then(|| PackedWeight::new(&self.weight, self.d_in, self.d_out));
+    }
+
+    /// `out[..rows * d_out] = x W`, without bias or activation.
+    pub fn product(&self, x: &[f32], rows: usize, out: &mut [f32]) {
+        match &self.tiles {
+            Some(w) => amx::product(x, rows, w, out, false),
+            None => matmul(x, rows, self.d_in, &self.weight, self.d_out, out, false),
+        }
+    }
+
     /// `out[..rows * d_out] = act(x W + b)` for `rows` rows of `x`. `out` only ever grows, so a
     /// reused buffer is not zeroed again before the product overwrites it.
     pub fn apply(&self, x: &[f32], rows: usize, out: &mut Vec<f32>) {
@@ -18,20 +70,20 @@ impl Dense {
             out.resize(n, 0.0);
         }
         let out = &mut out[..n];
-        matmul(x, rows, self.d_in, &self.weight, self.d_out, out, false);
+        self.product(x, rows, out);
         bias_act(out, &self.bias, self.relu);
     }
 
     /// The rows `range` of the weight as a layer of their own, without bias or activation (the
     /// factored halves of a layer whose input is a concatenation).
     pub fn slice_inputs(&self, range: std::ops::Range<usize>) -> Dense {
-        Dense {
-            d_in: range.len(),
-            d_out: self.d_out,
-            weight: self.weight[range.start * self.d_out..range.end * self.d_out].to_vec(),
-            bias: vec![0.0; self.d_out],
-            relu: false,
-        }
+        Dense::new(
+            range.len(),
+            self.d_out,
+            self.weight[range.start * self.d_out..range.end * self.d_out].to_vec(),
+            vec![0.0; self.d_out],
+            false,
+        )
     }
 }
 
@@ -153,13 +205,13 @@ mod tests {
     #[test]
     fn dense_matches_a_hand_computed_product_with_bias_and_relu() {
         // x = [[1, 2], [3, -4]], W = [[1, -1, 0.5], [2, 0, -1]], b = [0, 1, -0.5]
-        let layer = Dense {
-            d_in: 2,
-            d_out: 3,
-            weight: vec![1.0, -1.0, 0.5, 2.0, 0.0, -1.0],
-            bias: vec![0.0, 1.0, -0.5],
-            relu: true,
-        };
+        let layer = Dense::new(
+            2,
+            3,
+            vec![1.0, -1.0, 0.5, 2.0, 0.0, -1.0],
+            vec![0.0, 1.0, -0.5],
+            true,
+        );
         let mut out = Vec::new();
         layer.apply(&[1.0, 2.0, 3.0, -4.0], 2, &mut out);
         // row 0: [5, -1, -1.5] + b = [5, 0, -2] -> relu [5, 0, 0]
@@ -172,13 +224,7 @@ mod tests {
 
     #[test]
     fn chain_ping_pongs_and_group_max_reduces() {
-        let identity = |relu| Dense {
-            d_in: 2,
-            d_out: 2,
-            weight: vec![1.0, 0.0, 0.0, 1.0],
-            bias: vec![1.0, -10.0],
-            relu,
-        };
+        let identity = |relu| Dense::new(2, 2, vec![1.0, 0.0, 0.0, 1.0], vec![1.0, -10.0], relu);
         let chain = DenseChain {
             layers: vec![identity(false), identity(false), identity(true)],
         };

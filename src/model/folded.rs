@@ -31,6 +31,8 @@ pub struct FoldedFpn {
     pub knn2_relu: bool,
     pub knn2_rest: DenseChain,
     pub head: DenseChain,
+    /// Layers whose products run on AMX tiles (0: all in f32).
+    pub tiled_layers: usize,
 }
 
 impl FoldedFpn {
@@ -74,6 +76,35 @@ impl FoldedFpn {
             head: DenseChain {
                 layers: fold_mlp(&fpn.head),
             },
+            tiled_layers: 0,
+        }
+    }
+
+    /// Runs every layer it can on AMX tiles, or every layer in f32 (see [`Dense::set_tiles`]).
+    pub fn set_tiles(&mut self, tiles: bool) {
+        let chains = [
+            &mut self.pointnet1,
+            &mut self.pointnet2_rest,
+            &mut self.knn1_rest,
+            &mut self.knn2_rest,
+            &mut self.head,
+        ];
+        let singles = [
+            &mut self.pointnet2_point,
+            &mut self.pointnet2_pool,
+            &mut self.knn1_offset,
+            &mut self.knn1_feature,
+            &mut self.knn2_max,
+            &mut self.knn2_own,
+        ];
+        self.tiled_layers = 0;
+        for layer in chains
+            .into_iter()
+            .flat_map(|c| c.layers.iter_mut())
+            .chain(singles)
+        {
+            layer.set_tiles(tiles);
+            self.tiled_layers += usize::from(layer.tiles.is_some());
         }
     }
 }
@@ -112,13 +143,7 @@ fn fold_layer(linear: &Linear, norm: Option<&BatchNorm>) -> Dense {
             bias[c] = (bias[c] - mean[c]) * scale[c] + beta[c];
         }
     }
-    Dense {
-        d_in,
-        d_out,
-        weight,
-        bias,
-        relu: norm.is_some(),
-    }
+    Dense::new(d_in, d_out, weight, bias, norm.is_some())
 }
 
 fn values<const D: usize>(t: Tensor<D>) -> Vec<f32> {

@@ -1,5 +1,6 @@
 //! The Feature Proposal Network in burn, its configuration and its model files.
 
+mod amx;
 mod config;
 mod cpu_forward;
 mod dense;
@@ -10,8 +11,9 @@ mod input;
 mod mlp;
 mod segment;
 
+pub use amx::{available as tiles_available, tile_peak_gflops};
 pub use config::FpnConfig;
-pub use dense::{Dense, DenseChain};
+pub use dense::{Dense, DenseChain, Matmul};
 pub use file::{
     MANIFEST_FORMAT, ModelError, ModelFiles, ModelManifest, Provenance, default_model_dir,
 };

@@ -6,6 +6,7 @@ use std::time::Duration;
 
 use super::auth::ApiKey;
 use super::limits::Limits;
+use crate::model::Matmul;
 
 /// How the dynamic batcher groups requests into forward passes.
 #[derive(Debug, Clone, PartialEq, clap::Args)]
@@ -92,6 +93,10 @@ pub struct ServeConfig {
     /// Model directory (manifest.json + weights.bpk) to serve; default: the shipped model.
     #[arg(long, env = "USIP_MODEL")]
     pub model: Option<PathBuf>,
+    /// Matrix-product kernel: auto runs on AMX tiles where the CPU has them and a check at load
+    /// finds them within 1e-5 of f32 for this model; f32 and tiles force one or the other.
+    #[arg(long, env = "USIP_MATMUL", value_enum, default_value_t = Matmul::Auto)]
+    pub matmul: Matmul,
     #[command(flatten)]
     pub limits: Limits,
     #[command(flatten)]
@@ -118,6 +123,7 @@ impl ServeConfig {
             grpc_addr: any,
             http_addr: any,
             model: None,
+            matmul: Matmul::Auto,
             limits: Limits::default(),
             batching: BatchingConfig::default(),
             tls: super::tls::TlsArgs::default(),

@@ -1,0 +1,71 @@
+//! The check that decides whether a model may run on AMX tiles: their proposals against the f32
+//! path's, on a fixed street-like scene.
+
+use rand::{Rng, SeedableRng};
+use rand_pcg::Pcg64Mcg;
+
+use super::Keypoint;
+use crate::cloud::PointCloud;
+
+/// Largest difference [`crate::model::Matmul::Auto`] accepts between the tiled and the f32
+/// proposals on the calibration scene: a tenth of the 1e-4 the equivalence tests allow against
+/// burn's forward, since a trained network can amplify the tiles' rounding (1e-5 a product)
+/// well past it.
+pub const TILE_TOLERANCE: f32 = 1e-5;
+
+/// The largest difference between two sets of proposals, relative to the value where it
+/// exceeds 1 (positions far out are compared in relative terms, sigmas near 0 absolutely).
+pub fn proposal_difference(a: &[Vec<Keypoint>], b: &[Vec<Keypoint>]) -> f32 {
+    assert_eq!(a.len(), b.len());
+    let mut worst = 0.0f32;
+    for (x, y) in a.iter().zip(b) {
+        assert_eq!(x.len(), y.len());
+        for (p, q) in x.iter().zip(y) {
+            for (u, v) in p.position.iter().zip(&q.position) {
+                worst = worst.max((u - v).abs() / v.abs().max(1.0));
+            }
+            worst = worst.max((p.sigma - q.sigma).abs() / q.sigma.abs().max(1.0));
+        }
+    }
+    worst
+}
+
+/// A fixed scene of `n` points like a street scan: a ground plane, two facades, poles and a
+/// car-sized box, within 30 m.
+pub fn calibration_scene(n: usize) -> PointCloud {
+    let mut rng = Pcg64Mcg::seed_from_u64(0x05_1b);
+    let points = (0..n)
+        .map(|i| match i % 8 {
+            0..=3 => [
+                rng.random_range(-30.0..30.0),
+                rng.random_range(-10.0..10.0),
+                -1.7,
+            ],
+            4 => [
+                rng.random_range(-30.0..30.0),
+                10.0,
+                rng.random_range(-1.7..6.0),
+            ],
+            5 => [
+                rng.random_range(-30.0..30.0),
+                -10.0,
+                rng.random_range(-1.7..6.0),
+            ],
+            6 => {
+                let pole = [-20.0f32, -5.0, 12.0][i % 3];
+                let a = rng.random_range(0.0..std::f32::consts::TAU);
+                [
+                    pole + 0.2 * a.cos(),
+                    6.0 + 0.2 * a.sin(),
+                    rng.random_range(-1.7..4.0),
+                ]
+            }
+            _ => [
+                rng.random_range(4.0..8.5),
+                rng.random_range(-3.0..-1.2),
+                rng.random_range(-1.7..-0.2),
+            ],
+        })
+        .collect();
+    PointCloud::new(points)
+}
