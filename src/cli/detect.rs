@@ -53,7 +53,10 @@ impl DetectArgs {
         let dir = self.model.clone().unwrap_or_else(default_model_dir);
         let mut detector =
             UsipDetector::load(&dir).with_context(|| format!("loading model {}", dir.display()))?;
-        detector.set_matmul(self.matmul);
+        // Loading already chose by auto's calibration.
+        if self.matmul != Matmul::Auto {
+            detector.set_matmul(self.matmul);
+        }
         let options = DetectOptions {
             keypoint_count: self.keypoints,
             sigma_threshold: self.sigma_threshold,

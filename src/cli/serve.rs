@@ -36,7 +36,10 @@ pub fn load_model(
             UsipDetector::load(&dir).with_context(|| format!("loading model {}", dir.display()))?
         }
     };
-    detector.set_matmul(matmul);
+    // Loading already chose by auto's calibration.
+    if matmul != Matmul::Auto {
+        detector.set_matmul(matmul);
+    }
     tracing::info!(
         ?matmul,
         tiled_layers = detector.tiled_layers(),
