@@ -1,7 +1,7 @@
 //! f32 matrix products on Intel AMX tiles. Each f32 is split into a bf16 high part and a bf16
 //! low part, and `x w` is taken as `hi·hi + hi·lo + lo·hi`, accumulated in f32 by the tiles: each
-//! product keeps about 17 bits (relative error under 1.2e-5, against f32's 6e-8), at about three
-//! times the work of one bf16 product, where a tile does sixteen times an AVX-512 FMA's.
+//! product keeps about 17 bits (relative error under 1.2e-5, against f32's 6e-8) for three bf16
+//! tile products, each of which does sixteen times the multiply-adds of an AVX-512 FMA a cycle.
 //!
 //! No crate offers AMX kernels and the intrinsics are unstable, so the few tile instructions are
 //! written as inline assembly.
@@ -63,7 +63,7 @@ fn request_tiles() -> bool {
 /// bf16 nearest to `x` (ties to even), as its bit pattern.
 fn bf16_bits(x: f32) -> u16 {
     let u = x.to_bits();
-    ((u + 0x7fff + ((u >> 16) & 1)) >> 16) as u16
+    (u.wrapping_add(0x7fff + ((u >> 16) & 1)) >> 16) as u16
 }
 
 fn bf16_value(bits: u16) -> f32 {
@@ -117,13 +117,6 @@ impl PackedWeight {
         }
     }
 
-    pub fn d_in(&self) -> usize {
-        self.d_in
-    }
-
-    pub fn d_out(&self) -> usize {
-        self.d_out
-    }
 }
 
 /// `out[..rows * d_out] (+)= x[rows, d_in] w` on the tiles, single-threaded like
@@ -204,8 +197,9 @@ impl TileConfig {
 #[repr(C, align(64))]
 struct Accumulators([[f32; 256]; 4]);
 
-/// Tiles 0-3 accumulate a 32 x 32 block of the product (two A tiles in 4-5, two B tiles in 6-7),
-/// over every k step of the three terms, then go through memory into `out`.
+/// Tiles 0-3 accumulate a 32 x 32 block of the product (two A tiles in 4-5, two B tiles in 6-7)
+/// over every k step of the three terms; whole blocks load from and store to `out` directly,
+/// edge blocks are stored to `acc` and copied.
 ///
 /// # Safety
 /// The process must hold the tile permission, and `split` must be [`split_rows`]'s layout for
@@ -224,8 +218,8 @@ unsafe fn tile_product(
     let mut acc = Accumulators([[0.0; 256]; 4]);
     let base = split.as_ptr().cast::<u8>();
     // SAFETY (whole block): every tile load reads 16 rows of 64 bytes inside `split` (rows padded
-    // to 32, k steps inside each half) or inside one 16-line block of `w.blocks`; stores go to
-    // `acc`.
+    // to 32, k steps inside each half), inside one 16-line block of `w.blocks`, or inside a whole
+    // block of `out` (rows and columns checked by `whole`); stores go to such blocks or to `acc`.
     unsafe {
         asm!("ldtilecfg [{}]", in(reg) &config, options(nostack));
         for tile in (0..w.col_tiles).step_by(2) {
