@@ -11,6 +11,8 @@ use std::arch::asm;
 use std::cell::RefCell;
 use std::sync::OnceLock;
 
+use super::dense::bias_act;
+
 /// Tile rows (of A and of the accumulators) and the k-depth of one tile in bf16 elements.
 const TILE_ROWS: usize = 16;
 const TILE_K: usize = 32;
@@ -119,8 +121,16 @@ impl PackedWeight {
 }
 
 /// `out[..rows * d_out] (+)= x[rows, d_in] w` on the tiles, single-threaded like
-/// [`super::dense::matmul`]. Panics unless [`available`].
-pub fn product(x: &[f32], rows: usize, w: &PackedWeight, out: &mut [f32], accumulate: bool) {
+/// [`super::dense::matmul`], then `bias_relu`'s bias and ReLU (as [`bias_act`]) on each chunk of
+/// rows while it is still in cache. Panics unless [`available`].
+pub fn product(
+    x: &[f32],
+    rows: usize,
+    w: &PackedWeight,
+    out: &mut [f32],
+    accumulate: bool,
+    bias_relu: Option<(&[f32], bool)>,
+) {
     assert!(available(), "AMX tiles are not available on this machine");
     assert!(x.len() >= rows * w.d_in && out.len() >= rows * w.d_out);
     if rows == 0 {
@@ -132,7 +142,7 @@ pub fn product(x: &[f32], rows: usize, w: &PackedWeight, out: &mut [f32], accumu
         // `tile_product` reads, and the asserts above bound its writes to `out`.
         #[cfg(target_arch = "x86_64")]
         unsafe {
-            tile_product(split, rows, w, out, accumulate)
+            tile_product(split, rows, w, out, accumulate, bias_relu)
         };
     });
 }
@@ -210,6 +220,7 @@ unsafe fn tile_product(
     w: &PackedWeight,
     out: &mut [f32],
     accumulate: bool,
+    bias_relu: Option<(&[f32], bool)>,
 ) {
     let steps = w.k_pad / TILE_K;
     let row_bytes = 2 * w.k_pad * 2;
@@ -372,6 +383,10 @@ unsafe fn tile_product(
                     store_block(&acc, first, rows, tile, w.d_out, out, accumulate);
                 }
             }
+            if let Some((bias, relu)) = bias_relu {
+                let end = rows.min(chunk + CHUNK_ROWS);
+                bias_act(&mut out[chunk * w.d_out..end * w.d_out], bias, relu);
+            }
         }
         asm!("tilerelease", options(nostack));
     }
@@ -525,9 +540,12 @@ mod tests {
             let weight = values(d_in * d_out, 2 * i as u64 + 2);
             let w = PackedWeight::new(&weight, d_in, d_out);
             let mut out = vec![f32::NAN; rows * d_out];
-            product(&x, rows, &w, &mut out, false);
+            product(&x, rows, &w, &mut out, false, None);
             let mut summed = vec![1.0f32; rows * d_out];
-            product(&x, rows, &w, &mut summed, true);
+            product(&x, rows, &w, &mut summed, true, None);
+            let bias = values(d_out, 99);
+            let mut activated = vec![f32::NAN; rows * d_out];
+            product(&x, rows, &w, &mut activated, false, Some((&bias, true)));
             for r in 0..rows {
                 for c in 0..d_out {
                     let (mut exact, mut scale) = (0.0f64, 0.0f64);
@@ -549,6 +567,8 @@ mod tests {
                         (summed - exact).abs() <= 2e-5 * scale + 2e-7,
                         "accumulated at ({r}, {c}): {summed} against {exact}"
                     );
+                    let want = (got + bias[c] as f64).max(0.0);
+                    assert!((activated[r * d_out + c] as f64 - want).abs() <= 1e-6 * (1.0 + want));
                 }
             }
         }

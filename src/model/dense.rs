@@ -57,7 +57,7 @@ impl Dense {
     /// `out[..rows * d_out] = x W`, without bias or activation.
     pub fn product(&self, x: &[f32], rows: usize, out: &mut [f32]) {
         match &self.tiles {
-            Some(w) => amx::product(x, rows, w, out, false),
+            Some(w) => amx::product(x, rows, w, out, false, None),
             None => matmul(x, rows, self.d_in, &self.weight, self.d_out, out, false),
         }
     }
@@ -70,8 +70,13 @@ impl Dense {
             out.resize(n, 0.0);
         }
         let out = &mut out[..n];
-        self.product(x, rows, out);
-        bias_act(out, &self.bias, self.relu);
+        match &self.tiles {
+            Some(w) => amx::product(x, rows, w, out, false, Some((&self.bias, self.relu))),
+            None => {
+                matmul(x, rows, self.d_in, &self.weight, self.d_out, out, false);
+                bias_act(out, &self.bias, self.relu);
+            }
+        }
     }
 
     /// The rows `range` of the weight as a layer of their own, without bias or activation (the
