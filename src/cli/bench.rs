@@ -462,15 +462,12 @@ fn describe_matmul(detector: &UsipDetector, work: f64, network: f64) -> String {
         Some(d) => {
             format!("calibration difference {d:.1e} against f32, tolerance {TILE_TOLERANCE:.0e}")
         }
-        None => "unchecked".into(),
+        None if detector.tiled_layers() > 0 => "forced by --matmul tiles, unchecked".into(),
+        None if tiles_available() => "forced by --matmul f32".into(),
+        None => "no AMX tiles on this CPU".into(),
     };
     if detector.tiled_layers() == 0 {
-        let why = if tiles_available() {
-            check
-        } else {
-            "no AMX tiles on this CPU".into()
-        };
-        return format!("f32 FMA (gemm crate) on every layer ({why})");
+        return format!("f32 FMA (gemm crate) on every layer ({check})");
     }
     let peak = tile_peak_gflops();
     format!(
