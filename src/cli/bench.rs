@@ -109,19 +109,23 @@ impl BenchArgs {
                 PointCloud::new(reduction.prepare(c, &mut Pcg64Mcg::seed_from_u64(i as u64)))
             })
             .collect();
-        let mut detector = self.load_detector()?;
+        let mut detector = match &self.model {
+            Some(dir) => UsipDetector::load(dir)?,
+            None => UsipDetector::random(
+                FpnConfig::by_name(&self.config)
+                    .with_context(|| format!("unknown config {}", self.config))?,
+                1,
+            ),
+        };
         if self.matmul != Matmul::Auto {
             detector.set_matmul(self.matmul);
         }
         // The same weights in f32, to time the network both ways.
-        let f32_twin = match detector.tiled_layers() {
-            0 => None,
-            _ => {
-                let mut twin = self.load_detector()?;
-                twin.set_matmul(Matmul::F32);
-                Some(twin)
-            }
-        };
+        let f32_twin = (detector.tiled_layers() > 0).then(|| {
+            let mut twin = detector.clone();
+            twin.set_matmul(Matmul::F32);
+            twin
+        });
         let config = detector.config().clone();
         let options = DetectOptions {
             keypoint_count: self.keypoints.min(config.nodes),
@@ -230,17 +234,6 @@ impl BenchArgs {
             self.time_batch(&detector, &raw, &options)?;
         }
         Ok(())
-    }
-
-    fn load_detector(&self) -> anyhow::Result<UsipDetector> {
-        Ok(match &self.model {
-            Some(dir) => UsipDetector::load(dir)?,
-            None => UsipDetector::random(
-                FpnConfig::by_name(&self.config)
-                    .with_context(|| format!("unknown config {}", self.config))?,
-                1,
-            ),
-        })
     }
 
     fn time_usip(

@@ -23,7 +23,7 @@ use super::{
 pub const DEFAULT_MAX_POINTS: usize = 2_000_000;
 
 /// The USIP network as a [`Detector`].
-#[derive(Debug)]
+#[derive(Debug, Clone)]
 pub struct UsipDetector {
     fpn: Fpn,
     /// The same weights, BN folded, for the CPU inference path.

@@ -79,8 +79,9 @@ pub fn split(x: f32) -> [u16; 2] {
     [hi, bf16_bits(x - bf16_value(hi))]
 }
 
-/// A weight `[d_in, d_out]` laid out for the tiles: its high and its low bf16 parts, padded to 32-deep k steps and 16-wide column tiles, block after block in the
-/// pair-interleaved order `tdpbf16ps` reads B in.
+/// A weight `[d_in, d_out]` laid out for the tiles: its high and its low bf16 parts, padded to
+/// 32-deep k steps and 16-wide column tiles, block after block in the pair-interleaved order
+/// `tdpbf16ps` reads B in.
 #[derive(Debug, Clone, PartialEq)]
 pub struct PackedWeight {
     d_in: usize,
