@@ -353,6 +353,9 @@ fn assert_same_proposals(detector: &mut UsipDetector, clouds: &[PointCloud], ker
     let reference = detector.propose_reference(&refs).unwrap();
     for &matmul in kernels {
         detector.set_matmul(matmul);
+        if matmul == Matmul::Tiles && tiles_available() {
+            assert!(detector.tiled_layers() > 0, "tiles forced but none used");
+        }
         let fast = detector.propose(&refs).unwrap();
         assert_eq!(fast.len(), clouds.len());
         assert!(fast.iter().all(|f| f.len() == detector.config().nodes));

@@ -109,17 +109,15 @@ impl BenchArgs {
                 PointCloud::new(reduction.prepare(c, &mut Pcg64Mcg::seed_from_u64(i as u64)))
             })
             .collect();
-        let mut detector = match &self.model {
-            Some(dir) => UsipDetector::load(dir)?,
-            None => UsipDetector::random(
+        let detector = match &self.model {
+            Some(dir) => UsipDetector::load_with(dir, self.matmul)?,
+            None => UsipDetector::random_with(
                 FpnConfig::by_name(&self.config)
                     .with_context(|| format!("unknown config {}", self.config))?,
                 1,
+                self.matmul,
             ),
         };
-        if self.matmul != Matmul::Auto {
-            detector.set_matmul(self.matmul);
-        }
         // The same weights in f32, to time the network both ways.
         let f32_twin = (detector.tiled_layers() > 0).then(|| {
             let mut twin = detector.clone();
@@ -188,7 +186,7 @@ impl BenchArgs {
         }
         println!(
             "\nmatrix products: {}",
-            describe_matmul(&detector, work, med(&s.network))
+            describe_matmul(&detector, self.matmul, work, med(&s.network))
         );
         println!(
             "\nnetwork: {:.2} GFLOP a cloud as the paper's network computes it ({:.2} GFLOP after the exact per-node factoring, the work this path does); {:.1} GFLOPS folded path, {:.1} GFLOPS burn forward (paper FLOPs / time)",
@@ -450,14 +448,15 @@ impl BenchArgs {
 
 /// Which kernel the timed network used and, for AMX tiles, their measured peak beside the
 /// network's achieved rate.
-fn describe_matmul(detector: &UsipDetector, work: f64, network: f64) -> String {
+fn describe_matmul(detector: &UsipDetector, matmul: Matmul, work: f64, network: f64) -> String {
     let check = match detector.tile_difference() {
         Some(d) => {
             format!("calibration difference {d:.1e} against f32, tolerance {TILE_TOLERANCE:.0e}")
         }
+        None if !tiles_available() => "no AMX tiles on this CPU".into(),
+        None if matmul == Matmul::F32 => "forced by --matmul f32".into(),
         None if detector.tiled_layers() > 0 => "forced by --matmul tiles, unchecked".into(),
-        None if tiles_available() => "forced by --matmul f32".into(),
-        None => "no AMX tiles on this CPU".into(),
+        None => "no layer is wide enough for the tiles".into(),
     };
     if detector.tiled_layers() == 0 {
         return format!("f32 FMA (gemm crate) on every layer ({check})");

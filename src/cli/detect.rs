@@ -51,12 +51,8 @@ pub enum OutputFormat {
 impl DetectArgs {
     pub fn run(self) -> anyhow::Result<()> {
         let dir = self.model.clone().unwrap_or_else(default_model_dir);
-        let mut detector =
-            UsipDetector::load(&dir).with_context(|| format!("loading model {}", dir.display()))?;
-        // Loading already chose by auto's calibration.
-        if self.matmul != Matmul::Auto {
-            detector.set_matmul(self.matmul);
-        }
+        let detector = UsipDetector::load_with(&dir, self.matmul)
+            .with_context(|| format!("loading model {}", dir.display()))?;
         let options = DetectOptions {
             keypoint_count: self.keypoints,
             sigma_threshold: self.sigma_threshold,

@@ -26,20 +26,18 @@ pub fn load_model(
     random_config: Option<&str>,
     matmul: Matmul,
 ) -> anyhow::Result<(Arc<dyn Detector>, ModelInfo)> {
-    let mut detector = match random_config {
-        Some(name) => UsipDetector::random(
+    let detector = match random_config {
+        Some(name) => UsipDetector::random_with(
             FpnConfig::by_name(name).with_context(|| format!("unknown config {name}"))?,
             1,
+            matmul,
         ),
         None => {
             let dir = model.map_or_else(default_model_dir, Path::to_path_buf);
-            UsipDetector::load(&dir).with_context(|| format!("loading model {}", dir.display()))?
+            UsipDetector::load_with(&dir, matmul)
+                .with_context(|| format!("loading model {}", dir.display()))?
         }
     };
-    // Loading already chose by auto's calibration.
-    if matmul != Matmul::Auto {
-        detector.set_matmul(matmul);
-    }
     tracing::info!(
         ?matmul,
         tiled_layers = detector.tiled_layers(),

@@ -9,7 +9,7 @@ use crate::cloud::PointCloud;
 
 /// Largest difference [`crate::model::Matmul::Auto`] accepts between the tiled and the f32
 /// proposals on the calibration scene: a tenth of the 1e-4 the equivalence tests allow against
-/// burn's forward, since a trained network can amplify the tiles' rounding (1e-5 a product)
+/// burn's forward, since a trained network can amplify the tiles' rounding (about 1e-5 a product)
 /// well past it.
 pub const TILE_TOLERANCE: f32 = 1e-5;
 
@@ -21,10 +21,19 @@ pub fn proposal_difference(a: &[Vec<Keypoint>], b: &[Vec<Keypoint>]) -> f32 {
     for (x, y) in a.iter().zip(b) {
         assert_eq!(x.len(), y.len());
         for (p, q) in x.iter().zip(y) {
-            for (u, v) in p.position.iter().zip(&q.position) {
-                worst = worst.max((u - v).abs() / v.abs().max(1.0));
+            let values = p
+                .position
+                .iter()
+                .zip(&q.position)
+                .chain([(&p.sigma, &q.sigma)]);
+            for (u, v) in values {
+                let d = (u - v).abs() / v.abs().max(1.0);
+                // `max` would drop a NaN, and a NaN proposal must fail every comparison.
+                if d.is_nan() {
+                    return f32::NAN;
+                }
+                worst = worst.max(d);
             }
-            worst = worst.max((p.sigma - q.sigma).abs() / q.sigma.abs().max(1.0));
         }
     }
     worst
@@ -68,4 +77,27 @@ pub fn calibration_scene(n: usize) -> PointCloud {
         })
         .collect();
     PointCloud::new(points)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn at(x: f32, sigma: f32) -> Keypoint {
+        Keypoint {
+            position: [x, 0.0, 0.0],
+            sigma,
+        }
+    }
+
+    #[test]
+    fn differences_are_relative_beyond_one_and_nan_is_never_within_tolerance() {
+        let reference = vec![vec![at(20.0, 0.5), at(0.1, 0.2)]];
+        // 20.01 against 20: 5e-4 relative; sigma 0.5004 against 0.5: 4e-4 absolute.
+        let d = proposal_difference(&[vec![at(20.01, 0.5004), at(0.1, 0.2)]], &reference);
+        assert!((d - 5e-4).abs() < 1e-6, "{d}");
+        let d = proposal_difference(&[vec![at(20.0, 0.5), at(0.1, f32::NAN)]], &reference);
+        assert!(d.is_nan());
+        assert_eq!(proposal_difference(&reference, &reference), 0.0);
+    }
 }

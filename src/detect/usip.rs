@@ -38,13 +38,23 @@ pub struct UsipDetector {
 impl UsipDetector {
     /// Loads a model directory onto the default compute device (BURN_DEVICE overrides it).
     pub fn load(dir: &std::path::Path) -> Result<Self, ModelError> {
+        Self::load_with(dir, Matmul::Auto)
+    }
+
+    /// [`Self::load`] with the matrix products chosen by `matmul` (only auto calibrates).
+    pub fn load_with(dir: &std::path::Path, matmul: Matmul) -> Result<Self, ModelError> {
         let device = Device::default();
         let (fpn, manifest) = ModelFiles::new(dir).load(&device)?;
-        Ok(Self::from_parts(fpn, manifest, device))
+        Ok(Self::from_parts_with(fpn, manifest, device, matmul))
     }
 
     /// A randomly initialised network (tests, benchmarks); the seed fixes the weights.
     pub fn random(config: FpnConfig, seed: u64) -> Self {
+        Self::random_with(config, seed, Matmul::Auto)
+    }
+
+    /// [`Self::random`] with the matrix products chosen by `matmul`.
+    pub fn random_with(config: FpnConfig, seed: u64, matmul: Matmul) -> Self {
         let device = Device::default();
         device.seed(seed);
         let fpn = Fpn::new(&config, &device);
@@ -56,11 +66,21 @@ impl UsipDetector {
             provenance: Provenance::default(),
             weights_sha256: String::new(),
         };
-        Self::from_parts(fpn, manifest, device)
+        Self::from_parts_with(fpn, manifest, device, matmul)
     }
 
     /// The detector of these weights, its matrix products chosen by [`Matmul::Auto`].
     pub fn from_parts(fpn: Fpn, manifest: ModelManifest, device: Device) -> Self {
+        Self::from_parts_with(fpn, manifest, device, Matmul::Auto)
+    }
+
+    /// The detector of these weights, its matrix products chosen by `matmul`.
+    pub fn from_parts_with(
+        fpn: Fpn,
+        manifest: ModelManifest,
+        device: Device,
+        matmul: Matmul,
+    ) -> Self {
         let mut detector = Self {
             folded: FoldedFpn::from_fpn(&fpn, &manifest.config),
             tile_difference: None,
@@ -68,7 +88,7 @@ impl UsipDetector {
             manifest,
             device,
         };
-        detector.set_matmul(Matmul::Auto);
+        detector.set_matmul(matmul);
         detector
     }
 

@@ -1,7 +1,8 @@
 //! f32 matrix products on Intel AMX tiles. Each f32 is split into a bf16 high part and a bf16
-//! low part, and `x w` is taken as `hi·hi + hi·lo + lo·hi`, accumulated in f32 by the tiles: each
-//! product keeps about 17 bits (relative error under 1.2e-5, against f32's 6e-8) for three bf16
-//! tile products, each of which does sixteen times the multiply-adds of an AVX-512 FMA a cycle.
+//! low part, and `x w` is taken as `hi·hi + hi·lo + lo·hi`, accumulated in f32 by the tiles. The
+//! two parts together keep 16 of f32's 24 bits, so a product is off by at most 3·2^-16 (4.6e-5)
+//! relative (about 1e-5 typically; f32 rounds to 6e-8), for three bf16 tile products, each of
+//! which does sixteen times the multiply-adds of an AVX-512 FMA a cycle.
 //!
 //! No crate offers AMX kernels and the intrinsics are unstable, so the few tile instructions are
 //! written as inline assembly.
@@ -89,8 +90,9 @@ pub struct PackedWeight {
     /// `d_in` rounded up to whole k steps.
     k_pad: usize,
     col_tiles: usize,
-    /// `[part (high, low)][k step][column tile]` blocks of 16 lines: line `p`, element `2c + i`
-    /// holds that part of `w[k0 + 2p + i][c0 + c]`.
+    /// `[k step][column tile][part (high, low)]` blocks of 16 lines: line `p`, element `2c + i`
+    /// holds that part of `w[k0 + 2p + i][c0 + c]`. A pair of column tiles' four blocks are then
+    /// 1 KiB apart, which the kernel reaches by fixed displacements.
     blocks: Vec<Line>,
 }
 
@@ -105,7 +107,7 @@ impl PackedWeight {
             for k in 0..d_in {
                 let (step, depth) = (k / TILE_K, k % TILE_K);
                 for c in 0..d_out {
-                    let block = (part * steps + step) * col_tiles + c / 16;
+                    let block = (step * col_tiles + c / 16) * 2 + part;
                     let line = &mut blocks[block * TILE_ROWS + depth / 2];
                     line.0[(c % 16) * 2 + depth % 2] = split(weight[k * d_out + c])[part];
                 }
@@ -148,26 +150,31 @@ pub fn product(
     });
 }
 
-/// Writes x as rows of `[hi parts | lo parts]`, each half `k_pad` wide, rows padded with zeros
-/// to whole 32-row blocks (the tiles read them; their products are never stored).
+/// Writes x as rows of k steps, each step its 32 high parts then its 32 low parts (so a tile of
+/// low parts sits 64 bytes after its high parts), rows padded with zeros to whole 32-row blocks
+/// and depth to whole steps (the tiles read the padding; products in padded rows are never
+/// stored, and padded depth meets zero weights).
 #[multiversion::multiversion(targets("x86_64+avx512f+avx512bw+avx512vl+avx2+fma"))]
 fn split_rows(x: &[f32], rows: usize, d_in: usize, k_pad: usize, lines: &mut Vec<Line>) {
     let padded = rows.div_ceil(BLOCK_ROWS) * BLOCK_ROWS;
     lines.resize(padded * 2 * k_pad / TILE_K, Line::default());
     let values = lines_as_bits(lines);
     for (r, row) in values.chunks_exact_mut(2 * k_pad).enumerate() {
-        let (hi, lo) = row.split_at_mut(k_pad);
         if r >= rows {
-            hi.fill(0);
-            lo.fill(0);
+            row.fill(0);
             continue;
         }
         let src = &x[r * d_in..(r + 1) * d_in];
-        for ((h, l), &v) in hi.iter_mut().zip(lo.iter_mut()).zip(src) {
-            [*h, *l] = split(v);
+        for (step, parts) in row.chunks_exact_mut(2 * TILE_K).enumerate() {
+            let (hi, lo) = parts.split_at_mut(TILE_K);
+            let depth = src.len().saturating_sub(step * TILE_K).min(TILE_K);
+            let chunk = &src[step * TILE_K..step * TILE_K + depth];
+            for ((h, l), &v) in hi.iter_mut().zip(lo.iter_mut()).zip(chunk) {
+                [*h, *l] = split(v);
+            }
+            hi[depth..].fill(0);
+            lo[depth..].fill(0);
         }
-        hi[d_in..].fill(0);
-        lo[d_in..].fill(0);
     }
 }
 
@@ -203,13 +210,12 @@ impl TileConfig {
     }
 }
 
-/// Four f32 accumulator tiles as stored: rows 0-15 and 16-31 of a block, by two column tiles.
+/// An edge block's product, row-major 32 x 32, where the tiles store it as they would into `out`.
 #[repr(C, align(64))]
-struct Accumulators([[f32; 256]; 4]);
+struct EdgeBlock([f32; BLOCK_ROWS * 32]);
 
-/// Tiles 0-3 accumulate a 32 x 32 block of the product (two A tiles in 4-5, two B tiles in 6-7)
-/// over every k step of the three terms; whole blocks load from and store to `out` directly,
-/// edge blocks are stored to `acc` and copied.
+/// Computes every 32 x 32 block of the product (see [`block_product`]); whole blocks load from
+/// and store to `out` directly, edge blocks go through an [`EdgeBlock`] and are copied.
 ///
 /// # Safety
 /// The process must hold the tile permission, and `split` must be [`split_rows`]'s layout for
@@ -223,173 +229,196 @@ unsafe fn tile_product(
     accumulate: bool,
     bias_relu: Option<(&[f32], bool)>,
 ) {
-    let steps = w.k_pad / TILE_K;
     let row_bytes = 2 * w.k_pad * 2;
+    let mut edge = EdgeBlock([0.0; BLOCK_ROWS * 32]);
     let config = TileConfig::all_full();
-    let mut acc = Accumulators([[0.0; 256]; 4]);
-    let base = split.as_ptr().cast::<u8>();
-    // SAFETY (whole block): every tile load reads 16 rows of 64 bytes inside `split` (rows padded
-    // to 32, k steps inside each half), inside one 16-line block of `w.blocks`, or inside a whole
-    // block of `out` (rows and columns checked by `whole`); stores go to such blocks or to `acc`.
-    unsafe {
-        asm!("ldtilecfg [{}]", in(reg) &config, options(nostack));
-        for chunk in (0..rows).step_by(CHUNK_ROWS) {
-            for tile in (0..w.col_tiles).step_by(2) {
-                let pair = tile + 1 < w.col_tiles;
-                for first in (chunk..rows.min(chunk + CHUNK_ROWS)).step_by(BLOCK_ROWS) {
-                    // A whole block goes straight between the tiles and `out`; a block over the last
-                    // row or column goes through `acc`.
-                    let whole = first + BLOCK_ROWS <= rows
-                        && (tile + 1 + usize::from(pair)) * 16 <= w.d_out;
-                    // Dereferenced only for a whole block (tile 1 aliases tile 0 when there is no
-                    // second column tile, and is then neither read for use nor stored).
-                    let c00 = out.as_mut_ptr().wrapping_add(first * w.d_out + tile * 16);
-                    let c10 = c00.wrapping_add(TILE_ROWS * w.d_out);
-                    let out_stride = w.d_out * 4;
-                    if whole && accumulate {
-                        asm!(
-                            "tileloadd tmm0, [{c00} + {stride}*1]",
-                            "tileloadd tmm1, [{c01} + {stride}*1]",
-                            "tileloadd tmm2, [{c10} + {stride}*1]",
-                            "tileloadd tmm3, [{c11} + {stride}*1]",
-                            c00 = in(reg) c00,
-                            c01 = in(reg) c00.wrapping_add(16 * usize::from(pair)),
-                            c10 = in(reg) c10,
-                            c11 = in(reg) c10.wrapping_add(16 * usize::from(pair)),
-                            stride = in(reg) out_stride,
-                            options(nostack, readonly)
-                        );
-                    } else {
-                        asm!(
-                            "tilezero tmm0",
-                            "tilezero tmm1",
-                            "tilezero tmm2",
-                            "tilezero tmm3",
-                            options(nostack)
-                        );
-                    }
-                    // Per k step: hi·hi, then lo·hi on the same B tiles, then hi·lo on the same
-                    // rows, so ten tile loads feed twelve tile products.
-                    for step in 0..steps {
-                        let a0 = base.add(first * row_bytes + step * TILE_K * 2);
-                        let a1 = a0.add(TILE_ROWS * row_bytes);
-                        let lo = w.k_pad * 2;
-                        let b0 = w
-                            .blocks
-                            .as_ptr()
-                            .add((step * w.col_tiles + tile) * TILE_ROWS);
-                        let b0_lo = b0.add(steps * w.col_tiles * TILE_ROWS);
-                        if pair {
-                            asm!(
-                                "tileloadd tmm4, [{a0} + {stride}*1]",
-                                "tileloadd tmm6, [{b0} + {line}*1]",
-                                "tdpbf16ps tmm0, tmm4, tmm6",
-                                "tileloadd tmm7, [{b1} + {line}*1]",
-                                "tdpbf16ps tmm1, tmm4, tmm7",
-                                "tileloadd tmm5, [{a1} + {stride}*1]",
-                                "tdpbf16ps tmm2, tmm5, tmm6",
-                                "tdpbf16ps tmm3, tmm5, tmm7",
-                                "tileloadd tmm4, [{a0_lo} + {stride}*1]",
-                                "tdpbf16ps tmm0, tmm4, tmm6",
-                                "tdpbf16ps tmm1, tmm4, tmm7",
-                                "tileloadd tmm5, [{a1_lo} + {stride}*1]",
-                                "tdpbf16ps tmm2, tmm5, tmm6",
-                                "tdpbf16ps tmm3, tmm5, tmm7",
-                                "tileloadd tmm4, [{a0} + {stride}*1]",
-                                "tileloadd tmm6, [{b0_lo} + {line}*1]",
-                                "tdpbf16ps tmm0, tmm4, tmm6",
-                                "tileloadd tmm7, [{b1_lo} + {line}*1]",
-                                "tdpbf16ps tmm1, tmm4, tmm7",
-                                "tileloadd tmm5, [{a1} + {stride}*1]",
-                                "tdpbf16ps tmm2, tmm5, tmm6",
-                                "tdpbf16ps tmm3, tmm5, tmm7",
-                                a0 = in(reg) a0,
-                                a1 = in(reg) a1,
-                                a0_lo = in(reg) a0.add(lo),
-                            a1_lo = in(reg) a1.add(lo),
-                                b0 = in(reg) b0,
-                                b1 = in(reg) b0.add(TILE_ROWS),
-                                b0_lo = in(reg) b0_lo,
-                                b1_lo = in(reg) b0_lo.add(TILE_ROWS),
-                                stride = in(reg) row_bytes,
-                                line = in(reg) 64usize,
-                                options(nostack, readonly)
-                            );
-                        } else {
-                            asm!(
-                                "tileloadd tmm4, [{a0} + {stride}*1]",
-                                "tileloadd tmm6, [{b0} + {line}*1]",
-                                "tdpbf16ps tmm0, tmm4, tmm6",
-                                "tileloadd tmm5, [{a1} + {stride}*1]",
-                                "tdpbf16ps tmm2, tmm5, tmm6",
-                                "tileloadd tmm4, [{a0_lo} + {stride}*1]",
-                                "tdpbf16ps tmm0, tmm4, tmm6",
-                                "tileloadd tmm5, [{a1_lo} + {stride}*1]",
-                                "tdpbf16ps tmm2, tmm5, tmm6",
-                                "tileloadd tmm4, [{a0} + {stride}*1]",
-                                "tileloadd tmm6, [{b0_lo} + {line}*1]",
-                                "tdpbf16ps tmm0, tmm4, tmm6",
-                                "tileloadd tmm5, [{a1} + {stride}*1]",
-                                "tdpbf16ps tmm2, tmm5, tmm6",
-                                a0 = in(reg) a0,
-                                a1 = in(reg) a1,
-                                a0_lo = in(reg) a0.add(lo),
-                            a1_lo = in(reg) a1.add(lo),
-                                b0 = in(reg) b0,
-                                b0_lo = in(reg) b0_lo,
-                                stride = in(reg) row_bytes,
-                                line = in(reg) 64usize,
-                                options(nostack, readonly)
-                            );
-                        }
-                    }
-                    if whole {
-                        if pair {
-                            asm!(
-                                "tilestored [{c00} + {stride}*1], tmm0",
-                                "tilestored [{c01} + {stride}*1], tmm1",
-                                "tilestored [{c10} + {stride}*1], tmm2",
-                                "tilestored [{c11} + {stride}*1], tmm3",
-                                c00 = in(reg) c00,
-                                c01 = in(reg) c00.wrapping_add(16),
-                                c10 = in(reg) c10,
-                                c11 = in(reg) c10.wrapping_add(16),
-                                stride = in(reg) out_stride,
-                                options(nostack)
-                            );
-                        } else {
-                            asm!(
-                                "tilestored [{c00} + {stride}*1], tmm0",
-                                "tilestored [{c10} + {stride}*1], tmm2",
-                                c00 = in(reg) c00,
-                                c10 = in(reg) c10,
-                                stride = in(reg) out_stride,
-                                options(nostack)
-                            );
-                        }
-                        continue;
-                    }
-                    asm!(
-                        "tilestored [{t0} + {line}*1], tmm0",
-                        "tilestored [{t1} + {line}*1], tmm1",
-                        "tilestored [{t2} + {line}*1], tmm2",
-                        "tilestored [{t3} + {line}*1], tmm3",
-                        t0 = in(reg) acc.0[0].as_mut_ptr(),
-                        t1 = in(reg) acc.0[1].as_mut_ptr(),
-                        t2 = in(reg) acc.0[2].as_mut_ptr(),
-                        t3 = in(reg) acc.0[3].as_mut_ptr(),
-                        line = in(reg) 64usize,
-                        options(nostack)
-                    );
-                    store_block(&acc, first, rows, tile, w.d_out, out, accumulate);
+    // The tile configuration is mode state, like MXCSR: only ldtilecfg, tilerelease and the
+    // kernel's context switches change it, and the compiler emits none of them, so it holds
+    // from here to the release below (configuring each block instead cost 40%).
+    // SAFETY: reads the 64-byte configuration.
+    unsafe { asm!("ldtilecfg [{}]", in(reg) &config, options(nostack, readonly)) };
+    for chunk in (0..rows).step_by(CHUNK_ROWS) {
+        for tile in (0..w.col_tiles).step_by(2) {
+            let pair = tile + 1 < w.col_tiles;
+            for first in (chunk..rows.min(chunk + CHUNK_ROWS)).step_by(BLOCK_ROWS) {
+                let whole =
+                    first + BLOCK_ROWS <= rows && (tile + 1 + usize::from(pair)) * 16 <= w.d_out;
+                let block = Block {
+                    // SAFETY: rows are padded to whole blocks, so both bands lie inside `split`.
+                    a: unsafe { split.as_ptr().cast::<u8>().add(first * row_bytes) },
+                    row_bytes,
+                    // SAFETY: block (step 0, `tile`, high) is inside `w.blocks`.
+                    b: unsafe { w.blocks.as_ptr().add(tile * 2 * TILE_ROWS).cast::<u8>() },
+                    step_bytes: w.col_tiles * 2 * 1024,
+                    steps: w.k_pad / TILE_K,
+                    pair,
+                };
+                if whole {
+                    // SAFETY: `whole` puts all 32 rows and every stored column inside `out`.
+                    let c = unsafe { out.as_mut_ptr().add(first * w.d_out + tile * 16) };
+                    unsafe { block_product(&block, c, w.d_out * 4, accumulate) };
+                } else {
+                    let c = edge.0.as_mut_ptr();
+                    // SAFETY: an edge block is 32 rows of 32 floats, the tiles' full extent.
+                    unsafe { block_product(&block, c, 32 * 4, false) };
+                    store_edge(&edge, first, rows, tile, w.d_out, out, accumulate);
                 }
             }
-            if let Some((bias, relu)) = bias_relu {
-                let end = rows.min(chunk + CHUNK_ROWS);
-                bias_act(&mut out[chunk * w.d_out..end * w.d_out], bias, relu);
-            }
         }
-        asm!("tilerelease", options(nostack));
+        if let Some((bias, relu)) = bias_relu {
+            let end = rows.min(chunk + CHUNK_ROWS);
+            bias_act(&mut out[chunk * w.d_out..end * w.d_out], bias, relu);
+        }
+    }
+    // SAFETY: returns the tiles to their initial state; no tile data is live.
+    unsafe { asm!("tilerelease", options(nostack, nomem)) };
+}
+
+/// One 32 x 32 block's operands: two 16-row bands of the split x from `a`, and one or two column
+/// tiles of the packed weight from `b`, over `steps` k steps.
+struct Block {
+    a: *const u8,
+    row_bytes: usize,
+    b: *const u8,
+    step_bytes: usize,
+    steps: usize,
+    pair: bool,
+}
+
+/// Tiles 0-3 accumulate the block (rows 0-15 and 16-31 by column tiles 0 and 1; A tiles in 4-5,
+/// B tiles in 6-7), from zero or from `c` when `load`, and are stored to `c` with `c_stride`.
+/// Per k step: hi·hi, then lo·hi on the same B tiles, then hi·lo on the same rows, so ten tile
+/// loads feed twelve tile products. The whole life of the tiles' data is this one asm block,
+/// which declares them clobbered.
+///
+/// # Safety
+/// The tiles must be configured as [`TileConfig::all_full`]; `block` must point at its operands
+/// as [`tile_product`] builds them, and `c` at 32 rows of `c_stride` bytes holding 16 floats (32
+/// with `block.pair`) each.
+#[cfg(target_arch = "x86_64")]
+unsafe fn block_product(block: &Block, c: *mut f32, c_stride: usize, load: bool) {
+    // SAFETY: the caller's contract; every load stays inside the operands, every store in `c`.
+    unsafe {
+        let c_low = c.cast::<u8>().add(TILE_ROWS * c_stride);
+        let a_low = block.a.add(TILE_ROWS * block.row_bytes);
+        if block.pair {
+            asm!(
+                "test {load}, {load}",
+                "jz 2f",
+                "tileloadd tmm0, [{c} + {cs}*1]",
+                "tileloadd tmm1, [{c} + {cs}*1 + 64]",
+                "tileloadd tmm2, [{c_low} + {cs}*1]",
+                "tileloadd tmm3, [{c_low} + {cs}*1 + 64]",
+                "jmp 3f",
+                "2:",
+                "tilezero tmm0",
+                "tilezero tmm1",
+                "tilezero tmm2",
+                "tilezero tmm3",
+                "3:",
+                "tileloadd tmm4, [{a} + {st}*1]",
+                "tileloadd tmm6, [{b} + {line}*1]",
+                "tdpbf16ps tmm0, tmm4, tmm6",
+                "tileloadd tmm7, [{b} + {line}*1 + 2048]",
+                "tdpbf16ps tmm1, tmm4, tmm7",
+                "tileloadd tmm5, [{a_low} + {st}*1]",
+                "tdpbf16ps tmm2, tmm5, tmm6",
+                "tdpbf16ps tmm3, tmm5, tmm7",
+                "tileloadd tmm4, [{a} + {st}*1 + 64]",
+                "tdpbf16ps tmm0, tmm4, tmm6",
+                "tdpbf16ps tmm1, tmm4, tmm7",
+                "tileloadd tmm5, [{a_low} + {st}*1 + 64]",
+                "tdpbf16ps tmm2, tmm5, tmm6",
+                "tdpbf16ps tmm3, tmm5, tmm7",
+                "tileloadd tmm4, [{a} + {st}*1]",
+                "tileloadd tmm6, [{b} + {line}*1 + 1024]",
+                "tdpbf16ps tmm0, tmm4, tmm6",
+                "tileloadd tmm7, [{b} + {line}*1 + 3072]",
+                "tdpbf16ps tmm1, tmm4, tmm7",
+                "tileloadd tmm5, [{a_low} + {st}*1]",
+                "tdpbf16ps tmm2, tmm5, tmm6",
+                "tdpbf16ps tmm3, tmm5, tmm7",
+                "add {a}, 128",
+                "add {a_low}, 128",
+                "add {b}, {step}",
+                "dec {n}",
+                "jnz 3b",
+                "tilestored [{c} + {cs}*1], tmm0",
+                "tilestored [{c} + {cs}*1 + 64], tmm1",
+                "tilestored [{c_low} + {cs}*1], tmm2",
+                "tilestored [{c_low} + {cs}*1 + 64], tmm3",
+                load = in(reg) usize::from(load),
+                c = in(reg) c,
+                c_low = in(reg) c_low,
+                cs = in(reg) c_stride,
+                a = inout(reg) block.a => _,
+                a_low = inout(reg) a_low => _,
+                st = in(reg) block.row_bytes,
+                b = inout(reg) block.b => _,
+                line = in(reg) 64usize,
+                step = in(reg) block.step_bytes,
+                n = inout(reg) block.steps => _,
+                out("tmm0") _,
+                out("tmm1") _,
+                out("tmm2") _,
+                out("tmm3") _,
+                out("tmm4") _,
+                out("tmm5") _,
+                out("tmm6") _,
+                out("tmm7") _,
+                options(nostack)
+            );
+        } else {
+            asm!(
+                "test {load}, {load}",
+                "jz 2f",
+                "tileloadd tmm0, [{c} + {cs}*1]",
+                "tileloadd tmm2, [{c_low} + {cs}*1]",
+                "jmp 3f",
+                "2:",
+                "tilezero tmm0",
+                "tilezero tmm2",
+                "3:",
+                "tileloadd tmm4, [{a} + {st}*1]",
+                "tileloadd tmm6, [{b} + {line}*1]",
+                "tdpbf16ps tmm0, tmm4, tmm6",
+                "tileloadd tmm5, [{a_low} + {st}*1]",
+                "tdpbf16ps tmm2, tmm5, tmm6",
+                "tileloadd tmm4, [{a} + {st}*1 + 64]",
+                "tdpbf16ps tmm0, tmm4, tmm6",
+                "tileloadd tmm5, [{a_low} + {st}*1 + 64]",
+                "tdpbf16ps tmm2, tmm5, tmm6",
+                "tileloadd tmm4, [{a} + {st}*1]",
+                "tileloadd tmm6, [{b} + {line}*1 + 1024]",
+                "tdpbf16ps tmm0, tmm4, tmm6",
+                "tileloadd tmm5, [{a_low} + {st}*1]",
+                "tdpbf16ps tmm2, tmm5, tmm6",
+                "add {a}, 128",
+                "add {a_low}, 128",
+                "add {b}, {step}",
+                "dec {n}",
+                "jnz 3b",
+                "tilestored [{c} + {cs}*1], tmm0",
+                "tilestored [{c_low} + {cs}*1], tmm2",
+                load = in(reg) usize::from(load),
+                c = in(reg) c,
+                c_low = in(reg) c_low,
+                cs = in(reg) c_stride,
+                a = inout(reg) block.a => _,
+                a_low = inout(reg) a_low => _,
+                st = in(reg) block.row_bytes,
+                b = inout(reg) block.b => _,
+                line = in(reg) 64usize,
+                step = in(reg) block.step_bytes,
+                n = inout(reg) block.steps => _,
+                out("tmm0") _,
+                out("tmm2") _,
+                out("tmm4") _,
+                out("tmm5") _,
+                out("tmm6") _,
+                options(nostack)
+            );
+        }
     }
 }
 
@@ -416,10 +445,11 @@ pub fn tile_peak_gflops() -> f64 {
 unsafe fn tile_loop_gflops(iterations: usize) -> f64 {
     let zeros = vec![Line::default(); TILE_ROWS];
     let config = TileConfig::all_full();
-    // SAFETY: each load reads the 16 lines of `zeros`.
+    let start = std::time::Instant::now();
+    // SAFETY: each load reads the 16 lines of `zeros`; the whole tile lifetime is this block.
     unsafe {
-        asm!("ldtilecfg [{}]", in(reg) &config, options(nostack));
         asm!(
+            "ldtilecfg [{config}]",
             "tilezero tmm0",
             "tilezero tmm1",
             "tilezero tmm2",
@@ -428,29 +458,36 @@ unsafe fn tile_loop_gflops(iterations: usize) -> f64 {
             "tileloadd tmm5, [{z} + {line}*1]",
             "tileloadd tmm6, [{z} + {line}*1]",
             "tileloadd tmm7, [{z} + {line}*1]",
+            "2:",
+            "tdpbf16ps tmm0, tmm4, tmm6",
+            "tdpbf16ps tmm1, tmm4, tmm7",
+            "tdpbf16ps tmm2, tmm5, tmm6",
+            "tdpbf16ps tmm3, tmm5, tmm7",
+            "dec {n}",
+            "jnz 2b",
+            "tilerelease",
+            config = in(reg) &config,
             z = in(reg) zeros.as_ptr(),
             line = in(reg) 64usize,
+            n = inout(reg) iterations.max(1) => _,
+            out("tmm0") _,
+            out("tmm1") _,
+            out("tmm2") _,
+            out("tmm3") _,
+            out("tmm4") _,
+            out("tmm5") _,
+            out("tmm6") _,
+            out("tmm7") _,
             options(nostack, readonly)
         );
-        let start = std::time::Instant::now();
-        for _ in 0..iterations {
-            asm!(
-                "tdpbf16ps tmm0, tmm4, tmm6",
-                "tdpbf16ps tmm1, tmm4, tmm7",
-                "tdpbf16ps tmm2, tmm5, tmm6",
-                "tdpbf16ps tmm3, tmm5, tmm7",
-                options(nostack, nomem)
-            );
-        }
-        let seconds = start.elapsed().as_secs_f64();
-        asm!("tilerelease", options(nostack));
-        (iterations * 4 * TILE_ROWS * 16 * TILE_K * 2) as f64 / seconds / 1e9
     }
+    let seconds = start.elapsed().as_secs_f64();
+    (iterations.max(1) * 4 * TILE_ROWS * 16 * TILE_K * 2) as f64 / seconds / 1e9
 }
 
-/// Copies (or adds) the valid rows and columns of a stored 32 x 32 block into `out`.
-fn store_block(
-    acc: &Accumulators,
+/// Copies (or adds) the valid rows and columns of an edge block into `out`.
+fn store_edge(
+    edge: &EdgeBlock,
     first: usize,
     rows: usize,
     tile: usize,
@@ -458,21 +495,15 @@ fn store_block(
     out: &mut [f32],
     accumulate: bool,
 ) {
-    for (q, values) in acc.0.iter().enumerate() {
-        let c0 = (tile + q % 2) * 16;
-        if c0 >= d_out {
-            continue;
-        }
-        let width = (d_out - c0).min(16);
-        let r0 = first + (q / 2) * TILE_ROWS;
-        for i in 0..TILE_ROWS.min(rows.saturating_sub(r0)) {
-            let dst = &mut out[(r0 + i) * d_out + c0..(r0 + i) * d_out + c0 + width];
-            let src = &values[i * 16..i * 16 + width];
-            if accumulate {
-                dst.iter_mut().zip(src).for_each(|(d, s)| *d += s);
-            } else {
-                dst.copy_from_slice(src);
-            }
+    let c0 = tile * 16;
+    let width = (d_out - c0).min(32);
+    for (i, src) in edge.0.chunks_exact(32).take(rows - first).enumerate() {
+        let r = first + i;
+        let dst = &mut out[r * d_out + c0..r * d_out + c0 + width];
+        if accumulate {
+            dst.iter_mut().zip(src).for_each(|(d, s)| *d += s);
+        } else {
+            dst.copy_from_slice(&src[..width]);
         }
     }
 }
@@ -504,13 +535,14 @@ mod tests {
         let weight: Vec<f32> = (0..d_in * d_out).map(|i| 0.37 + i as f32 * 0.01).collect();
         let w = PackedWeight::new(&weight, d_in, d_out);
         assert_eq!((w.k_pad, w.col_tiles), (64, 2));
-        // The low part, k = 33 (step 1, depth 1), column 17.
-        let block = (2 + 1) * 2 + 1;
-        let line = w.blocks[block * 16];
-        assert_eq!(line.0[2 + 1], split(weight[33 * d_out + 17])[1]);
-        // Padding beyond d_in and d_out stays zero.
-        let pad = &w.blocks[(2 + 1) * 2 * 16 + 4];
-        assert!(pad.0.iter().all(|&v| v == 0));
+        // The low part of k = 35 (step 1, depth 3), column 18 (tile 1, column 2): block
+        // (step 1 * 2 tiles + tile 1) * 2 parts + low = 7, line 3 / 2 = 1, element 2 * 2 + 1.
+        let line = w.blocks[7 * 16 + 1];
+        assert_eq!(line.0[5], split(weight[35 * d_out + 18])[1]);
+        assert_eq!(w.blocks[6 * 16 + 1].0[5], split(weight[35 * d_out + 18])[0]);
+        // Padding beyond d_in (k = 40 and 41 are line 4 of step 1) and d_out stays zero.
+        assert!(w.blocks[6 * 16 + 4].0.iter().all(|&v| v == 0));
+        assert!(w.blocks[6 * 16].0[8..].iter().all(|&v| v == 0));
     }
 
     /// Uniform values in [-1, 1) from a fixed LCG.
@@ -532,11 +564,17 @@ mod tests {
             eprintln!("skipped: this machine has no usable AMX-BF16 tiles");
             return;
         }
-        // Tails in every dimension: rows not a multiple of 32, d_in of 32, d_out of 16 or 32.
-        for (i, &(rows, d_in, d_out)) in [(1, 32, 16), (45, 40, 20), (100, 256, 512), (33, 7, 48)]
-            .iter()
-            .enumerate()
-        {
+        // Tails in every dimension (rows not a multiple of 32, d_in of 32, d_out of 16 or 32), an
+        // odd last column tile, and more rows than one chunk.
+        let shapes = [
+            (1, 32, 16),
+            (45, 40, 20),
+            (100, 256, 512),
+            (33, 7, 48),
+            (300, 64, 48),
+            (130, 32, 16),
+        ];
+        for (i, &(rows, d_in, d_out)) in shapes.iter().enumerate() {
             let x = values(rows * d_in, 2 * i as u64 + 1);
             let weight = values(d_in * d_out, 2 * i as u64 + 2);
             let w = PackedWeight::new(&weight, d_in, d_out);
@@ -547,6 +585,14 @@ mod tests {
             let bias = values(d_out, 99);
             let mut activated = vec![f32::NAN; rows * d_out];
             product(&x, rows, &w, &mut activated, false, Some((&bias, true)));
+            // One bf16 product a pair, what a lost low part would leave.
+            let hi = |v: f32| bf16_value(bf16_bits(v)) as f64;
+            let plain_bf16 = |r: usize, c: usize| -> f64 {
+                (0..d_in)
+                    .map(|k| hi(x[r * d_in + k]) * hi(weight[k * d_out + c]))
+                    .sum()
+            };
+            let (mut ours, mut plain) = (0.0f64, 0.0f64);
             for r in 0..rows {
                 for c in 0..d_out {
                     let (mut exact, mut scale) = (0.0f64, 0.0f64);
@@ -555,23 +601,30 @@ mod tests {
                         exact += p;
                         scale += p.abs();
                     }
-                    // Three dropped products of at most 2^-18 each, plus f32 accumulation; a
-                    // single bf16 product (2^-8) or a lost term would be far outside.
+                    // The dropped lo·lo and the two parts' residuals (2^-16 each), plus f32
+                    // accumulation over the three terms.
+                    let bound = (3.0 * 2f64.powi(-16) + 3.0 * d_in as f64 * 2f64.powi(-24)) * scale;
                     let got = out[r * d_out + c] as f64;
+                    ours = ours.max((got - exact).abs() / scale);
+                    plain = plain.max((plain_bf16(r, c) - exact).abs() / scale);
                     assert!(
-                        (got - exact).abs() <= 2e-5 * scale,
+                        (got - exact).abs() <= bound,
                         "{rows}x{d_in}x{d_out} at ({r}, {c}): {got} against {exact}"
                     );
                     // Accumulating onto 1 rounds differently, within the same bound.
                     let summed = summed[r * d_out + c] as f64 - 1.0;
                     assert!(
-                        (summed - exact).abs() <= 2e-5 * scale + 2e-7,
+                        (summed - exact).abs() <= bound + 2e-7,
                         "accumulated at ({r}, {c}): {summed} against {exact}"
                     );
                     let want = (got + bias[c] as f64).max(0.0);
                     assert!((activated[r * d_out + c] as f64 - want).abs() <= 1e-6 * (1.0 + want));
                 }
             }
+            assert!(
+                ours * 50.0 < plain,
+                "{rows}x{d_in}x{d_out}: split error {ours:.1e} is not far below bf16's {plain:.1e}"
+            );
         }
     }
 }

@@ -9,8 +9,9 @@ pub enum Matmul {
     Auto,
     /// f32 FMA throughout.
     F32,
-    /// AMX tiles wherever the CPU has them, unchecked: three bf16 products per f32 product, a
-    /// relative error of about 1e-5 a product, which a trained network may amplify.
+    /// AMX tiles wherever the CPU has them, unchecked, for every layer at least 32 inputs deep
+    /// and 16 outputs wide: three bf16 products per f32 product, a relative error of at most
+    /// 4.6e-5 a product (about 1e-5 typically), which a trained network may amplify.
     Tiles,
 }
 
