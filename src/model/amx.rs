@@ -337,9 +337,9 @@ struct Block {
 
 /// Tiles 0-3 accumulate the block (rows 0-15 and 16-31 by column tiles 0 and 1; A tiles in 4-5,
 /// B tiles in 6-7), from zero or from `c` when `load`, and are stored to `c` with `c_stride`.
-/// Per k step: hi·hi, then lo·hi on the same B tiles, then hi·lo on the same rows, so ten tile
-/// loads feed twelve tile products. The whole life of the tiles' data is this one asm block,
-/// which declares them clobbered.
+/// Per k step: lo·hi, then hi·hi on the same B tiles, then hi·lo on the same A tiles, so each of
+/// the step's eight tiles is loaded once for twelve tile products (six for six with one column
+/// tile). The whole life of the tiles' data is this one asm block, which declares them clobbered.
 ///
 /// # Safety
 /// The tiles must be configured as [`TileConfig::all_full`]; `block` must point at its operands
@@ -366,14 +366,8 @@ unsafe fn block_product(block: &Block, c: *mut f32, c_stride: usize, load: bool)
                 "tilezero tmm2",
                 "tilezero tmm3",
                 "3:",
-                "tileloadd tmm4, [{a} + {st}*1]",
                 "tileloadd tmm6, [{b} + {line}*1]",
-                "tdpbf16ps tmm0, tmm4, tmm6",
                 "tileloadd tmm7, [{b} + {line}*1 + 2048]",
-                "tdpbf16ps tmm1, tmm4, tmm7",
-                "tileloadd tmm5, [{a_low} + {st}*1]",
-                "tdpbf16ps tmm2, tmm5, tmm6",
-                "tdpbf16ps tmm3, tmm5, tmm7",
                 "tileloadd tmm4, [{a} + {st}*1 + 64]",
                 "tdpbf16ps tmm0, tmm4, tmm6",
                 "tdpbf16ps tmm1, tmm4, tmm7",
@@ -381,12 +375,16 @@ unsafe fn block_product(block: &Block, c: *mut f32, c_stride: usize, load: bool)
                 "tdpbf16ps tmm2, tmm5, tmm6",
                 "tdpbf16ps tmm3, tmm5, tmm7",
                 "tileloadd tmm4, [{a} + {st}*1]",
-                "tileloadd tmm6, [{b} + {line}*1 + 1024]",
                 "tdpbf16ps tmm0, tmm4, tmm6",
-                "tileloadd tmm7, [{b} + {line}*1 + 3072]",
                 "tdpbf16ps tmm1, tmm4, tmm7",
                 "tileloadd tmm5, [{a_low} + {st}*1]",
                 "tdpbf16ps tmm2, tmm5, tmm6",
+                "tdpbf16ps tmm3, tmm5, tmm7",
+                "tileloadd tmm6, [{b} + {line}*1 + 1024]",
+                "tdpbf16ps tmm0, tmm4, tmm6",
+                "tdpbf16ps tmm2, tmm5, tmm6",
+                "tileloadd tmm7, [{b} + {line}*1 + 3072]",
+                "tdpbf16ps tmm1, tmm4, tmm7",
                 "tdpbf16ps tmm3, tmm5, tmm7",
                 "add {a}, 128",
                 "add {a_low}, 128",
@@ -429,19 +427,17 @@ unsafe fn block_product(block: &Block, c: *mut f32, c_stride: usize, load: bool)
                 "tilezero tmm0",
                 "tilezero tmm2",
                 "3:",
-                "tileloadd tmm4, [{a} + {st}*1]",
                 "tileloadd tmm6, [{b} + {line}*1]",
-                "tdpbf16ps tmm0, tmm4, tmm6",
-                "tileloadd tmm5, [{a_low} + {st}*1]",
-                "tdpbf16ps tmm2, tmm5, tmm6",
                 "tileloadd tmm4, [{a} + {st}*1 + 64]",
                 "tdpbf16ps tmm0, tmm4, tmm6",
                 "tileloadd tmm5, [{a_low} + {st}*1 + 64]",
                 "tdpbf16ps tmm2, tmm5, tmm6",
                 "tileloadd tmm4, [{a} + {st}*1]",
-                "tileloadd tmm6, [{b} + {line}*1 + 1024]",
                 "tdpbf16ps tmm0, tmm4, tmm6",
                 "tileloadd tmm5, [{a_low} + {st}*1]",
+                "tdpbf16ps tmm2, tmm5, tmm6",
+                "tileloadd tmm6, [{b} + {line}*1 + 1024]",
+                "tdpbf16ps tmm0, tmm4, tmm6",
                 "tdpbf16ps tmm2, tmm5, tmm6",
                 "add {a}, 128",
                 "add {a_low}, 128",
