@@ -577,9 +577,24 @@ mod tests {
 
     #[test]
     fn vector_split_gives_the_scalar_split_bit_for_bit() {
-        let mut v = values(1000, 7);
-        v.extend(v.clone().iter().map(|x| x * 1e-30));
-        v.extend([
+        if !std::arch::is_x86_feature_detected!("avx512f") {
+            eprintln!("skipped: this CPU has no AVX-512F, so only the scalar split runs");
+            return;
+        }
+        let check = |chunk: &[f32]| {
+            let (mut hi, mut lo) = ([0u16; TILE_K], [0u16; TILE_K]);
+            split_step(chunk, &mut hi, &mut lo);
+            for (i, &x) in chunk.iter().enumerate() {
+                assert_eq!([hi[i], lo[i]], split(x), "{x:e} at lane {i}");
+            }
+        };
+        // Random values in chunks of 29: 16 vector lanes, then 13 scalar ones.
+        let random = values(1000, 7);
+        let tiny: Vec<f32> = random.iter().map(|x| x * 1e-30).collect();
+        random.chunks(29).chain(tiny.chunks(29)).for_each(check);
+        // Specials and rounding ties, 16 at a time, so every one goes through a vector lane.
+        let tie = 2f32.powi(-8);
+        let specials = [
             0.0,
             -0.0,
             1.0,
@@ -589,19 +604,15 @@ mod tests {
             1e-40,
             -3.0e38,
             f32::INFINITY,
-        ]);
-        v.extend([
-            1.0 + 2f32.powi(-8),
-            1.0 + 3.0 * 2f32.powi(-8),
+            f32::NEG_INFINITY,
+            1.0 + tie,
+            1.0 + 3.0 * tie,
+            -(1.0 + tie),
+            1.0 + tie + tie * tie,
             2f32.powi(-9) + 1.0,
-        ]);
-        for chunk in v.chunks(29) {
-            let (mut hi, mut lo) = ([0u16; TILE_K], [0u16; TILE_K]);
-            split_step(chunk, &mut hi, &mut lo);
-            for (i, &x) in chunk.iter().enumerate() {
-                assert_eq!([hi[i], lo[i]], split(x), "{x:e}");
-            }
-        }
+            1.0 + 2f32.powi(-16) + 2f32.powi(-17),
+        ];
+        check(&specials);
     }
 
     #[test]
