@@ -81,14 +81,16 @@ pub fn split(x: f32) -> [u16; 2] {
 }
 
 /// A weight `[d_in, d_out]` laid out for the tiles: its high and its low bf16 parts, padded to
-/// 32-deep k steps and 16-wide column tiles, block after block in the pair-interleaved order
-/// `tdpbf16ps` reads B in.
+/// 32-deep k steps and to whole pairs of 16-wide column tiles (so every block is a pair, and an
+/// odd last tile multiplies zeros), block after block in the pair-interleaved order `tdpbf16ps`
+/// reads B in.
 #[derive(Debug, Clone, PartialEq)]
 pub struct PackedWeight {
     d_in: usize,
     d_out: usize,
     /// `d_in` rounded up to whole k steps.
     k_pad: usize,
+    /// Column tiles, an even number.
     col_tiles: usize,
     /// `[k step][column tile][part (high, low)]` blocks of 16 lines: line `p`, element `2c + i`
     /// holds that part of `w[k0 + 2p + i][c0 + c]`. A pair of column tiles' four blocks are then
@@ -101,7 +103,7 @@ impl PackedWeight {
         assert_eq!(weight.len(), d_in * d_out);
         let k_pad = d_in.div_ceil(TILE_K) * TILE_K;
         let steps = k_pad / TILE_K;
-        let col_tiles = d_out.div_ceil(16);
+        let col_tiles = d_out.div_ceil(32) * 2;
         let mut blocks = vec![Line::default(); 2 * steps * col_tiles * TILE_ROWS];
         for part in 0..2 {
             for k in 0..d_in {
@@ -289,10 +291,8 @@ unsafe fn tile_product(
     unsafe { asm!("ldtilecfg [{}]", in(reg) &config, options(nostack, readonly)) };
     for chunk in (0..rows).step_by(CHUNK_ROWS) {
         for tile in (0..w.col_tiles).step_by(2) {
-            let pair = tile + 1 < w.col_tiles;
             for first in (chunk..rows.min(chunk + CHUNK_ROWS)).step_by(BLOCK_ROWS) {
-                let whole =
-                    first + BLOCK_ROWS <= rows && (tile + 1 + usize::from(pair)) * 16 <= w.d_out;
+                let whole = first + BLOCK_ROWS <= rows && (tile + 2) * 16 <= w.d_out;
                 let block = Block {
                     // SAFETY: rows are padded to whole blocks, so both bands lie inside `split`.
                     a: unsafe { split.as_ptr().cast::<u8>().add(first * row_bytes) },
@@ -301,7 +301,6 @@ unsafe fn tile_product(
                     b: unsafe { w.blocks.as_ptr().add(tile * 2 * TILE_ROWS).cast::<u8>() },
                     step_bytes: w.col_tiles * 2 * 1024,
                     steps: w.k_pad / TILE_K,
-                    pair,
                 };
                 if whole {
                     // SAFETY: `whole` puts all 32 rows and every stored column inside `out`.
@@ -324,7 +323,7 @@ unsafe fn tile_product(
     unsafe { asm!("tilerelease", options(nostack, nomem)) };
 }
 
-/// One 32 x 32 block's operands: two 16-row bands of the split x from `a`, and one or two column
+/// One 32 x 32 block's operands: two 16-row bands of the split x from `a`, and a pair of column
 /// tiles of the packed weight from `b`, over `steps` k steps.
 struct Block {
     a: *const u8,
@@ -332,139 +331,87 @@ struct Block {
     b: *const u8,
     step_bytes: usize,
     steps: usize,
-    pair: bool,
 }
 
 /// Tiles 0-3 accumulate the block (rows 0-15 and 16-31 by column tiles 0 and 1; A tiles in 4-5,
 /// B tiles in 6-7), from zero or from `c` when `load`, and are stored to `c` with `c_stride`.
 /// Per k step: lo·hi, then hi·hi on the same B tiles, then hi·lo on the same A tiles, so each of
-/// the step's eight tiles is loaded once for twelve tile products (six for six with one column
-/// tile). The whole life of the tiles' data is this one asm block, which declares them clobbered.
+/// the step's eight tiles is loaded once for twelve tile products. The whole life of the tiles'
+/// data is this one asm block, which declares them clobbered.
 ///
 /// # Safety
 /// The tiles must be configured as [`TileConfig::all_full`]; `block` must point at its operands
-/// as [`tile_product`] builds them, and `c` at 32 rows of `c_stride` bytes holding 16 floats (32
-/// with `block.pair`) each.
+/// as [`tile_product`] builds them, and `c` at 32 rows of `c_stride` bytes holding 32 floats each.
 #[cfg(target_arch = "x86_64")]
 unsafe fn block_product(block: &Block, c: *mut f32, c_stride: usize, load: bool) {
     // SAFETY: the caller's contract; every load stays inside the operands, every store in `c`.
     unsafe {
         let c_low = c.cast::<u8>().add(TILE_ROWS * c_stride);
         let a_low = block.a.add(TILE_ROWS * block.row_bytes);
-        if block.pair {
-            asm!(
-                "test {load}, {load}",
-                "jz 2f",
-                "tileloadd tmm0, [{c} + {cs}*1]",
-                "tileloadd tmm1, [{c} + {cs}*1 + 64]",
-                "tileloadd tmm2, [{c_low} + {cs}*1]",
-                "tileloadd tmm3, [{c_low} + {cs}*1 + 64]",
-                "jmp 3f",
-                "2:",
-                "tilezero tmm0",
-                "tilezero tmm1",
-                "tilezero tmm2",
-                "tilezero tmm3",
-                "3:",
-                "tileloadd tmm6, [{b} + {line}*1]",
-                "tileloadd tmm7, [{b} + {line}*1 + 2048]",
-                "tileloadd tmm4, [{a} + {st}*1 + 64]",
-                "tdpbf16ps tmm0, tmm4, tmm6",
-                "tdpbf16ps tmm1, tmm4, tmm7",
-                "tileloadd tmm5, [{a_low} + {st}*1 + 64]",
-                "tdpbf16ps tmm2, tmm5, tmm6",
-                "tdpbf16ps tmm3, tmm5, tmm7",
-                "tileloadd tmm4, [{a} + {st}*1]",
-                "tdpbf16ps tmm0, tmm4, tmm6",
-                "tdpbf16ps tmm1, tmm4, tmm7",
-                "tileloadd tmm5, [{a_low} + {st}*1]",
-                "tdpbf16ps tmm2, tmm5, tmm6",
-                "tdpbf16ps tmm3, tmm5, tmm7",
-                "tileloadd tmm6, [{b} + {line}*1 + 1024]",
-                "tdpbf16ps tmm0, tmm4, tmm6",
-                "tdpbf16ps tmm2, tmm5, tmm6",
-                "tileloadd tmm7, [{b} + {line}*1 + 3072]",
-                "tdpbf16ps tmm1, tmm4, tmm7",
-                "tdpbf16ps tmm3, tmm5, tmm7",
-                "add {a}, 128",
-                "add {a_low}, 128",
-                "add {b}, {step}",
-                "dec {n}",
-                "jnz 3b",
-                "tilestored [{c} + {cs}*1], tmm0",
-                "tilestored [{c} + {cs}*1 + 64], tmm1",
-                "tilestored [{c_low} + {cs}*1], tmm2",
-                "tilestored [{c_low} + {cs}*1 + 64], tmm3",
-                load = in(reg) usize::from(load),
-                c = in(reg) c,
-                c_low = in(reg) c_low,
-                cs = in(reg) c_stride,
-                a = inout(reg) block.a => _,
-                a_low = inout(reg) a_low => _,
-                st = in(reg) block.row_bytes,
-                b = inout(reg) block.b => _,
-                line = in(reg) 64usize,
-                step = in(reg) block.step_bytes,
-                n = inout(reg) block.steps => _,
-                out("tmm0") _,
-                out("tmm1") _,
-                out("tmm2") _,
-                out("tmm3") _,
-                out("tmm4") _,
-                out("tmm5") _,
-                out("tmm6") _,
-                out("tmm7") _,
-                options(nostack)
-            );
-        } else {
-            asm!(
-                "test {load}, {load}",
-                "jz 2f",
-                "tileloadd tmm0, [{c} + {cs}*1]",
-                "tileloadd tmm2, [{c_low} + {cs}*1]",
-                "jmp 3f",
-                "2:",
-                "tilezero tmm0",
-                "tilezero tmm2",
-                "3:",
-                "tileloadd tmm6, [{b} + {line}*1]",
-                "tileloadd tmm4, [{a} + {st}*1 + 64]",
-                "tdpbf16ps tmm0, tmm4, tmm6",
-                "tileloadd tmm5, [{a_low} + {st}*1 + 64]",
-                "tdpbf16ps tmm2, tmm5, tmm6",
-                "tileloadd tmm4, [{a} + {st}*1]",
-                "tdpbf16ps tmm0, tmm4, tmm6",
-                "tileloadd tmm5, [{a_low} + {st}*1]",
-                "tdpbf16ps tmm2, tmm5, tmm6",
-                "tileloadd tmm6, [{b} + {line}*1 + 1024]",
-                "tdpbf16ps tmm0, tmm4, tmm6",
-                "tdpbf16ps tmm2, tmm5, tmm6",
-                "add {a}, 128",
-                "add {a_low}, 128",
-                "add {b}, {step}",
-                "dec {n}",
-                "jnz 3b",
-                "tilestored [{c} + {cs}*1], tmm0",
-                "tilestored [{c_low} + {cs}*1], tmm2",
-                load = in(reg) usize::from(load),
-                c = in(reg) c,
-                c_low = in(reg) c_low,
-                cs = in(reg) c_stride,
-                a = inout(reg) block.a => _,
-                a_low = inout(reg) a_low => _,
-                st = in(reg) block.row_bytes,
-                b = inout(reg) block.b => _,
-                line = in(reg) 64usize,
-                step = in(reg) block.step_bytes,
-                n = inout(reg) block.steps => _,
-                out("tmm0") _,
-                out("tmm2") _,
-                out("tmm4") _,
-                out("tmm5") _,
-                out("tmm6") _,
-                options(nostack)
-            );
-        }
+        asm!(
+            "test {load}, {load}",
+            "jz 2f",
+            "tileloadd tmm0, [{c} + {cs}*1]",
+            "tileloadd tmm1, [{c} + {cs}*1 + 64]",
+            "tileloadd tmm2, [{c_low} + {cs}*1]",
+            "tileloadd tmm3, [{c_low} + {cs}*1 + 64]",
+            "jmp 3f",
+            "2:",
+            "tilezero tmm0",
+            "tilezero tmm1",
+            "tilezero tmm2",
+            "tilezero tmm3",
+            "3:",
+            "tileloadd tmm6, [{b} + {line}*1]",
+            "tileloadd tmm7, [{b} + {line}*1 + 2048]",
+            "tileloadd tmm4, [{a} + {st}*1 + 64]",
+            "tdpbf16ps tmm0, tmm4, tmm6",
+            "tdpbf16ps tmm1, tmm4, tmm7",
+            "tileloadd tmm5, [{a_low} + {st}*1 + 64]",
+            "tdpbf16ps tmm2, tmm5, tmm6",
+            "tdpbf16ps tmm3, tmm5, tmm7",
+            "tileloadd tmm4, [{a} + {st}*1]",
+            "tdpbf16ps tmm0, tmm4, tmm6",
+            "tdpbf16ps tmm1, tmm4, tmm7",
+            "tileloadd tmm5, [{a_low} + {st}*1]",
+            "tdpbf16ps tmm2, tmm5, tmm6",
+            "tdpbf16ps tmm3, tmm5, tmm7",
+            "tileloadd tmm6, [{b} + {line}*1 + 1024]",
+            "tdpbf16ps tmm0, tmm4, tmm6",
+            "tdpbf16ps tmm2, tmm5, tmm6",
+            "tileloadd tmm7, [{b} + {line}*1 + 3072]",
+            "tdpbf16ps tmm1, tmm4, tmm7",
+            "tdpbf16ps tmm3, tmm5, tmm7",
+            "add {a}, 128",
+            "add {a_low}, 128",
+            "add {b}, {step}",
+            "dec {n}",
+            "jnz 3b",
+            "tilestored [{c} + {cs}*1], tmm0",
+            "tilestored [{c} + {cs}*1 + 64], tmm1",
+            "tilestored [{c_low} + {cs}*1], tmm2",
+            "tilestored [{c_low} + {cs}*1 + 64], tmm3",
+            load = in(reg) usize::from(load),
+            c = in(reg) c,
+            c_low = in(reg) c_low,
+            cs = in(reg) c_stride,
+            a = inout(reg) block.a => _,
+            a_low = inout(reg) a_low => _,
+            st = in(reg) block.row_bytes,
+            b = inout(reg) block.b => _,
+            line = in(reg) 64usize,
+            step = in(reg) block.step_bytes,
+            n = inout(reg) block.steps => _,
+            out("tmm0") _,
+            out("tmm1") _,
+            out("tmm2") _,
+            out("tmm3") _,
+            out("tmm4") _,
+            out("tmm5") _,
+            out("tmm6") _,
+            out("tmm7") _,
+            options(nostack)
+        );
     }
 }
 

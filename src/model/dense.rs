@@ -57,9 +57,25 @@ impl Dense {
 
     /// `out[..rows * d_out] = x W`, without bias or activation.
     pub fn product(&self, x: &[f32], rows: usize, out: &mut [f32]) {
+        self.product_then(x, rows, out, None);
+    }
+
+    /// `x W`, then `bias_relu`'s bias and ReLU (as [`bias_act`]) where given, on either kernel.
+    fn product_then(
+        &self,
+        x: &[f32],
+        rows: usize,
+        out: &mut [f32],
+        bias_relu: Option<(&[f32], bool)>,
+    ) {
         match &self.tiles {
-            Some(w) => amx::product(x, rows, w, out, false, None),
-            None => matmul(x, rows, self.d_in, &self.weight, self.d_out, out, false),
+            Some(w) => amx::product(x, rows, w, out, false, bias_relu),
+            None => {
+                matmul(x, rows, self.d_in, &self.weight, self.d_out, out, false);
+                if let Some((bias, relu)) = bias_relu {
+                    bias_act(out, bias, relu);
+                }
+            }
         }
     }
 
@@ -70,14 +86,7 @@ impl Dense {
         if out.len() < n {
             out.resize(n, 0.0);
         }
-        let out = &mut out[..n];
-        match &self.tiles {
-            Some(w) => amx::product(x, rows, w, out, false, Some((&self.bias, self.relu))),
-            None => {
-                matmul(x, rows, self.d_in, &self.weight, self.d_out, out, false);
-                bias_act(out, &self.bias, self.relu);
-            }
-        }
+        self.product_then(x, rows, &mut out[..n], Some((&self.bias, self.relu)));
     }
 
     /// The rows `range` of the weight as a layer of their own, without bias or activation (the
