@@ -152,28 +152,42 @@ pub fn product(
     });
 }
 
-/// Writes x as rows of k steps, each step its 32 high parts then its 32 low parts (so a tile of
-/// low parts sits 64 bytes after its high parts), rows padded with zeros to whole 32-row blocks
-/// and depth to whole steps (the tiles read the padding; products in padded rows are never
-/// stored, and padded depth meets zero weights).
+/// Writes x tile by tile: for each 32-row block and k step, the four 1 KiB tiles the kernel
+/// loads (rows 0-15 high, rows 0-15 low, rows 16-31 high, rows 16-31 low), each 16 lines of 32
+/// parts, so every tile load reads consecutive lines (rows of 32 steps apart, as a row-major
+/// copy has them, cost tile loads that the prefetchers cannot follow). Rows are padded with
+/// zeros to whole blocks and depth to whole steps (the tiles read the padding; products in
+/// padded rows are never stored, and padded depth meets zero weights).
 fn split_rows(x: &[f32], rows: usize, d_in: usize, k_pad: usize, lines: &mut Vec<Line>) {
+    let steps = k_pad / TILE_K;
     let padded = rows.div_ceil(BLOCK_ROWS) * BLOCK_ROWS;
-    lines.resize(padded * 2 * k_pad / TILE_K, Line::default());
-    let values = lines_as_bits(lines);
-    for (r, row) in values.chunks_exact_mut(2 * k_pad).enumerate() {
-        if r >= rows {
-            row.fill(0);
-            continue;
-        }
-        let src = &x[r * d_in..(r + 1) * d_in];
-        for (step, parts) in row.chunks_exact_mut(2 * TILE_K).enumerate() {
-            let (hi, lo) = parts.split_at_mut(TILE_K);
-            let depth = src.len().saturating_sub(step * TILE_K).min(TILE_K);
-            split_step(&src[step * TILE_K..step * TILE_K + depth], hi, lo);
-            hi[depth..].fill(0);
-            lo[depth..].fill(0);
+    lines.resize(padded * 2 * steps, Line::default());
+    for (block, tiles) in lines.chunks_exact_mut(BLOCK_ROWS * 2 * steps).enumerate() {
+        for row in 0..BLOCK_ROWS {
+            let r = block * BLOCK_ROWS + row;
+            let (band, line) = (row / TILE_ROWS, row % TILE_ROWS);
+            for step in 0..steps {
+                let at = ((step * 2 + band) * 2 * TILE_ROWS) + line;
+                let (hi, lo) = tiles_pair(tiles, at, at + TILE_ROWS);
+                if r >= rows {
+                    hi.fill(0);
+                    lo.fill(0);
+                    continue;
+                }
+                let src = &x[r * d_in..(r + 1) * d_in];
+                let depth = d_in.saturating_sub(step * TILE_K).min(TILE_K);
+                split_step(&src[step * TILE_K..step * TILE_K + depth], hi, lo);
+                hi[depth..].fill(0);
+                lo[depth..].fill(0);
+            }
         }
     }
+}
+
+/// Lines `a` and `b` (`a < b`) of `lines` as two mutable part arrays.
+fn tiles_pair(lines: &mut [Line], a: usize, b: usize) -> (&mut [u16], &mut [u16]) {
+    let (head, tail) = lines.split_at_mut(b);
+    (&mut head[a].0, &mut tail[0].0)
 }
 
 /// [`split`] of each float of `chunk` into `hi` and `lo`, 16 lanes at a time where the CPU has
@@ -230,13 +244,6 @@ unsafe fn split16(src: *const f32, hi: *mut u16, lo: *mut u16) {
     }
 }
 
-fn lines_as_bits(lines: &mut [Line]) -> &mut [u16] {
-    // SAFETY: `Line` is `repr(C)` around `[u16; 32]`, of size 64 with no padding.
-    unsafe {
-        std::slice::from_raw_parts_mut(lines.as_mut_ptr().cast::<u16>(), lines.len() * TILE_K)
-    }
-}
-
 /// The palette-1 configuration: all eight tiles 16 rows of 64 bytes.
 #[repr(C, align(64))]
 struct TileConfig {
@@ -281,7 +288,7 @@ unsafe fn tile_product(
     accumulate: bool,
     bias_relu: Option<(&[f32], bool)>,
 ) {
-    let row_bytes = 2 * w.k_pad * 2;
+    let block_bytes = BLOCK_ROWS * 2 * w.k_pad * 2;
     let mut edge = EdgeBlock([0.0; BLOCK_ROWS * 32]);
     let config = TileConfig::all_full();
     // The tile configuration is mode state, like MXCSR: only ldtilecfg, tilerelease and the
@@ -294,9 +301,13 @@ unsafe fn tile_product(
             for first in (chunk..rows.min(chunk + CHUNK_ROWS)).step_by(BLOCK_ROWS) {
                 let whole = first + BLOCK_ROWS <= rows && (tile + 2) * 16 <= w.d_out;
                 let block = Block {
-                    // SAFETY: rows are padded to whole blocks, so both bands lie inside `split`.
-                    a: unsafe { split.as_ptr().cast::<u8>().add(first * row_bytes) },
-                    row_bytes,
+                    // SAFETY: rows are padded to whole blocks, so the block lies inside `split`.
+                    a: unsafe {
+                        split
+                            .as_ptr()
+                            .cast::<u8>()
+                            .add(first / BLOCK_ROWS * block_bytes)
+                    },
                     // SAFETY: block (step 0, `tile`, high) is inside `w.blocks`.
                     b: unsafe { w.blocks.as_ptr().add(tile * 2 * TILE_ROWS).cast::<u8>() },
                     step_bytes: w.col_tiles * 2 * 1024,
@@ -323,11 +334,10 @@ unsafe fn tile_product(
     unsafe { asm!("tilerelease", options(nostack, nomem)) };
 }
 
-/// One 32 x 32 block's operands: two 16-row bands of the split x from `a`, and a pair of column
-/// tiles of the packed weight from `b`, over `steps` k steps.
+/// One 32 x 32 block's operands: the split x's tiles of 32 rows from `a` (four a k step, 4 KiB),
+/// and a pair of column tiles of the packed weight from `b`, over `steps` k steps.
 struct Block {
     a: *const u8,
-    row_bytes: usize,
     b: *const u8,
     step_bytes: usize,
     steps: usize,
@@ -347,7 +357,6 @@ unsafe fn block_product(block: &Block, c: *mut f32, c_stride: usize, load: bool)
     // SAFETY: the caller's contract; every load stays inside the operands, every store in `c`.
     unsafe {
         let c_low = c.cast::<u8>().add(TILE_ROWS * c_stride);
-        let a_low = block.a.add(TILE_ROWS * block.row_bytes);
         asm!(
             "test {load}, {load}",
             "jz 2f",
@@ -364,16 +373,16 @@ unsafe fn block_product(block: &Block, c: *mut f32, c_stride: usize, load: bool)
             "3:",
             "tileloadd tmm6, [{b} + {line}*1]",
             "tileloadd tmm7, [{b} + {line}*1 + 2048]",
-            "tileloadd tmm4, [{a} + {st}*1 + 64]",
+            "tileloadd tmm4, [{a} + {line}*1 + 1024]",
             "tdpbf16ps tmm0, tmm4, tmm6",
             "tdpbf16ps tmm1, tmm4, tmm7",
-            "tileloadd tmm5, [{a_low} + {st}*1 + 64]",
+            "tileloadd tmm5, [{a} + {line}*1 + 3072]",
             "tdpbf16ps tmm2, tmm5, tmm6",
             "tdpbf16ps tmm3, tmm5, tmm7",
-            "tileloadd tmm4, [{a} + {st}*1]",
+            "tileloadd tmm4, [{a} + {line}*1]",
             "tdpbf16ps tmm0, tmm4, tmm6",
             "tdpbf16ps tmm1, tmm4, tmm7",
-            "tileloadd tmm5, [{a_low} + {st}*1]",
+            "tileloadd tmm5, [{a} + {line}*1 + 2048]",
             "tdpbf16ps tmm2, tmm5, tmm6",
             "tdpbf16ps tmm3, tmm5, tmm7",
             "tileloadd tmm6, [{b} + {line}*1 + 1024]",
@@ -382,8 +391,7 @@ unsafe fn block_product(block: &Block, c: *mut f32, c_stride: usize, load: bool)
             "tileloadd tmm7, [{b} + {line}*1 + 3072]",
             "tdpbf16ps tmm1, tmm4, tmm7",
             "tdpbf16ps tmm3, tmm5, tmm7",
-            "add {a}, 128",
-            "add {a_low}, 128",
+            "add {a}, 4096",
             "add {b}, {step}",
             "dec {n}",
             "jnz 3b",
@@ -396,8 +404,6 @@ unsafe fn block_product(block: &Block, c: *mut f32, c_stride: usize, load: bool)
             c_low = in(reg) c_low,
             cs = in(reg) c_stride,
             a = inout(reg) block.a => _,
-            a_low = inout(reg) a_low => _,
-            st = in(reg) block.row_bytes,
             b = inout(reg) block.b => _,
             line = in(reg) 64usize,
             step = in(reg) block.step_bytes,
