@@ -267,10 +267,27 @@ fn build(items: &mut [Item], offset: usize, nodes: &mut [Node], base: u32) {
     }
 }
 
-/// Offers the points of leaf `cand` to every query point in tree positions `queries`. The gaps
-/// from all the queries to the candidate's box are computed first, in one vectorised pass.
-#[multiversion::multiversion(targets("x86_64+avx512f+avx512vl+avx2+fma", "x86_64+avx2+fma"))]
+/// Offers the points of leaf `cand` to every query point in tree positions `queries`: the
+/// AVX-512 form where the CPU has it (the same values, inserted in the same order).
 fn offer_leaf(
+    coords: [&[f32]; 3],
+    queries: std::ops::Range<usize>,
+    cand: &Node,
+    scratch: &mut Scratch,
+) {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx512f") && !portable_only() {
+        // SAFETY: AVX-512F is present; the ranges are leaves of the tree over `coords`.
+        unsafe { offer_leaf_avx512(coords, queries, cand, scratch) };
+        return;
+    }
+    offer_leaf_portable(coords, queries, cand, scratch);
+}
+
+/// [`offer_leaf`] in portable code. The gaps from all the queries to the candidate's box are
+/// computed first, in one vectorised pass.
+#[multiversion::multiversion(targets("x86_64+avx2+fma"))]
+fn offer_leaf_portable(
     coords: [&[f32]; 3],
     queries: std::ops::Range<usize>,
     cand: &Node,
@@ -301,6 +318,133 @@ fn offer_leaf(
         }
     }
     scratch.update_bound(e - s);
+}
+
+/// [`offer_leaf`] with a query's distances to all of a leaf in one vector and only the lanes
+/// under its k-th distance visited: the scalar compare-and-branch per candidate was 40% of the
+/// whole search.
+///
+/// # Safety
+/// The CPU must have AVX-512F; `queries` and `cand`'s range must be leaves (at most [`LEAF`]
+/// points) inside `coords`.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn offer_leaf_avx512(
+    coords: [&[f32]; 3],
+    queries: std::ops::Range<usize>,
+    cand: &Node,
+    scratch: &mut Scratch,
+) {
+    use std::arch::x86_64::*;
+    let [xs, ys, zs] = coords;
+    let (s, e) = (queries.start, queries.end);
+    let (cs, ce) = (cand.start as usize, cand.end as usize);
+    assert!(e - s <= LEAF && ce - cs <= LEAF && e <= xs.len() && ce <= xs.len());
+    assert!(xs.len() == ys.len() && xs.len() == zs.len());
+    let k = scratch.k;
+    let lanes = |n: usize| ((1u32 << n) - 1) as __mmask16;
+    let (query_lanes, cand_lanes) = (lanes(e - s), lanes(ce - cs));
+    // SAFETY: masked loads read only the lanes inside the two ranges, asserted in bounds.
+    let load =
+        |v: &[f32], at: usize, mask| unsafe { _mm512_maskz_loadu_ps(mask, v.as_ptr().add(at)) };
+    // Gaps from every query to the candidate's box, as the portable form computes them.
+    let mut gap = [0.0f32; LEAF];
+    let zero = _mm512_setzero_ps();
+    let mut g2 = zero;
+    for (axis, v) in coords.iter().enumerate() {
+        let q = load(v, s, query_lanes);
+        let lo = _mm512_set1_ps(cand.lo[axis]);
+        let hi = _mm512_set1_ps(cand.hi[axis]);
+        let g = _mm512_max_ps(
+            _mm512_max_ps(_mm512_sub_ps(lo, q), _mm512_sub_ps(q, hi)),
+            zero,
+        );
+        g2 = _mm512_add_ps(g2, _mm512_mul_ps(g, g));
+    }
+    // SAFETY: 16 floats into a 16-float array.
+    unsafe { _mm512_storeu_ps(gap.as_mut_ptr(), g2) };
+    let (cx, cy, cz) = (
+        load(xs, cs, cand_lanes),
+        load(ys, cs, cand_lanes),
+        load(zs, cs, cand_lanes),
+    );
+    let mut d = [0.0f32; LEAF];
+    for q in 0..e - s {
+        let kth = scratch.dist[q * k + k - 1];
+        if gap[q] >= kth {
+            continue;
+        }
+        let dx = _mm512_sub_ps(cx, _mm512_set1_ps(xs[s + q]));
+        let dy = _mm512_sub_ps(cy, _mm512_set1_ps(ys[s + q]));
+        let dz = _mm512_sub_ps(cz, _mm512_set1_ps(zs[s + q]));
+        // (dx dx + dy dy) + dz dz, unfused, as `distances` rounds it.
+        let dist = _mm512_add_ps(
+            _mm512_add_ps(_mm512_mul_ps(dx, dx), _mm512_mul_ps(dy, dy)),
+            _mm512_mul_ps(dz, dz),
+        );
+        let mut nearer =
+            _mm512_mask_cmp_ps_mask::<_CMP_LT_OQ>(cand_lanes, dist, _mm512_set1_ps(kth));
+        if nearer == 0 {
+            continue;
+        }
+        // SAFETY: 16 floats into a 16-float array.
+        unsafe { _mm512_storeu_ps(d.as_mut_ptr(), dist) };
+        // In index order, each checked against the k-th as it stands after the last insert.
+        while nearer != 0 {
+            let j = nearer.trailing_zeros() as usize;
+            nearer &= nearer - 1;
+            if d[j] < scratch.dist[q * k + k - 1] {
+                if k <= LEAF {
+                    let row = q * k..(q + 1) * k;
+                    // SAFETY: AVX-512F is present and the rows are k <= 16 long.
+                    unsafe {
+                        insert_avx512(
+                            &mut scratch.dist[row.clone()],
+                            &mut scratch.pos[row],
+                            d[j],
+                            (cs + j) as u32,
+                        )
+                    };
+                } else {
+                    scratch.insert(q, d[j], (cs + j) as u32);
+                }
+            }
+        }
+    }
+    scratch.update_bound(e - s);
+}
+
+/// [`Scratch::insert`] into one query's ascending list of at most 16, by one permutation of
+/// the list in a register instead of a branch per shifted entry.
+///
+/// # Safety
+/// The CPU must have AVX-512F; `dist` and `pos` are the same length, at most 16, and `d` is
+/// below the last distance.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn insert_avx512(dist: &mut [f32], pos: &mut [u32], d: f32, p: u32) {
+    use std::arch::x86_64::*;
+    let k = dist.len();
+    assert!(k <= 16 && pos.len() == k && d < dist[k - 1]);
+    let lanes = ((1u32 << k) - 1) as __mmask16;
+    // SAFETY: masked loads and stores touch only the k lanes of the two rows.
+    unsafe {
+        let old = _mm512_maskz_loadu_ps(lanes, dist.as_ptr());
+        let old_pos = _mm512_maskz_loadu_epi32(lanes, pos.as_ptr().cast());
+        // The entries above d are a suffix from the insertion lane; each moves up one lane.
+        let above = _mm512_mask_cmp_ps_mask::<_CMP_GT_OQ>(lanes, old, _mm512_set1_ps(d));
+        let at: __mmask16 = 1 << above.trailing_zeros();
+        let iota = _mm512_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15);
+        let from = _mm512_mask_sub_epi32(iota, (above << 1) & lanes, iota, _mm512_set1_epi32(1));
+        let new = _mm512_mask_blend_ps(at, _mm512_permutexvar_ps(from, old), _mm512_set1_ps(d));
+        let new_pos = _mm512_mask_blend_epi32(
+            at,
+            _mm512_permutexvar_epi32(from, old_pos),
+            _mm512_set1_epi32(p as i32),
+        );
+        _mm512_mask_storeu_ps(dist.as_mut_ptr(), lanes, new);
+        _mm512_mask_storeu_epi32(pos.as_mut_ptr().cast(), lanes, new_pos);
+    }
 }
 
 /// Each distance's place in ascending order, ties by index (padding entries are infinite).
@@ -414,10 +558,52 @@ where
     })
 }
 
+/// Whether this thread's searches must take the portable form (tests compare the two forms).
+#[cfg(test)]
+fn portable_only() -> bool {
+    tests::PORTABLE_ONLY.get()
+}
+
+#[cfg(not(test))]
+fn portable_only() -> bool {
+    false
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
     use crate::geometry::dist2;
+
+    thread_local! {
+        pub static PORTABLE_ONLY: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
+    }
+
+    #[test]
+    fn vector_and_portable_offers_find_the_same_neighbours_in_the_same_order() {
+        if !std::arch::is_x86_feature_detected!("avx512f") {
+            eprintln!("skipped: this CPU has no AVX-512F, so only the portable form runs");
+            return;
+        }
+        let mut rng = Pcg64Mcg::seed_from_u64(21);
+        // Under PARALLEL_MIN points, so the whole search runs on this thread. Coordinates on a
+        // coarse grid make many ties, whose order both forms must keep.
+        let pts: Vec<[f32; 3]> = (0..2000)
+            .map(|_| {
+                [
+                    rng.random_range(0..40) as f32 * 0.25,
+                    rng.random_range(0..40) as f32 * 0.25,
+                    rng.random_range(0..4) as f32 * 0.5,
+                ]
+            })
+            .collect();
+        for k in [1, 9, 16, 20] {
+            let vector = all_knn(&pts, k);
+            PORTABLE_ONLY.set(true);
+            let portable = all_knn(&pts, k);
+            PORTABLE_ONLY.set(false);
+            assert_eq!(vector, portable, "k = {k}");
+        }
+    }
     use rand::{Rng, SeedableRng};
     use rand_pcg::Pcg64Mcg;
 
