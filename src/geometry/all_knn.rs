@@ -211,12 +211,15 @@ impl Tree {
             let qp = [self.xs[s + q], self.ys[s + q], self.zs[s + q]];
             distances(&qp, &self.xs[s..e], &self.ys[s..e], &self.zs[s..e], &mut d);
             let rank = ranks(&d);
+            // Placed by rank, all of them, then the first k kept: no branch a point.
+            let (mut sorted, mut at) = ([f32::INFINITY; LEAF], [u32::MAX; LEAF]);
             for (j, &r) in rank[..e - s].iter().enumerate() {
-                if (r as usize) < k {
-                    scratch.dist[q * k + r as usize] = d[j];
-                    scratch.pos[q * k + r as usize] = (s + j) as u32;
-                }
+                sorted[r as usize % LEAF] = d[j];
+                at[r as usize % LEAF] = (s + j) as u32;
             }
+            let kept = k.min(e - s);
+            scratch.dist[q * k..q * k + kept].copy_from_slice(&sorted[..kept]);
+            scratch.pos[q * k..q * k + kept].copy_from_slice(&at[..kept]);
         }
         scratch.update_bound(e - s);
     }
