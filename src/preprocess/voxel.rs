@@ -1,40 +1,42 @@
 use std::collections::HashMap;
 
 use ahash::RandomState;
+use rayon::prelude::*;
 
 use crate::cloud::PointCloud;
 
+/// Below this many points one thread does the whole grid: a second pass costs more.
+const PARALLEL_MIN: usize = 8_192;
+
+/// One occupied cell: its first point's index and, in f64 so large clouds do not lose
+/// precision, the sums of x, y, z, intensity and the count.
+struct Cell {
+    first: usize,
+    sums: [f64; 5],
+}
+
 /// Replaces the points of each occupied `voxel`-metre cell by their mean (intensity too).
-/// The output is ordered by first occurrence, so it is deterministic for a given input.
+/// The output is ordered by first occurrence, so it is deterministic for a given input. Large
+/// clouds are split by cell among the rayon threads: each sums its own cells in point order, so
+/// the result is the same whatever the thread count.
 pub fn voxel_downsample(cloud: &PointCloud, voxel: f32) -> PointCloud {
     if voxel <= 0.0 || cloud.is_empty() {
         return cloud.clone();
     }
-    let inv = 1.0 / voxel;
-    let mut cells: HashMap<[i32; 3], usize, RandomState> =
-        HashMap::with_capacity_and_hasher(cloud.len() / 2, RandomState::new());
-    // Per cell: sum x, y, z, intensity and count, in f64 so large clouds do not lose precision.
-    let mut sums: Vec<[f64; 5]> = Vec::new();
-    for (i, p) in cloud.points.iter().enumerate() {
-        let key = [
-            (p[0] * inv).floor() as i32,
-            (p[1] * inv).floor() as i32,
-            (p[2] * inv).floor() as i32,
-        ];
-        let slot = *cells.entry(key).or_insert_with(|| {
-            sums.push([0.0; 5]);
-            sums.len() - 1
-        });
-        let s = &mut sums[slot];
-        s[0] += p[0] as f64;
-        s[1] += p[1] as f64;
-        s[2] += p[2] as f64;
-        s[3] += cloud.intensity.as_ref().map_or(0.0, |v| v[i] as f64);
-        s[4] += 1.0;
-    }
-    let points = sums
+    let shards = if cloud.len() >= PARALLEL_MIN {
+        rayon::current_num_threads().max(1)
+    } else {
+        1
+    };
+    let per_shard: Vec<Vec<Cell>> = (0..shards)
+        .into_par_iter()
+        .map(|shard| shard_cells(cloud, 1.0 / voxel, shard, shards))
+        .collect();
+    let cells = merge_by_first(per_shard);
+    let points = cells
         .iter()
-        .map(|s| {
+        .map(|c| {
+            let s = &c.sums;
             [
                 (s[0] / s[4]) as f32,
                 (s[1] / s[4]) as f32,
@@ -42,11 +44,76 @@ pub fn voxel_downsample(cloud: &PointCloud, voxel: f32) -> PointCloud {
             ]
         })
         .collect();
-    let intensity = cloud
-        .intensity
-        .as_ref()
-        .map(|_| sums.iter().map(|s| (s[3] / s[4]) as f32).collect());
+    let intensity = cloud.intensity.as_ref().map(|_| {
+        cells
+            .iter()
+            .map(|c| (c.sums[3] / c.sums[4]) as f32)
+            .collect()
+    });
     PointCloud { points, intensity }
+}
+
+/// The cells of `shard` (of `shards`, assigned by a hash of the cell), in first-occurrence order.
+fn shard_cells(cloud: &PointCloud, inv: f32, shard: usize, shards: usize) -> Vec<Cell> {
+    let mut slots: HashMap<[i32; 3], usize, RandomState> =
+        HashMap::with_capacity_and_hasher(cloud.len() / 2 / shards, RandomState::new());
+    let mut cells: Vec<Cell> = Vec::new();
+    for (i, p) in cloud.points.iter().enumerate() {
+        let key = [
+            (p[0] * inv).floor() as i32,
+            (p[1] * inv).floor() as i32,
+            (p[2] * inv).floor() as i32,
+        ];
+        if shards > 1 && shard_of(key, shards) != shard {
+            continue;
+        }
+        let slot = *slots.entry(key).or_insert_with(|| {
+            cells.push(Cell {
+                first: i,
+                sums: [0.0; 5],
+            });
+            cells.len() - 1
+        });
+        let s = &mut cells[slot].sums;
+        s[0] += p[0] as f64;
+        s[1] += p[1] as f64;
+        s[2] += p[2] as f64;
+        s[3] += cloud.intensity.as_ref().map_or(0.0, |v| v[i] as f64);
+        s[4] += 1.0;
+    }
+    cells
+}
+
+/// Which shard owns a cell: a multiplicative hash of its coordinates.
+fn shard_of(key: [i32; 3], shards: usize) -> usize {
+    let h = (key[0] as u32).wrapping_mul(73_856_093)
+        ^ (key[1] as u32).wrapping_mul(19_349_663)
+        ^ (key[2] as u32).wrapping_mul(83_492_791);
+    (h.rotate_left(16) as usize) % shards
+}
+
+/// The shards' cells, each list already ascending by first index, merged into one such list.
+fn merge_by_first(mut shards: Vec<Vec<Cell>>) -> Vec<Cell> {
+    if shards.len() == 1 {
+        return shards.pop().unwrap_or_default();
+    }
+    let total = shards.iter().map(Vec::len).sum();
+    let mut heads: Vec<std::iter::Peekable<std::vec::IntoIter<Cell>>> = shards
+        .into_iter()
+        .map(|s| s.into_iter().peekable())
+        .collect();
+    let mut out = Vec::with_capacity(total);
+    // A linear scan of the heads: there are as many as threads, a handful.
+    while let Some(next) = heads
+        .iter_mut()
+        .enumerate()
+        .filter_map(|(i, h)| h.peek().map(|c| (i, c.first)))
+        .min_by_key(|&(_, first)| first)
+        .map(|(i, _)| i)
+    {
+        out.extend(heads[next].next());
+    }
+    out
 }
 
 #[cfg(test)]
@@ -65,5 +132,38 @@ mod tests {
         assert!((out.points[0][0] - 0.1).abs() < 1e-6);
         assert_eq!(out.intensity.as_ref().unwrap()[0], 2.0);
         assert_eq!(out.points[1], [1.05, 0.0, 0.0]);
+    }
+
+    #[test]
+    fn cells_split_among_threads_give_the_single_thread_grid_exactly() {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(4);
+        // Dense enough that most cells hold several points, several times PARALLEL_MIN.
+        let points: Vec<[f32; 3]> = (0..80_000)
+            .map(|_| {
+                [
+                    rng.random_range(-8.0..8.0),
+                    rng.random_range(-8.0..8.0),
+                    rng.random_range(-1.0..1.0),
+                ]
+            })
+            .collect();
+        let intensity = (0..points.len()).map(|i| (i % 97) as f32).collect();
+        let cloud = PointCloud::with_intensity(points, intensity).unwrap();
+        let on = |threads: usize| {
+            rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .unwrap()
+                .install(|| voxel_downsample(&cloud, 0.2))
+        };
+        let one = on(1);
+        assert!(one.len() > 20_000 && one.len() < 70_000, "{}", one.len());
+        for threads in [2, 3, 5] {
+            assert_eq!(on(threads), one, "{threads} threads");
+        }
+        // First-occurrence order: the first point's cell comes first.
+        let cell = |p: &[f32; 3]| p.map(|c| (c / 0.2).floor() as i32);
+        assert_eq!(cell(&one.points[0]), cell(&cloud.points[0]));
     }
 }
