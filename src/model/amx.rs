@@ -162,6 +162,50 @@ fn split_rows(x: &[f32], rows: usize, d_in: usize, k_pad: usize, lines: &mut Vec
     let steps = k_pad / TILE_K;
     let padded = rows.div_ceil(BLOCK_ROWS) * BLOCK_ROWS;
     lines.resize(padded * 2 * steps, Line::default());
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx512f") {
+        // SAFETY: AVX-512F is present.
+        unsafe { split_rows_avx512(x, rows, d_in, steps, lines) };
+        return;
+    }
+    split_tiles(x, rows, d_in, steps, lines, split_step);
+}
+
+/// [`split_tiles`] compiled for AVX-512, each whole k step split by two [`split16`] inlined into
+/// the loop (one feature check a product instead of one a row and step).
+///
+/// # Safety
+/// The CPU must have AVX-512F.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn split_rows_avx512(x: &[f32], rows: usize, d_in: usize, steps: usize, lines: &mut [Line]) {
+    split_tiles(x, rows, d_in, steps, lines, |chunk, hi, lo| {
+        if chunk.len() == TILE_K {
+            // SAFETY: AVX-512F is present; 32 floats are read and 32 parts written to each side.
+            unsafe {
+                split16(chunk.as_ptr(), hi.as_mut_ptr(), lo.as_mut_ptr());
+                split16(
+                    chunk.as_ptr().add(16),
+                    hi.as_mut_ptr().add(16),
+                    lo.as_mut_ptr().add(16),
+                );
+            }
+        } else {
+            split_step(chunk, hi, lo);
+        }
+    });
+}
+
+/// The loop of [`split_rows`] over `lines` (already sized), with `split` for each row's k step.
+#[inline(always)]
+fn split_tiles(
+    x: &[f32],
+    rows: usize,
+    d_in: usize,
+    steps: usize,
+    lines: &mut [Line],
+    split: impl Fn(&[f32], &mut [u16], &mut [u16]),
+) {
     for (block, tiles) in lines.chunks_exact_mut(BLOCK_ROWS * 2 * steps).enumerate() {
         for row in 0..BLOCK_ROWS {
             let r = block * BLOCK_ROWS + row;
@@ -174,11 +218,13 @@ fn split_rows(x: &[f32], rows: usize, d_in: usize, k_pad: usize, lines: &mut Vec
                     lo.fill(0);
                     continue;
                 }
-                let src = &x[r * d_in..(r + 1) * d_in];
                 let depth = d_in.saturating_sub(step * TILE_K).min(TILE_K);
-                split_step(&src[step * TILE_K..step * TILE_K + depth], hi, lo);
-                hi[depth..].fill(0);
-                lo[depth..].fill(0);
+                let from = r * d_in + step * TILE_K;
+                split(&x[from..from + depth], hi, lo);
+                if depth < TILE_K {
+                    hi[depth..].fill(0);
+                    lo[depth..].fill(0);
+                }
             }
         }
     }
