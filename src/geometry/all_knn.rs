@@ -393,61 +393,77 @@ unsafe fn offer_leaf_avx512(
         // SAFETY: 16 floats into a 16-float array.
         unsafe { _mm512_storeu_ps(d.as_mut_ptr(), dist) };
         // In index order, each checked against the k-th as it stands after the last insert.
-        while nearer != 0 {
-            let j = nearer.trailing_zeros() as usize;
-            nearer &= nearer - 1;
-            if d[j] < scratch.dist[q * k + k - 1] {
-                if k <= LEAF {
-                    let row = q * k..(q + 1) * k;
-                    // SAFETY: AVX-512F is present and the rows are k <= 16 long.
-                    unsafe {
-                        insert_avx512(
-                            &mut scratch.dist[row.clone()],
-                            &mut scratch.pos[row],
-                            d[j],
-                            (cs + j) as u32,
-                        )
-                    };
-                } else {
+        if k > LEAF {
+            while nearer != 0 {
+                let j = nearer.trailing_zeros() as usize;
+                nearer &= nearer - 1;
+                if d[j] < scratch.dist[q * k + k - 1] {
                     scratch.insert(q, d[j], (cs + j) as u32);
                 }
             }
+            continue;
+        }
+        // The list stays in registers for all of this leaf's inserts: reading back a lane of
+        // a masked store cannot be forwarded and stalled every insert.
+        let row = q * k..(q + 1) * k;
+        let list_lanes = lanes(k);
+        // SAFETY: masked loads and stores of the query's k-long rows.
+        let (mut list, mut list_pos) = unsafe {
+            (
+                _mm512_mask_loadu_ps(
+                    _mm512_set1_ps(f32::INFINITY),
+                    list_lanes,
+                    scratch.dist[row.clone()].as_ptr(),
+                ),
+                _mm512_maskz_loadu_epi32(list_lanes, scratch.pos[row.clone()].as_ptr().cast()),
+            )
+        };
+        let mut kth = kth;
+        let last = _mm512_set1_epi32(k as i32 - 1);
+        while nearer != 0 {
+            let j = nearer.trailing_zeros() as usize;
+            nearer &= nearer - 1;
+            if d[j] < kth {
+                (list, list_pos) = insert_lanes(list, list_pos, list_lanes, d[j], (cs + j) as u32);
+                kth = _mm512_cvtss_f32(_mm512_permutexvar_ps(last, list));
+            }
+        }
+        // SAFETY: as the loads above.
+        unsafe {
+            _mm512_mask_storeu_ps(scratch.dist[row.clone()].as_mut_ptr(), list_lanes, list);
+            _mm512_mask_storeu_epi32(scratch.pos[row].as_mut_ptr().cast(), list_lanes, list_pos);
         }
     }
     scratch.update_bound(e - s);
 }
 
-/// [`Scratch::insert`] into one query's ascending list of at most 16, by one permutation of
-/// the list in a register instead of a branch per shifted entry.
-///
-/// # Safety
-/// The CPU must have AVX-512F; `dist` and `pos` are the same length, at most 16, and `d` is
-/// below the last distance.
+/// [`Scratch::insert`] into one query's ascending list of at most 16 (its `lanes`), held in
+/// registers: one permutation moves the entries above `d` up a lane, instead of a branch per
+/// shifted entry. `d` must be below the last entry.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f")]
-unsafe fn insert_avx512(dist: &mut [f32], pos: &mut [u32], d: f32, p: u32) {
+#[inline]
+fn insert_lanes(
+    list: std::arch::x86_64::__m512,
+    pos: std::arch::x86_64::__m512i,
+    lanes: std::arch::x86_64::__mmask16,
+    d: f32,
+    p: u32,
+) -> (std::arch::x86_64::__m512, std::arch::x86_64::__m512i) {
     use std::arch::x86_64::*;
-    let k = dist.len();
-    assert!(k <= 16 && pos.len() == k && d < dist[k - 1]);
-    let lanes = ((1u32 << k) - 1) as __mmask16;
-    // SAFETY: masked loads and stores touch only the k lanes of the two rows.
-    unsafe {
-        let old = _mm512_maskz_loadu_ps(lanes, dist.as_ptr());
-        let old_pos = _mm512_maskz_loadu_epi32(lanes, pos.as_ptr().cast());
-        // The entries above d are a suffix from the insertion lane; each moves up one lane.
-        let above = _mm512_mask_cmp_ps_mask::<_CMP_GT_OQ>(lanes, old, _mm512_set1_ps(d));
-        let at: __mmask16 = 1 << above.trailing_zeros();
-        let iota = _mm512_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15);
-        let from = _mm512_mask_sub_epi32(iota, (above << 1) & lanes, iota, _mm512_set1_epi32(1));
-        let new = _mm512_mask_blend_ps(at, _mm512_permutexvar_ps(from, old), _mm512_set1_ps(d));
-        let new_pos = _mm512_mask_blend_epi32(
+    // The entries above d are a suffix from the insertion lane; each moves up one lane.
+    let above = _mm512_mask_cmp_ps_mask::<_CMP_GT_OQ>(lanes, list, _mm512_set1_ps(d));
+    let at: __mmask16 = 1 << above.trailing_zeros();
+    let iota = _mm512_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15);
+    let from = _mm512_mask_sub_epi32(iota, (above << 1) & lanes, iota, _mm512_set1_epi32(1));
+    (
+        _mm512_mask_blend_ps(at, _mm512_permutexvar_ps(from, list), _mm512_set1_ps(d)),
+        _mm512_mask_blend_epi32(
             at,
-            _mm512_permutexvar_epi32(from, old_pos),
+            _mm512_permutexvar_epi32(from, pos),
             _mm512_set1_epi32(p as i32),
-        );
-        _mm512_mask_storeu_ps(dist.as_mut_ptr(), lanes, new);
-        _mm512_mask_storeu_epi32(pos.as_mut_ptr().cast(), lanes, new_pos);
-    }
+        ),
+    )
 }
 
 /// Each distance's place in ascending order, ties by index (padding entries are infinite).
