@@ -271,7 +271,8 @@ fn build(items: &mut [Item], offset: usize, nodes: &mut [Node], base: u32) {
 }
 
 /// Offers the points of leaf `cand` to every query point in tree positions `queries`: the
-/// AVX-512 form where the CPU has it (the same values, inserted in the same order).
+/// AVX-512 form where the CPU has it and a query's list fits one vector (the same values,
+/// inserted in the same order).
 fn offer_leaf(
     coords: [&[f32]; 3],
     queries: std::ops::Range<usize>,
@@ -279,7 +280,7 @@ fn offer_leaf(
     scratch: &mut Scratch,
 ) {
     #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx512f") && !portable_only() {
+    if scratch.k <= LEAF && std::arch::is_x86_feature_detected!("avx512f") && !portable_only() {
         // SAFETY: AVX-512F is present; the ranges are leaves of the tree over `coords`.
         unsafe { offer_leaf_avx512(coords, queries, cand, scratch) };
         return;
@@ -329,7 +330,7 @@ fn offer_leaf_portable(
 ///
 /// # Safety
 /// The CPU must have AVX-512F; `queries` and `cand`'s range must be leaves (at most [`LEAF`]
-/// points) inside `coords`.
+/// points) inside `coords`, and `scratch.k` at most [`LEAF`].
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f")]
 unsafe fn offer_leaf_avx512(
@@ -345,6 +346,7 @@ unsafe fn offer_leaf_avx512(
     assert!(e - s <= LEAF && ce - cs <= LEAF && e <= xs.len() && ce <= xs.len());
     assert!(xs.len() == ys.len() && xs.len() == zs.len());
     let k = scratch.k;
+    assert!(k <= LEAF, "a list of {k} does not fit one vector");
     let lanes = |n: usize| ((1u32 << n) - 1) as __mmask16;
     let (query_lanes, cand_lanes) = (lanes(e - s), lanes(ce - cs));
     // SAFETY: masked loads read only the lanes inside the two ranges, asserted in bounds.
@@ -392,17 +394,6 @@ unsafe fn offer_leaf_avx512(
         }
         // SAFETY: 16 floats into a 16-float array.
         unsafe { _mm512_storeu_ps(d.as_mut_ptr(), dist) };
-        // In index order, each checked against the k-th as it stands after the last insert.
-        if k > LEAF {
-            while nearer != 0 {
-                let j = nearer.trailing_zeros() as usize;
-                nearer &= nearer - 1;
-                if d[j] < scratch.dist[q * k + k - 1] {
-                    scratch.insert(q, d[j], (cs + j) as u32);
-                }
-            }
-            continue;
-        }
         // The list stays in registers for all of this leaf's inserts: reading back a lane of
         // a masked store cannot be forwarded and stalled every insert.
         let row = q * k..(q + 1) * k;
@@ -420,6 +411,7 @@ unsafe fn offer_leaf_avx512(
         };
         let mut kth = kth;
         let last = _mm512_set1_epi32(k as i32 - 1);
+        // In index order, each checked against the k-th as it stands after the last insert.
         while nearer != 0 {
             let j = nearer.trailing_zeros() as usize;
             nearer &= nearer - 1;

@@ -171,28 +171,17 @@ fn split_rows(x: &[f32], rows: usize, d_in: usize, k_pad: usize, lines: &mut Vec
     split_tiles(x, rows, d_in, steps, lines, split_step);
 }
 
-/// [`split_tiles`] compiled for AVX-512, each whole k step split by two [`split16`] inlined into
-/// the loop (one feature check a product instead of one a row and step).
+/// [`split_tiles`] compiled for AVX-512 with [`split_step_avx512`] inlined into the loop (one
+/// feature check a product instead of one a row and step).
 ///
 /// # Safety
 /// The CPU must have AVX-512F.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f")]
 unsafe fn split_rows_avx512(x: &[f32], rows: usize, d_in: usize, steps: usize, lines: &mut [Line]) {
-    split_tiles(x, rows, d_in, steps, lines, |chunk, hi, lo| {
-        if chunk.len() == TILE_K {
-            // SAFETY: AVX-512F is present; 32 floats are read and 32 parts written to each side.
-            unsafe {
-                split16(chunk.as_ptr(), hi.as_mut_ptr(), lo.as_mut_ptr());
-                split16(
-                    chunk.as_ptr().add(16),
-                    hi.as_mut_ptr().add(16),
-                    lo.as_mut_ptr().add(16),
-                );
-            }
-        } else {
-            split_step(chunk, hi, lo);
-        }
+    // SAFETY: AVX-512F is present.
+    split_tiles(x, rows, d_in, steps, lines, |chunk, hi, lo| unsafe {
+        split_step_avx512(chunk, hi, lo)
     });
 }
 
@@ -239,27 +228,42 @@ fn tiles_pair(lines: &mut [Line], a: usize, b: usize) -> (&mut [u16], &mut [u16]
 /// [`split`] of each float of `chunk` into `hi` and `lo`, 16 lanes at a time where the CPU has
 /// AVX-512 (1.3-1.9x faster than the loop the compiler makes of `split`, measured interleaved).
 fn split_step(chunk: &[f32], hi: &mut [u16], lo: &mut [u16]) {
-    assert!(hi.len() >= chunk.len() && lo.len() >= chunk.len());
-    let mut done = 0;
     #[cfg(target_arch = "x86_64")]
     if std::arch::is_x86_feature_detected!("avx512f") {
-        while done + 16 <= chunk.len() {
-            // SAFETY: AVX-512F is present, and 16 floats are read and 16 parts written at `done`.
-            unsafe {
-                split16(
-                    chunk.as_ptr().add(done),
-                    hi.as_mut_ptr().add(done),
-                    lo.as_mut_ptr().add(done),
-                )
-            };
-            done += 16;
-        }
+        // SAFETY: AVX-512F is present.
+        unsafe { split_step_avx512(chunk, hi, lo) };
+        return;
     }
-    for ((h, l), &v) in hi[done..]
-        .iter_mut()
-        .zip(&mut lo[done..])
-        .zip(&chunk[done..])
-    {
+    split_tail(chunk, hi, lo);
+}
+
+/// [`split_step`] on AVX-512: [`split16`] on each whole 16 floats, [`split`] on the rest.
+///
+/// # Safety
+/// The CPU must have AVX-512F.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+#[inline]
+unsafe fn split_step_avx512(chunk: &[f32], hi: &mut [u16], lo: &mut [u16]) {
+    assert!(hi.len() >= chunk.len() && lo.len() >= chunk.len());
+    let mut done = 0;
+    while done + 16 <= chunk.len() {
+        // SAFETY: AVX-512F is present, and 16 floats are read and 16 parts written at `done`.
+        unsafe {
+            split16(
+                chunk.as_ptr().add(done),
+                hi.as_mut_ptr().add(done),
+                lo.as_mut_ptr().add(done),
+            )
+        };
+        done += 16;
+    }
+    split_tail(&chunk[done..], &mut hi[done..], &mut lo[done..]);
+}
+
+/// [`split`] of each float of `chunk`, one at a time.
+fn split_tail(chunk: &[f32], hi: &mut [u16], lo: &mut [u16]) {
+    for ((h, l), &v) in hi.iter_mut().zip(lo.iter_mut()).zip(chunk) {
         [*h, *l] = split(v);
     }
 }
