@@ -29,8 +29,9 @@ const CHUNK_ROWS: usize = 128;
 struct Line([u16; TILE_K]);
 
 thread_local! {
-    /// Each worker's split copy of x, kept across calls so the hot path does not allocate.
-    static SPLIT: RefCell<Vec<Line>> = const { RefCell::new(Vec::new()) };
+    /// Each worker's split copies of x (a chain's layers hand over between the two), kept
+    /// across calls so the hot path does not allocate.
+    static SPLIT: RefCell<[Vec<Line>; 2]> = const { RefCell::new([Vec::new(), Vec::new()]) };
 }
 
 /// Whether this CPU has AMX-BF16 tiles and the kernel lets this process use them (checked once).
@@ -43,7 +44,7 @@ pub fn available() -> bool {
 fn request_tiles() -> bool {
     // CPUID leaf 7: EDX bit 22 is AMX-BF16, bit 24 AMX-TILE.
     let leaf7 = std::arch::x86_64::__cpuid_count(7, 0);
-    if leaf7.edx & (1 << 22) == 0 || leaf7.edx & (1 << 24) == 0 {
+    if leaf7.edx & (1 << 22) == 0 || leaf7.edx & (1 << 24) == 0 || !vector_split() {
         return false;
     }
     // Linux gives a process the 8 KiB tile state only once it asks (arch_prctl, since 5.16).
@@ -64,9 +65,17 @@ fn request_tiles() -> bool {
     false
 }
 
-/// bf16 nearest to `x` (ties to even), as its bit pattern.
+/// bf16 nearest to `x` (ties to even), as its bit pattern, with the rules of the CPU's
+/// `vcvtneps2bf16`: a subnormal becomes a zero of its sign and a NaN is quieted, so the vector
+/// split gives these bits exactly.
 fn bf16_bits(x: f32) -> u16 {
     let u = x.to_bits();
+    if x.is_nan() {
+        return ((u >> 16) | 0x40) as u16;
+    }
+    if x.is_subnormal() {
+        return ((u >> 16) & 0x8000) as u16;
+    }
     (u.wrapping_add(0x7fff + ((u >> 16) & 1)) >> 16) as u16
 }
 
@@ -141,14 +150,89 @@ pub fn product(
     if rows == 0 {
         return;
     }
-    SPLIT.with_borrow_mut(|split| {
+    SPLIT.with_borrow_mut(|[split, _]| {
         split_rows(x, rows, w.d_in, w.k_pad, split);
+        let sink = Sink::F32 {
+            out,
+            accumulate,
+            bias_relu,
+        };
         // SAFETY: `available` granted this process the tile state; `split` holds the padded rows
         // `tile_product` reads, and the asserts above bound its writes to `out`.
         #[cfg(target_arch = "x86_64")]
         unsafe {
-            tile_product(split, rows, w, out, accumulate, bias_relu)
+            tile_product(split, rows, w, sink)
         };
+    });
+}
+
+/// Whether a layer `d_out` wide can hand its activations to the next one as split tiles in
+/// [`product_chain`]: its product blocks must be whole k steps.
+pub fn chains_after(d_out: usize) -> bool {
+    d_out.is_multiple_of(TILE_K)
+}
+
+/// One layer of [`product_chain`]: its packed weight, bias and whether ReLU follows.
+pub trait ChainLayer {
+    fn weight(&self) -> &PackedWeight;
+    fn bias(&self) -> &[f32];
+    fn relu(&self) -> bool;
+}
+
+/// `out[..rows * d_out]` = the layers applied in turn to `x[rows, d_in]`, each as [`product`]
+/// with its bias and ReLU. Between layers the activations never return to f32 rows: each
+/// 32 x 32 block of a product, one k step of the next layer, is biased, rectified and split
+/// straight into the next layer's tiles while in L1, which saves the f32 store, the bias pass
+/// and the next split's read (a fifth of the network's time went to those). The same bits as
+/// layer-by-layer [`product`]s. Panics unless [`available`], or where an inner layer's width
+/// is not whole k steps.
+pub fn product_chain(x: &[f32], rows: usize, layers: &[impl ChainLayer], out: &mut [f32]) {
+    assert!(available(), "AMX tiles are not available on this machine");
+    let (first, last) = (
+        layers.first().expect("a layer"),
+        layers.last().expect("a layer"),
+    );
+    for pair in layers.windows(2) {
+        let (w, next) = (pair[0].weight(), pair[1].weight());
+        assert_eq!(w.d_out, next.d_in, "chained layers' widths");
+        assert!(
+            chains_after(w.d_out),
+            "an inner layer's width is whole k steps"
+        );
+        assert_eq!(pair[0].bias().len(), w.d_out);
+    }
+    let (d_in, d_out) = (first.weight().d_in, last.weight().d_out);
+    assert!(x.len() >= rows * d_in && out.len() >= rows * d_out);
+    if rows == 0 {
+        return;
+    }
+    SPLIT.with_borrow_mut(|[input, next]| {
+        split_rows(x, rows, d_in, first.weight().k_pad, input);
+        for (i, layer) in layers.iter().enumerate() {
+            let w = layer.weight();
+            let sink = if i + 1 == layers.len() {
+                Sink::F32 {
+                    out: &mut *out,
+                    accumulate: false,
+                    bias_relu: Some((layer.bias(), layer.relu())),
+                }
+            } else {
+                let steps = w.d_out / TILE_K;
+                Sink::Split {
+                    lines: grown(next, rows.div_ceil(BLOCK_ROWS) * BLOCK_ROWS * 2 * steps),
+                    steps,
+                    bias: layer.bias(),
+                    relu: layer.relu(),
+                }
+            };
+            // SAFETY: as in `product`; a split sink was sized above for `rows` padded rows of
+            // the next layer's whole k steps.
+            #[cfg(target_arch = "x86_64")]
+            unsafe {
+                tile_product(input, rows, w, sink)
+            };
+            std::mem::swap(input, next);
+        }
     });
 }
 
@@ -161,25 +245,34 @@ pub fn product(
 fn split_rows(x: &[f32], rows: usize, d_in: usize, k_pad: usize, lines: &mut Vec<Line>) {
     let steps = k_pad / TILE_K;
     let padded = rows.div_ceil(BLOCK_ROWS) * BLOCK_ROWS;
-    lines.resize(padded * 2 * steps, Line::default());
+    let lines = grown(lines, padded * 2 * steps);
     #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx512f") {
-        // SAFETY: AVX-512F is present.
+    if vector_split() {
+        // SAFETY: AVX-512F and AVX512-BF16 are present.
         unsafe { split_rows_avx512(x, rows, d_in, steps, lines) };
         return;
     }
     split_tiles(x, rows, d_in, steps, lines, split_step);
 }
 
+/// The first `n` lines of `lines`, which only ever grows: a reused buffer is not filled again
+/// before it is overwritten (the layers' widths differ, so resizing to each cost a fill).
+fn grown(lines: &mut Vec<Line>, n: usize) -> &mut [Line] {
+    if lines.len() < n {
+        lines.resize(n, Line::default());
+    }
+    &mut lines[..n]
+}
+
 /// [`split_tiles`] compiled for AVX-512 with [`split_step_avx512`] inlined into the loop (one
 /// feature check a product instead of one a row and step).
 ///
 /// # Safety
-/// The CPU must have AVX-512F.
+/// The CPU must have AVX-512F and AVX512-BF16.
 #[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f")]
+#[target_feature(enable = "avx512f,avx512bf16")]
 unsafe fn split_rows_avx512(x: &[f32], rows: usize, d_in: usize, steps: usize, lines: &mut [Line]) {
-    // SAFETY: AVX-512F is present.
+    // SAFETY: the features are present.
     split_tiles(x, rows, d_in, steps, lines, |chunk, hi, lo| unsafe {
         split_step_avx512(chunk, hi, lo)
     });
@@ -219,6 +312,13 @@ fn split_tiles(
     }
 }
 
+/// Whether the split can take [`split16`]'s bf16 conversions (every CPU with AMX has them).
+#[cfg(target_arch = "x86_64")]
+fn vector_split() -> bool {
+    std::arch::is_x86_feature_detected!("avx512f")
+        && std::arch::is_x86_feature_detected!("avx512bf16")
+}
+
 /// Lines `a` and `b` (`a < b`) of `lines` as two mutable part arrays.
 fn tiles_pair(lines: &mut [Line], a: usize, b: usize) -> (&mut [u16], &mut [u16]) {
     let (head, tail) = lines.split_at_mut(b);
@@ -229,8 +329,8 @@ fn tiles_pair(lines: &mut [Line], a: usize, b: usize) -> (&mut [u16], &mut [u16]
 /// AVX-512 (1.3-1.9x faster than the loop the compiler makes of `split`, measured interleaved).
 fn split_step(chunk: &[f32], hi: &mut [u16], lo: &mut [u16]) {
     #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx512f") {
-        // SAFETY: AVX-512F is present.
+    if vector_split() {
+        // SAFETY: AVX-512F and AVX512-BF16 are present.
         unsafe { split_step_avx512(chunk, hi, lo) };
         return;
     }
@@ -240,15 +340,15 @@ fn split_step(chunk: &[f32], hi: &mut [u16], lo: &mut [u16]) {
 /// [`split_step`] on AVX-512: [`split16`] on each whole 16 floats, [`split`] on the rest.
 ///
 /// # Safety
-/// The CPU must have AVX-512F.
+/// The CPU must have AVX-512F and AVX512-BF16.
 #[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f")]
+#[target_feature(enable = "avx512f,avx512bf16")]
 #[inline]
 unsafe fn split_step_avx512(chunk: &[f32], hi: &mut [u16], lo: &mut [u16]) {
     assert!(hi.len() >= chunk.len() && lo.len() >= chunk.len());
     let mut done = 0;
     while done + 16 <= chunk.len() {
-        // SAFETY: AVX-512F is present, and 16 floats are read and 16 parts written at `done`.
+        // SAFETY: the features are present, and 16 floats are read and 16 parts written at `done`.
         unsafe {
             split16(
                 chunk.as_ptr().add(done),
@@ -268,29 +368,36 @@ fn split_tail(chunk: &[f32], hi: &mut [u16], lo: &mut [u16]) {
     }
 }
 
-/// [`split`] of 16 floats in AVX-512 lanes: the same integer rounding and f32 subtraction, so
-/// the same bits.
+/// [`split`] of 16 floats by the CPU's own bf16 rounding (`vcvtneps2bf16`, the rules
+/// [`bf16_bits`] follows), so the same bits; the integer rounding it replaces took twice the
+/// instructions, and the split was a fifth of the network's time.
 ///
 /// # Safety
-/// The CPU must have AVX-512F; `src` must hold 16 floats, `hi` and `lo` room for 16 parts each.
+/// The CPU must have AVX-512F and AVX512-BF16; `src` must hold 16 floats, `hi` and `lo` room
+/// for 16 parts each.
 #[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f")]
+#[target_feature(enable = "avx512f,avx512bf16")]
 unsafe fn split16(src: *const f32, hi: *mut u16, lo: *mut u16) {
+    // SAFETY: the caller's contract bounds the load and the stores.
+    unsafe { split_lanes(std::arch::x86_64::_mm512_loadu_ps(src), hi, lo) }
+}
+
+/// [`split16`] of 16 floats already in a register.
+///
+/// # Safety
+/// As [`split16`], for the stores.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx512bf16")]
+#[inline]
+unsafe fn split_lanes(v: std::arch::x86_64::__m512, hi: *mut u16, lo: *mut u16) {
     use std::arch::x86_64::*;
-    let one = _mm512_set1_epi32(1);
-    let half = _mm512_set1_epi32(0x7fff);
-    // SAFETY: the caller's contract bounds the one load and the two stores.
+    // SAFETY: the caller bounds the two stores; a bf16 vector is 16 bit patterns, as the u16
+    // parts are.
     unsafe {
-        let v = _mm512_loadu_ps(src);
-        let u = _mm512_castps_si512(v);
-        let odd = _mm512_and_si512(_mm512_srli_epi32::<16>(u), one);
-        let h = _mm512_srli_epi32::<16>(_mm512_add_epi32(u, _mm512_add_epi32(half, odd)));
-        let residual = _mm512_sub_ps(v, _mm512_castsi512_ps(_mm512_slli_epi32::<16>(h)));
-        let r = _mm512_castps_si512(residual);
-        let odd = _mm512_and_si512(_mm512_srli_epi32::<16>(r), one);
-        let l = _mm512_srli_epi32::<16>(_mm512_add_epi32(r, _mm512_add_epi32(half, odd)));
-        _mm256_storeu_si256(hi.cast(), _mm512_cvtepi32_epi16(h));
-        _mm256_storeu_si256(lo.cast(), _mm512_cvtepi32_epi16(l));
+        let h = _mm512_cvtneps_pbh(v);
+        let l = _mm512_cvtneps_pbh(_mm512_sub_ps(v, _mm512_cvtpbh_ps(h)));
+        _mm256_storeu_si256(hi.cast(), std::mem::transmute::<__m256bh, __m256i>(h));
+        _mm256_storeu_si256(lo.cast(), std::mem::transmute::<__m256bh, __m256i>(l));
     }
 }
 
@@ -323,21 +430,35 @@ impl TileConfig {
 #[repr(C, align(64))]
 struct EdgeBlock([f32; BLOCK_ROWS * 32]);
 
-/// Computes every 32 x 32 block of the product (see [`block_product`]); whole blocks load from
-/// and store to `out` directly, edge blocks go through an [`EdgeBlock`] and are copied.
+/// Where [`tile_product`] puts the product.
+enum Sink<'a> {
+    /// Rows of f32 in `out`, added to its values when `accumulate`, then `bias_relu` (as
+    /// [`bias_act`]) on each chunk of rows while it is in cache.
+    F32 {
+        out: &'a mut [f32],
+        accumulate: bool,
+        bias_relu: Option<(&'a [f32], bool)>,
+    },
+    /// Biased, rectified where `relu`, and split into `lines` as [`split_rows`] lays out the
+    /// next layer's input of `steps` k steps (the product's width).
+    Split {
+        lines: &'a mut [Line],
+        steps: usize,
+        bias: &'a [f32],
+        relu: bool,
+    },
+}
+
+/// Computes every 32 x 32 block of the product (see [`block_product`]). Into an f32 sink,
+/// whole blocks load from and store to `out` directly and edge blocks go through an
+/// [`EdgeBlock`] and are copied; into a split sink, every block goes through the [`EdgeBlock`].
 ///
 /// # Safety
 /// The process must hold the tile permission, and `split` must be [`split_rows`]'s layout for
-/// `rows` rows and `w.k_pad`.
+/// `rows` rows and `w.k_pad`; a split sink must hold `rows` padded to whole blocks of `steps`
+/// k steps, `steps` being `w.d_out / 32`.
 #[cfg(target_arch = "x86_64")]
-unsafe fn tile_product(
-    split: &[Line],
-    rows: usize,
-    w: &PackedWeight,
-    out: &mut [f32],
-    accumulate: bool,
-    bias_relu: Option<(&[f32], bool)>,
-) {
+unsafe fn tile_product(split: &[Line], rows: usize, w: &PackedWeight, mut sink: Sink) {
     let block_bytes = BLOCK_ROWS * 2 * w.k_pad * 2;
     let mut edge = EdgeBlock([0.0; BLOCK_ROWS * 32]);
     let config = TileConfig::all_full();
@@ -349,7 +470,6 @@ unsafe fn tile_product(
     for chunk in (0..rows).step_by(CHUNK_ROWS) {
         for tile in (0..w.col_tiles).step_by(2) {
             for first in (chunk..rows.min(chunk + CHUNK_ROWS)).step_by(BLOCK_ROWS) {
-                let whole = first + BLOCK_ROWS <= rows && (tile + 2) * 16 <= w.d_out;
                 let block = Block {
                     // SAFETY: rows are padded to whole blocks, so the block lies inside `split`.
                     a: unsafe {
@@ -363,25 +483,93 @@ unsafe fn tile_product(
                     step_bytes: w.col_tiles * 2 * 1024,
                     steps: w.k_pad / TILE_K,
                 };
-                if whole {
-                    // SAFETY: `whole` puts all 32 rows and every stored column inside `out`.
-                    let c = unsafe { out.as_mut_ptr().add(first * w.d_out + tile * 16) };
-                    unsafe { block_product(&block, c, w.d_out * 4, accumulate) };
-                } else {
-                    let c = edge.0.as_mut_ptr();
-                    // SAFETY: an edge block is 32 rows of 32 floats, the tiles' full extent.
-                    unsafe { block_product(&block, c, 32 * 4, false) };
-                    store_edge(&edge, first, rows, tile, w.d_out, out, accumulate);
+                match &mut sink {
+                    Sink::F32 {
+                        out, accumulate, ..
+                    } => {
+                        if first + BLOCK_ROWS <= rows && (tile + 2) * 16 <= w.d_out {
+                            // SAFETY: all 32 rows and every stored column lie inside `out`.
+                            let c = unsafe { out.as_mut_ptr().add(first * w.d_out + tile * 16) };
+                            unsafe { block_product(&block, c, w.d_out * 4, *accumulate) };
+                        } else {
+                            let c = edge.0.as_mut_ptr();
+                            // SAFETY: an edge block is 32 rows of 32 floats, the tiles' extent.
+                            unsafe { block_product(&block, c, 32 * 4, false) };
+                            store_edge(&edge, first, rows, tile, w.d_out, out, *accumulate);
+                        }
+                    }
+                    Sink::Split {
+                        lines,
+                        steps,
+                        bias,
+                        relu,
+                    } => {
+                        // SAFETY: as above.
+                        unsafe { block_product(&block, edge.0.as_mut_ptr(), 32 * 4, false) };
+                        // This block's columns are the next layer's k step `tile / 2`.
+                        let at = (first / BLOCK_ROWS * *steps + tile / 2) * 4 * TILE_ROWS;
+                        // SAFETY: `available` implies the split's CPU features.
+                        unsafe {
+                            split_block(
+                                &edge,
+                                &bias[tile * 16..tile * 16 + 32],
+                                *relu,
+                                &mut lines[at..at + 4 * TILE_ROWS],
+                            )
+                        };
+                    }
                 }
             }
         }
-        if let Some((bias, relu)) = bias_relu {
+        if let Sink::F32 {
+            out,
+            bias_relu: Some((bias, relu)),
+            ..
+        } = &mut sink
+        {
             let end = rows.min(chunk + CHUNK_ROWS);
-            bias_act(&mut out[chunk * w.d_out..end * w.d_out], bias, relu);
+            bias_act(&mut out[chunk * w.d_out..end * w.d_out], bias, *relu);
         }
     }
     // SAFETY: returns the tiles to their initial state; no tile data is live.
     unsafe { asm!("tilerelease", options(nostack, nomem)) };
+}
+
+/// `act(block + bias)` of a 32 x 32 product block, split into the four tiles of one k step of
+/// the next layer (rows 0-15 high, rows 0-15 low, rows 16-31 high, rows 16-31 low), as
+/// [`bias_act`] and then [`split_rows`] would make them.
+///
+/// # Safety
+/// The CPU must have AVX-512F and AVX512-BF16.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx512bf16")]
+unsafe fn split_block(block: &EdgeBlock, bias: &[f32], relu: bool, tiles: &mut [Line]) {
+    use std::arch::x86_64::*;
+    assert!(bias.len() == 32 && tiles.len() == 4 * TILE_ROWS);
+    // SAFETY: the asserts bound the bias loads and the tile stores; the block's rows are 32
+    // floats each.
+    unsafe {
+        let bias = [
+            _mm512_loadu_ps(bias.as_ptr()),
+            _mm512_loadu_ps(bias.as_ptr().add(16)),
+        ];
+        for (row, product) in block.0.chunks_exact(32).enumerate() {
+            let hi = (row / TILE_ROWS * 2) * TILE_ROWS + row % TILE_ROWS;
+            let (head, tail) = tiles.split_at_mut(hi + TILE_ROWS);
+            let (hi, lo) = (&mut head[hi].0, &mut tail[0].0);
+            for (half, &bias) in bias.iter().enumerate() {
+                let mut v = _mm512_add_ps(_mm512_loadu_ps(product.as_ptr().add(16 * half)), bias);
+                if relu {
+                    v = _mm512_max_ps(v, _mm512_setzero_ps());
+                }
+                split_lanes(
+                    v,
+                    hi.as_mut_ptr().add(16 * half),
+                    lo.as_mut_ptr().add(16 * half),
+                );
+            }
+        }
+    }
 }
 
 /// One 32 x 32 block's operands: the split x's tiles of 32 rows from `a` (four a k step, 4 KiB),
@@ -580,15 +768,24 @@ mod tests {
 
     #[test]
     fn vector_split_gives_the_scalar_split_bit_for_bit() {
-        if !std::arch::is_x86_feature_detected!("avx512f") {
-            eprintln!("skipped: this CPU has no AVX-512F, so only the scalar split runs");
+        if !vector_split() {
+            eprintln!("skipped: this CPU has no AVX512-BF16, so only the scalar split runs");
             return;
         }
         let check = |chunk: &[f32]| {
             let (mut hi, mut lo) = ([0u16; TILE_K], [0u16; TILE_K]);
             split_step(chunk, &mut hi, &mut lo);
+            // A NaN's sign is the subtraction's (an infinity's low part is inf - inf): any NaN
+            // stands for any other.
+            let same =
+                |a: u16, b: u16| a == b || (bf16_value(a).is_nan() && bf16_value(b).is_nan());
             for (i, &x) in chunk.iter().enumerate() {
-                assert_eq!([hi[i], lo[i]], split(x), "{x:e} at lane {i}");
+                let want = split(x);
+                assert!(
+                    same(hi[i], want[0]) && same(lo[i], want[1]),
+                    "{x:e} at lane {i}: {:?} against {want:?}",
+                    [hi[i], lo[i]]
+                );
             }
         };
         // Random values in chunks of 29: 16 vector lanes, then 13 scalar ones.
@@ -605,6 +802,7 @@ mod tests {
             f32::MAX,
             f32::MIN_POSITIVE,
             1e-40,
+            -1e-40,
             -3.0e38,
             f32::INFINITY,
             f32::NEG_INFINITY,
@@ -614,8 +812,25 @@ mod tests {
             1.0 + tie + tie * tie,
             2f32.powi(-9) + 1.0,
             1.0 + 2f32.powi(-16) + 2f32.powi(-17),
+            // NaN, subnormals (flushed), and normal values whose low part would be subnormal.
+            f32::NAN,
+            2f32.powi(-120) * (1.0 + 2f32.powi(-10)),
+            -(2f32.powi(-125) + 2f32.powi(-140)),
+            f32::MIN_POSITIVE * 1.5,
+            65504.0,
+            3.0e-39,
+            -f32::MIN_POSITIVE,
+            1.0e-38,
+            1.5,
+            -7.25e5,
+            2f32.powi(-126) + 2f32.powi(-140),
+            0.3333,
+            -1e-4,
+            f32::EPSILON,
+            -2.0e-39,
         ];
-        check(&specials);
+        assert_eq!(specials.len(), 2 * 16);
+        specials.chunks(16).for_each(check);
     }
 
     #[test]
@@ -645,6 +860,73 @@ mod tests {
                 (s >> 40) as f32 / (1u64 << 23) as f32 - 1.0
             })
             .collect()
+    }
+
+    struct Layer {
+        weight: PackedWeight,
+        bias: Vec<f32>,
+        relu: bool,
+    }
+
+    impl ChainLayer for Layer {
+        fn weight(&self) -> &PackedWeight {
+            &self.weight
+        }
+        fn bias(&self) -> &[f32] {
+            &self.bias
+        }
+        fn relu(&self) -> bool {
+            self.relu
+        }
+    }
+
+    #[test]
+    fn chained_products_give_the_layer_by_layer_products_bit_for_bit() {
+        if !available() {
+            eprintln!("skipped: this machine has no usable AMX-BF16 tiles");
+            return;
+        }
+        // Widths 40 -> 64 -> 32 -> 96 -> 48: a ragged first depth, inner widths of one to three
+        // k steps, a last width of an odd column tile; an inner layer without ReLU hands negatives on.
+        let widths = [40, 64, 32, 96, 48];
+        let relus = [true, false, true, false];
+        let layers: Vec<Layer> = (0..4)
+            .map(|i| Layer {
+                weight: PackedWeight::new(
+                    &values(widths[i] * widths[i + 1], 10 + i as u64),
+                    widths[i],
+                    widths[i + 1],
+                ),
+                bias: values(widths[i + 1], 20 + i as u64),
+                relu: relus[i],
+            })
+            .collect();
+        // One row, a row tail, whole blocks, and more rows than one chunk.
+        for rows in [1, 45, 64, 300] {
+            let x = values(rows * widths[0], rows as u64);
+            let mut want = x.clone();
+            for l in &layers {
+                let mut next = vec![f32::NAN; rows * l.weight.d_out];
+                product(
+                    &want,
+                    rows,
+                    &l.weight,
+                    &mut next,
+                    false,
+                    Some((&l.bias, l.relu)),
+                );
+                want = next;
+            }
+            let mut got = vec![f32::NAN; rows * widths[4]];
+            product_chain(&x, rows, &layers, &mut got);
+            assert!(
+                want.iter().any(|&v| v < 0.0),
+                "the last layer has negatives"
+            );
+            for (i, (g, w)) in got.iter().zip(&want).enumerate() {
+                assert!(g == w, "{rows} rows, element {i}: chained {g} against {w}");
+            }
+        }
     }
 
     #[test]

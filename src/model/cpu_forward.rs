@@ -6,10 +6,12 @@ use super::{PreparedCloud, SIGMA_FLOOR};
 use crate::detect::Keypoint;
 
 /// Points one task sends through both PointNets: whole clusters, about this many rows, so a
-/// block's activations stay in cache between layers.
-const POINT_BLOCK: usize = 2048;
-/// Nodes one task sends through the kNN stage and the head.
-const NODE_BLOCK: usize = 64;
+/// block's activations and their split copies stay in L2 between layers (2,048 rows spilled:
+/// 23% slower on the paper's network, 18% on the shipped one, alternated forward by forward).
+const POINT_BLOCK: usize = 256;
+/// Nodes one task sends through the kNN stage and the head (32 nodes are 512 neighbour rows;
+/// 48 and 8 were each 10% slower).
+const NODE_BLOCK: usize = 32;
 
 thread_local! {
     /// Each worker's buffers, kept across forwards so the hot path neither allocates nor

@@ -158,6 +158,20 @@ pub fn bias_act(out: &mut [f32], bias: &[f32], relu: bool) {
     }
 }
 
+impl amx::ChainLayer for Dense {
+    fn weight(&self) -> &PackedWeight {
+        self.tiles.as_ref().expect("a chained layer is tiled")
+    }
+
+    fn bias(&self) -> &[f32] {
+        &self.bias
+    }
+
+    fn relu(&self) -> bool {
+        self.relu
+    }
+}
+
 /// Layers applied in turn, through two scratch buffers that are reused across calls.
 #[derive(Debug, Clone, PartialEq, Default)]
 pub struct DenseChain {
@@ -171,27 +185,47 @@ impl DenseChain {
 
     /// Runs the chain on `rows` rows of `x`; the result is the first `rows` rows of `scratch[i]`
     /// for the returned `i` (or `x` itself, returned as `None`, when the chain is empty).
+    /// Consecutive tiled layers run as one [`amx::product_chain`], their activations handed
+    /// over as split tiles.
     pub fn run(&self, x: &[f32], rows: usize, scratch: &mut [Vec<f32>; 2]) -> Option<usize> {
         let mut current = None;
-        for layer in &self.layers {
+        let mut start = 0;
+        while start < self.layers.len() {
+            let end = start + self.tiled_run(start);
             let (a, b) = scratch.split_at_mut(1);
-            let next = match current {
-                None => {
-                    layer.apply(x, rows, &mut a[0]);
-                    0
-                }
-                Some(0) => {
-                    layer.apply(&a[0], rows, &mut b[0]);
-                    1
-                }
-                Some(_) => {
-                    layer.apply(&b[0], rows, &mut a[0]);
-                    0
-                }
+            let (input, next, output): (&[f32], usize, &mut Vec<f32>) = match current {
+                None => (x, 0, &mut a[0]),
+                Some(0) => (&a[0], 1, &mut b[0]),
+                Some(_) => (&b[0], 0, &mut a[0]),
             };
+            let group = &self.layers[start..end];
+            if let [layer] = group {
+                layer.apply(input, rows, output);
+            } else {
+                let n = rows * group[group.len() - 1].d_out;
+                if output.len() < n {
+                    output.resize(n, 0.0);
+                }
+                amx::product_chain(input, rows, group, &mut output[..n]);
+            }
             current = Some(next);
+            start = end;
         }
         current
+    }
+
+    /// How many layers from `start` run as one tile chain: tiled layers, each but the last as
+    /// wide as whole tile k steps (1 where the layer at `start` is alone).
+    fn tiled_run(&self, start: usize) -> usize {
+        let mut end = start + 1;
+        while end < self.layers.len() {
+            let (last, next) = (&self.layers[end - 1], &self.layers[end]);
+            if last.tiles.is_none() || next.tiles.is_none() || !amx::chains_after(last.d_out) {
+                break;
+            }
+            end += 1;
+        }
+        end - start
     }
 }
 
