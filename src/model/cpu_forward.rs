@@ -24,6 +24,8 @@ thread_local! {
 #[derive(Default)]
 struct Scratch {
     input: Vec<f32>,
+    /// The kNN stage's first-layer rows; only grows, so it is never zeroed again.
+    neighbour_rows: Vec<f32>,
     first: [Vec<f32>; 2],
     second: [Vec<f32>; 2],
     pooled: Vec<f32>,
@@ -215,7 +217,11 @@ impl FoldedFpn {
         let c0 = self.knn1_feature.d_out;
         let w_off = &self.knn1_offset.weight;
         // First layer: the node's precomputed half plus the offset half, per neighbour.
-        s.input.clear();
+        let rows = n * k;
+        if s.neighbour_rows.len() < rows * c0 {
+            s.neighbour_rows.resize(rows * c0, 0.0);
+        }
+        let mut input_rows = s.neighbour_rows.chunks_exact_mut(c0);
         for r in first..first + n {
             let cloud = clouds[r / m];
             let base = r - r % m;
@@ -223,14 +229,12 @@ impl FoldedFpn {
             for &nb in &cloud.neighbors[(r % m) * k..(r % m + 1) * k] {
                 let q = cloud.means[nb as usize];
                 let d = [q[0] - own[0], q[1] - own[1], q[2] - own[2]];
-                let start = s.input.len();
                 let at = (base + nb as usize) * c0;
-                s.input.extend_from_slice(&node_part[at..at + c0]);
-                add_offset(&mut s.input[start..], d, w_off, self.knn1_relu);
+                let row = input_rows.next().expect("a row per neighbour");
+                add_offset(row, &node_part[at..at + c0], d, w_off, self.knn1_relu);
             }
         }
-        let rows = n * k;
-        let f = run(&self.knn1_rest, &s.input, c0, rows, &mut s.first);
+        let f = run(&self.knn1_rest, &s.neighbour_rows, c0, rows, &mut s.first);
         let c1 = self.knn2_own.d_in;
         max_over_groups(f, k, c1, &mut s.max);
         self.knn2_max.apply(&s.max, n, &mut s.max_part);
@@ -248,14 +252,15 @@ impl FoldedFpn {
     }
 }
 
-/// Adds the offset half of the first kNN layer, `d W_offset`, to one neighbour's row.
+/// One neighbour's row of the first kNN layer: the node's precomputed half `own` plus the
+/// offset half `d W_offset`, written in one pass (a copy, then an add, cost a pass more).
 #[multiversion::multiversion(targets("x86_64+avx512f+avx512vl+avx2+fma", "x86_64+avx2+fma"))]
-fn add_offset(row: &mut [f32], d: [f32; 3], w_off: &[f32], relu: bool) {
+fn add_offset(row: &mut [f32], own: &[f32], d: [f32; 3], w_off: &[f32], relu: bool) {
     let c0 = row.len();
     let (wx, rest) = w_off.split_at(c0);
     let (wy, wz) = rest.split_at(c0);
-    for (((v, x), y), z) in row.iter_mut().zip(wx).zip(wy).zip(&wz[..c0]) {
-        *v += d[0] * x + d[1] * y + d[2] * z;
+    for ((((v, o), x), y), z) in row.iter_mut().zip(own).zip(wx).zip(wy).zip(&wz[..c0]) {
+        *v = *o + (d[0] * x + d[1] * y + d[2] * z);
         if relu {
             *v = v.max(0.0);
         }
