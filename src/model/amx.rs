@@ -183,7 +183,7 @@ pub trait ChainLayer {
 /// with its bias and ReLU. Between layers the activations never return to f32 rows: each
 /// 32 x 32 block of a product, one k step of the next layer, is biased, rectified and split
 /// straight into the next layer's tiles while in L1, which saves the f32 store, the bias pass
-/// and the next split's read (a fifth of the network's time went to those). The same bits as
+/// and the next split's read (a fifth of the network's time went to those). The same values as
 /// layer-by-layer [`product`]s. Panics unless [`available`], or where an inner layer's width
 /// is not whole k steps.
 pub fn product_chain(x: &[f32], rows: usize, layers: &[impl ChainLayer], out: &mut [f32]) {
