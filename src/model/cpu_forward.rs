@@ -6,8 +6,9 @@ use super::{PreparedCloud, SIGMA_FLOOR};
 use crate::detect::Keypoint;
 
 /// Points one task sends through both PointNets: whole clusters, about this many rows, so a
-/// block's activations and their split copies stay in L2 between layers (2,048 rows spilled:
-/// 23% slower on the paper's network, 18% on the shipped one, alternated forward by forward).
+/// block's activations and their split copies stay in L2 between layers (blocks of 2,048 rows
+/// and 64 nodes spilled: the paper's network took 1.3x as long, the shipped one 1.2x,
+/// alternated forward by forward).
 const POINT_BLOCK: usize = 256;
 /// Nodes one task sends through the kNN stage and the head (32 nodes are 512 neighbour rows;
 /// 48 and 8 were each 10% slower).
