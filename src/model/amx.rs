@@ -12,7 +12,7 @@ use std::arch::asm;
 use std::cell::RefCell;
 use std::sync::OnceLock;
 
-use super::dense::bias_act;
+use super::dense::{bias_act, grown};
 
 /// Tile rows (of A and of the accumulators) and the k-depth of one tile in bf16 elements.
 const TILE_ROWS: usize = 16;
@@ -217,10 +217,11 @@ pub fn product_chain(x: &[f32], rows: usize, layers: &[impl ChainLayer], out: &m
                     bias_relu: Some((layer.bias(), layer.relu())),
                 }
             } else {
-                let steps = w.d_out / TILE_K;
                 Sink::Split {
-                    lines: grown(next, rows.div_ceil(BLOCK_ROWS) * BLOCK_ROWS * 2 * steps),
-                    steps,
+                    lines: grown(
+                        next,
+                        rows.div_ceil(BLOCK_ROWS) * BLOCK_ROWS * 2 * (w.d_out / TILE_K),
+                    ),
                     bias: layer.bias(),
                     relu: layer.relu(),
                 }
@@ -255,15 +256,6 @@ fn split_rows(x: &[f32], rows: usize, d_in: usize, k_pad: usize, lines: &mut Vec
     split_tiles(x, rows, d_in, steps, lines, split_step);
 }
 
-/// The first `n` lines of `lines`, which only ever grows: a reused buffer is not filled again
-/// before it is overwritten (the layers' widths differ, so resizing to each cost a fill).
-fn grown(lines: &mut Vec<Line>, n: usize) -> &mut [Line] {
-    if lines.len() < n {
-        lines.resize(n, Line::default());
-    }
-    &mut lines[..n]
-}
-
 /// [`split_tiles`] compiled for AVX-512 with [`split_step_avx512`] inlined into the loop (one
 /// feature check a product instead of one a row and step).
 ///
@@ -291,9 +283,8 @@ fn split_tiles(
     for (block, tiles) in lines.chunks_exact_mut(BLOCK_ROWS * 2 * steps).enumerate() {
         for row in 0..BLOCK_ROWS {
             let r = block * BLOCK_ROWS + row;
-            let (band, line) = (row / TILE_ROWS, row % TILE_ROWS);
             for step in 0..steps {
-                let at = ((step * 2 + band) * 2 * TILE_ROWS) + line;
+                let at = tile_line(step, row);
                 let (hi, lo) = tiles_pair(tiles, at, at + TILE_ROWS);
                 if r >= rows {
                     hi.fill(0);
@@ -317,6 +308,12 @@ fn split_tiles(
 fn vector_split() -> bool {
     std::arch::is_x86_feature_detected!("avx512f")
         && std::arch::is_x86_feature_detected!("avx512bf16")
+}
+
+/// Where row `row` (0-31) of a 32-row block lies within the block's k step `step` of the
+/// split layout: the index of its high line; its low line is [`TILE_ROWS`] further on.
+fn tile_line(step: usize, row: usize) -> usize {
+    (step * 2 + row / TILE_ROWS) * 2 * TILE_ROWS + row % TILE_ROWS
 }
 
 /// Lines `a` and `b` (`a < b`) of `lines` as two mutable part arrays.
@@ -440,10 +437,9 @@ enum Sink<'a> {
         bias_relu: Option<(&'a [f32], bool)>,
     },
     /// Biased, rectified where `relu`, and split into `lines` as [`split_rows`] lays out the
-    /// next layer's input of `steps` k steps (the product's width).
+    /// next layer's input, whose k steps are the product's width.
     Split {
         lines: &'a mut [Line],
-        steps: usize,
         bias: &'a [f32],
         relu: bool,
     },
@@ -455,8 +451,8 @@ enum Sink<'a> {
 ///
 /// # Safety
 /// The process must hold the tile permission, and `split` must be [`split_rows`]'s layout for
-/// `rows` rows and `w.k_pad`; a split sink must hold `rows` padded to whole blocks of `steps`
-/// k steps, `steps` being `w.d_out / 32`.
+/// `rows` rows and `w.k_pad`; a split sink must hold `rows` padded to whole blocks of
+/// `w.d_out / 32` k steps.
 #[cfg(target_arch = "x86_64")]
 unsafe fn tile_product(split: &[Line], rows: usize, w: &PackedWeight, mut sink: Sink) {
     let block_bytes = BLOCK_ROWS * 2 * w.k_pad * 2;
@@ -498,16 +494,12 @@ unsafe fn tile_product(split: &[Line], rows: usize, w: &PackedWeight, mut sink: 
                             store_edge(&edge, first, rows, tile, w.d_out, out, *accumulate);
                         }
                     }
-                    Sink::Split {
-                        lines,
-                        steps,
-                        bias,
-                        relu,
-                    } => {
+                    Sink::Split { lines, bias, relu } => {
                         // SAFETY: as above.
                         unsafe { block_product(&block, edge.0.as_mut_ptr(), 32 * 4, false) };
                         // This block's columns are the next layer's k step `tile / 2`.
-                        let at = (first / BLOCK_ROWS * *steps + tile / 2) * 4 * TILE_ROWS;
+                        let at =
+                            (first / BLOCK_ROWS * (w.d_out / TILE_K) + tile / 2) * 4 * TILE_ROWS;
                         // SAFETY: `available` implies the split's CPU features.
                         unsafe {
                             split_block(
@@ -554,9 +546,8 @@ unsafe fn split_block(block: &EdgeBlock, bias: &[f32], relu: bool, tiles: &mut [
             _mm512_loadu_ps(bias.as_ptr().add(16)),
         ];
         for (row, product) in block.0.chunks_exact(32).enumerate() {
-            let hi = (row / TILE_ROWS * 2) * TILE_ROWS + row % TILE_ROWS;
-            let (head, tail) = tiles.split_at_mut(hi + TILE_ROWS);
-            let (hi, lo) = (&mut head[hi].0, &mut tail[0].0);
+            let at = tile_line(0, row);
+            let (hi, lo) = tiles_pair(tiles, at, at + TILE_ROWS);
             for (half, &bias) in bias.iter().enumerate() {
                 let mut v = _mm512_add_ps(_mm512_loadu_ps(product.as_ptr().add(16 * half)), bias);
                 if relu {

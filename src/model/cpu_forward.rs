@@ -1,6 +1,6 @@
 use rayon::prelude::*;
 
-use super::dense::{DenseChain, bias_act, max_over_groups};
+use super::dense::{DenseChain, bias_act, grown, max_over_groups};
 use super::folded::FoldedFpn;
 use super::{PreparedCloud, SIGMA_FLOOR};
 use crate::detect::Keypoint;
@@ -219,10 +219,7 @@ impl FoldedFpn {
         let w_off = &self.knn1_offset.weight;
         // First layer: the node's precomputed half plus the offset half, per neighbour.
         let rows = n * k;
-        if s.neighbour_rows.len() < rows * c0 {
-            s.neighbour_rows.resize(rows * c0, 0.0);
-        }
-        let mut input_rows = s.neighbour_rows.chunks_exact_mut(c0);
+        let mut input_rows = grown(&mut s.neighbour_rows, rows * c0).chunks_exact_mut(c0);
         for r in first..first + n {
             let cloud = clouds[r / m];
             let base = r - r % m;

@@ -82,11 +82,8 @@ impl Dense {
     /// `out[..rows * d_out] = act(x W + b)` for `rows` rows of `x`. `out` only ever grows, so a
     /// reused buffer is not zeroed again before the product overwrites it.
     pub fn apply(&self, x: &[f32], rows: usize, out: &mut Vec<f32>) {
-        let n = rows * self.d_out;
-        if out.len() < n {
-            out.resize(n, 0.0);
-        }
-        self.product_then(x, rows, &mut out[..n], Some((&self.bias, self.relu)));
+        let out = grown(out, rows * self.d_out);
+        self.product_then(x, rows, out, Some((&self.bias, self.relu)));
     }
 
     /// The rows `range` of the weight as a layer of their own, without bias or activation (the
@@ -100,6 +97,15 @@ impl Dense {
             false,
         )
     }
+}
+
+/// The first `n` elements of a reused buffer that only ever grows, so it is not filled again
+/// before its user overwrites it.
+pub(super) fn grown<T: Clone + Default>(buffer: &mut Vec<T>, n: usize) -> &mut [T] {
+    if buffer.len() < n {
+        buffer.resize(n, T::default());
+    }
+    &mut buffer[..n]
 }
 
 /// `out (+)= x[rows, d_in] w[d_in, d_out]`, single-threaded: callers parallelise over row blocks,
@@ -202,11 +208,8 @@ impl DenseChain {
             if let [layer] = group {
                 layer.apply(input, rows, output);
             } else {
-                let n = rows * group[group.len() - 1].d_out;
-                if output.len() < n {
-                    output.resize(n, 0.0);
-                }
-                amx::product_chain(input, rows, group, &mut output[..n]);
+                let output = grown(output, rows * group[group.len() - 1].d_out);
+                amx::product_chain(input, rows, group, output);
             }
             current = Some(next);
             start = end;
