@@ -7,36 +7,37 @@
 use rayon::prelude::*;
 
 /// Points a leaf holds at most.
-const LEAF: usize = 16;
+pub(super) const LEAF: usize = 16;
 /// Below this many points the leaves are answered on one thread: rayon's split costs more.
 const PARALLEL_MIN: usize = 2048;
 
 #[derive(Debug, Clone, Copy)]
-struct Node {
-    lo: [f32; 3],
-    hi: [f32; 3],
+pub(super) struct Node {
+    pub(super) lo: [f32; 3],
+    pub(super) hi: [f32; 3],
     /// Range of the node's points in the tree order.
-    start: u32,
-    end: u32,
+    pub(super) start: u32,
+    pub(super) end: u32,
     /// Children, or `u32::MAX` for a leaf.
-    left: u32,
-    right: u32,
+    pub(super) left: u32,
+    pub(super) right: u32,
 }
 
 impl Node {
-    fn is_leaf(&self) -> bool {
+    pub(super) fn is_leaf(&self) -> bool {
         self.left == u32::MAX
     }
 }
 
 /// A balanced kd-tree: points in tree order, split by axis, with every node's bounding box.
-struct Tree {
-    xs: Vec<f32>,
-    ys: Vec<f32>,
-    zs: Vec<f32>,
+pub(super) struct Tree {
+    pub(super) xs: Vec<f32>,
+    pub(super) ys: Vec<f32>,
+    pub(super) zs: Vec<f32>,
     /// Input index of each point in tree order.
-    ids: Vec<u32>,
-    nodes: Vec<Node>,
+    pub(super) ids: Vec<u32>,
+    /// Pre-order: the root first.
+    pub(super) nodes: Vec<Node>,
     /// Leaf node indices in tree order.
     leaves: Vec<u32>,
 }
@@ -62,7 +63,7 @@ fn leaf_count(n: usize) -> usize {
 }
 
 impl Tree {
-    fn new(points: &[[f32; 3]]) -> Self {
+    pub(super) fn new(points: &[[f32; 3]]) -> Self {
         let mut items: Vec<Item> = points
             .iter()
             .enumerate()
@@ -472,7 +473,7 @@ fn ranks(d: &[f32; LEAF]) -> [u32; LEAF] {
 
 /// Squared distances from `q` to up to `LEAF` points.
 #[inline]
-fn distances(q: &[f32; 3], xs: &[f32], ys: &[f32], zs: &[f32], d: &mut [f32; LEAF]) {
+pub(super) fn distances(q: &[f32; 3], xs: &[f32], ys: &[f32], zs: &[f32], d: &mut [f32; LEAF]) {
     for (((o, &x), &y), &z) in d.iter_mut().zip(xs).zip(ys).zip(zs) {
         let (dx, dy, dz) = (x - q[0], y - q[1], z - q[2]);
         *o = dx * dx + dy * dy + dz * dz;
@@ -480,7 +481,7 @@ fn distances(q: &[f32; 3], xs: &[f32], ys: &[f32], zs: &[f32], d: &mut [f32; LEA
 }
 
 /// Squared gap between two boxes (0 when they overlap).
-fn box_gap2(a: &Node, b: &Node) -> f32 {
+pub(super) fn box_gap2(a: &Node, b: &Node) -> f32 {
     (0..3)
         .map(|i| {
             let g = (b.lo[i] - a.hi[i]).max(a.lo[i] - b.hi[i]).max(0.0);
@@ -571,22 +572,22 @@ where
 
 /// Whether this thread's searches must take the portable form (tests compare the two forms).
 #[cfg(test)]
-fn portable_only() -> bool {
+pub(super) fn portable_only() -> bool {
     tests::PORTABLE_ONLY.get()
 }
 
 #[cfg(not(test))]
-fn portable_only() -> bool {
+pub(super) fn portable_only() -> bool {
     false
 }
 
 #[cfg(test)]
-mod tests {
+pub(super) mod tests {
     use super::*;
     use crate::geometry::dist2;
 
     thread_local! {
-        pub static PORTABLE_ONLY: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
+        pub(in crate::geometry) static PORTABLE_ONLY: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
     }
 
     #[test]

@@ -1,5 +1,4 @@
-use kiddo::{ImmutableKdTree, SquaredEuclidean};
-use rayon::prelude::*;
+use super::nearest_site::nearest_sites;
 
 /// Each point assigned to its single nearest node (SO-Net's k = 1 grouping).
 #[derive(Debug, Clone, PartialEq)]
@@ -26,16 +25,9 @@ impl Grouping {
 /// Assigns every point to its nearest node and computes the cluster means.
 pub fn group_points(points: &[[f32; 3]], nodes: &[[f32; 3]]) -> Grouping {
     assert!(!nodes.is_empty(), "grouping needs at least one node");
-    let tree: ImmutableKdTree<f32, 3> =
-        ImmutableKdTree::new_from_slice(nodes).expect("kd-tree over a non-empty slice");
-    let assignment: Vec<usize> = points
-        .par_iter()
-        .map(|p| {
-            tree.query(p)
-                .nearest_one::<SquaredEuclidean<f32>>()
-                .execute()
-                .item as usize
-        })
+    let assignment = nearest_sites(points, nodes)
+        .into_iter()
+        .map(|s| s as usize)
         .collect();
     Grouping::from_assignment(points, assignment, nodes)
 }

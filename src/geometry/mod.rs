@@ -4,6 +4,7 @@ mod all_knn;
 mod fps;
 mod grouping;
 mod knn;
+mod nearest_site;
 mod nms;
 mod transform;
 

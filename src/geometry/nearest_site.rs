@@ -1,0 +1,321 @@
+//! The nearest of a set of sites (the FPN's nodes) for every point of a cloud.
+//!
+//! Hand-written rather than kiddo: kiddo's `nearest_one`, one query at a time, was a fifth of
+//! USIP's preparation CPU; here a block of consecutive points (scan neighbours, as a lidar
+//! cloud is ordered) shares one traversal of the sites' tree and scans each site leaf at once.
+
+use rayon::prelude::*;
+
+use super::all_knn::{LEAF, Node, Tree, box_gap2, distances, portable_only};
+
+/// Consecutive query points that share one traversal.
+const BLOCK: usize = 16;
+/// Query points a parallel task answers.
+const TASK: usize = 32 * BLOCK;
+/// Below this many query points one thread answers them all: rayon's split costs more.
+const PARALLEL_MIN: usize = 2048;
+
+/// The input index of the nearest site of every point; an exact tie goes to the site met first
+/// (the same whatever the thread count), and a non-finite point gets an arbitrary site.
+pub fn nearest_sites(points: &[[f32; 3]], sites: &[[f32; 3]]) -> Vec<u32> {
+    assert!(!sites.is_empty(), "no sites to be nearest to");
+    let tree = Tree::new(sites);
+    let mut out = vec![0u32; points.len()];
+    let answer = |(queries, out): (&[[f32; 3]], &mut [u32])| {
+        let mut stack = Vec::new();
+        for (block, out) in queries.chunks(BLOCK).zip(out.chunks_mut(BLOCK)) {
+            nearest_of_block(&tree, block, &mut stack, out);
+        }
+    };
+    if points.len() >= PARALLEL_MIN {
+        points
+            .par_chunks(TASK)
+            .zip(out.par_chunks_mut(TASK))
+            .for_each(answer);
+    } else {
+        answer((points, &mut out));
+    }
+    out
+}
+
+/// One block's queries by axis, padded to [`BLOCK`] with copies of its last point (a copy
+/// finds the same site, so it never loosens the block's bound), and each one's best so far.
+struct Block {
+    coords: [[f32; BLOCK]; 3],
+    /// Squared distance to the best site so far, and that site's tree position.
+    best: [f32; BLOCK],
+    at: [u32; BLOCK],
+}
+
+fn nearest_of_block(
+    tree: &Tree,
+    queries: &[[f32; 3]],
+    stack: &mut Vec<(u32, f32)>,
+    out: &mut [u32],
+) {
+    let last = *queries.last().expect("a block has a point");
+    let mut block = Block {
+        coords: [[0.0; BLOCK]; 3],
+        best: [f32::INFINITY; BLOCK],
+        // Position 0 is a real site, so even a point no distance beats has one.
+        at: [0; BLOCK],
+    };
+    let mut bounds = Node {
+        lo: [f32::INFINITY; 3],
+        hi: [f32::NEG_INFINITY; 3],
+        start: 0,
+        end: 0,
+        left: u32::MAX,
+        right: u32::MAX,
+    };
+    for q in 0..BLOCK {
+        let p = queries.get(q).unwrap_or(&last);
+        for (a, &c) in p.iter().enumerate() {
+            block.coords[a][q] = c;
+            bounds.lo[a] = bounds.lo[a].min(c);
+            bounds.hi[a] = bounds.hi[a].max(c);
+        }
+    }
+    // No site farther than every query's best so far can be nearer to any of them.
+    let mut bound = f32::INFINITY;
+    stack.clear();
+    stack.push((0, 0.0));
+    while let Some((n, lower)) = stack.pop() {
+        if lower >= bound {
+            continue;
+        }
+        let node = &tree.nodes[n as usize];
+        if node.is_leaf() {
+            offer_leaf(tree, node, &mut block);
+            bound = block.best.iter().copied().fold(0.0, f32::max);
+            continue;
+        }
+        let (l, r) = (node.left, node.right);
+        let dl = box_gap2(&bounds, &tree.nodes[l as usize]);
+        let dr = box_gap2(&bounds, &tree.nodes[r as usize]);
+        // The nearer child is popped first.
+        if dl <= dr {
+            stack.push((r, dr));
+            stack.push((l, dl));
+        } else {
+            stack.push((l, dl));
+            stack.push((r, dr));
+        }
+    }
+    for (o, &at) in out.iter_mut().zip(&block.at) {
+        *o = tree.ids[at as usize];
+    }
+}
+
+/// Offers the sites of `leaf` to every query of the block: the AVX-512 form where the CPU has
+/// it (the same sites chosen, ties included).
+fn offer_leaf(tree: &Tree, leaf: &Node, block: &mut Block) {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx512f") && !portable_only() {
+        // SAFETY: AVX-512F is present; `leaf` is a leaf of `tree`.
+        unsafe { offer_leaf_avx512(tree, leaf, block) };
+        return;
+    }
+    offer_leaf_portable(tree, leaf, block);
+}
+
+/// [`offer_leaf`] in portable code: a query takes a site only when strictly nearer, so the
+/// first of equally near sites wins.
+fn offer_leaf_portable(tree: &Tree, leaf: &Node, block: &mut Block) {
+    let (s, e) = (leaf.start as usize, leaf.end as usize);
+    let (xs, ys, zs) = (&tree.xs[s..e], &tree.ys[s..e], &tree.zs[s..e]);
+    let mut d = [0.0f32; LEAF];
+    for q in 0..BLOCK {
+        let p = [block.coords[0][q], block.coords[1][q], block.coords[2][q]];
+        if gap2(leaf, &p) >= block.best[q] {
+            continue;
+        }
+        distances(&p, xs, ys, zs, &mut d);
+        for (j, &dj) in d[..e - s].iter().enumerate() {
+            if dj < block.best[q] {
+                block.best[q] = dj;
+                block.at[q] = (s + j) as u32;
+            }
+        }
+    }
+}
+
+/// Squared gap from `p` to `node`'s box, rounded as the vector form rounds it.
+fn gap2(node: &Node, p: &[f32; 3]) -> f32 {
+    let g = |a: usize| (node.lo[a] - p[a]).max(p[a] - node.hi[a]).max(0.0);
+    let (gx, gy, gz) = (g(0), g(1), g(2));
+    gx * gx + gy * gy + gz * gz
+}
+
+/// [`offer_leaf`] with a query's distances to the whole leaf in one vector: the nearest lane
+/// under its best is found by a masked minimum, then the first lane holding it.
+///
+/// # Safety
+/// The CPU must have AVX-512F, and `leaf` must be a leaf (at most [`LEAF`] sites) of `tree`.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn offer_leaf_avx512(tree: &Tree, leaf: &Node, block: &mut Block) {
+    use std::arch::x86_64::*;
+    let (s, e) = (leaf.start as usize, leaf.end as usize);
+    assert!(e - s <= LEAF && e <= tree.xs.len());
+    assert!(tree.xs.len() == tree.ys.len() && tree.xs.len() == tree.zs.len());
+    let sites = ((1u32 << (e - s)) - 1) as __mmask16;
+    // SAFETY: masked loads read only the leaf's lanes, asserted in bounds.
+    let load = |v: &[f32]| unsafe { _mm512_maskz_loadu_ps(sites, v.as_ptr().add(s)) };
+    let (sx, sy, sz) = (load(&tree.xs), load(&tree.ys), load(&tree.zs));
+    let zero = _mm512_setzero_ps();
+    let mut g2 = zero;
+    for (a, axis) in block.coords.iter().enumerate() {
+        // SAFETY: BLOCK (16) floats from a 16-float array.
+        let q = unsafe { _mm512_loadu_ps(axis.as_ptr()) };
+        let g = _mm512_max_ps(
+            _mm512_max_ps(
+                _mm512_sub_ps(_mm512_set1_ps(leaf.lo[a]), q),
+                _mm512_sub_ps(q, _mm512_set1_ps(leaf.hi[a])),
+            ),
+            zero,
+        );
+        // (gx gx + gy gy) + gz gz, unfused, as `gap2` rounds it.
+        g2 = if a == 0 {
+            _mm512_mul_ps(g, g)
+        } else {
+            _mm512_add_ps(g2, _mm512_mul_ps(g, g))
+        };
+    }
+    // SAFETY: 16 floats from a 16-float array.
+    let best = unsafe { _mm512_loadu_ps(block.best.as_ptr()) };
+    let mut open = _mm512_cmp_ps_mask::<_CMP_LT_OQ>(g2, best);
+    while open != 0 {
+        let q = open.trailing_zeros() as usize;
+        open &= open - 1;
+        let [x, y, z] = [0, 1, 2].map(|a| _mm512_set1_ps(block.coords[a][q]));
+        let (dx, dy, dz) = (
+            _mm512_sub_ps(sx, x),
+            _mm512_sub_ps(sy, y),
+            _mm512_sub_ps(sz, z),
+        );
+        // (dx dx + dy dy) + dz dz, unfused, as `distances` rounds it.
+        let dist = _mm512_add_ps(
+            _mm512_add_ps(_mm512_mul_ps(dx, dx), _mm512_mul_ps(dy, dy)),
+            _mm512_mul_ps(dz, dz),
+        );
+        let nearer =
+            _mm512_mask_cmp_ps_mask::<_CMP_LT_OQ>(sites, dist, _mm512_set1_ps(block.best[q]));
+        if nearer == 0 {
+            continue;
+        }
+        let min = _mm512_mask_reduce_min_ps(nearer, dist);
+        let first = _mm512_mask_cmp_ps_mask::<_CMP_EQ_OQ>(nearer, dist, _mm512_set1_ps(min));
+        block.best[q] = min;
+        block.at[q] = (s + first.trailing_zeros() as usize) as u32;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::geometry::all_knn::tests::PORTABLE_ONLY;
+    use crate::geometry::dist2;
+    use rand::seq::SliceRandom;
+    use rand::{Rng, SeedableRng};
+    use rand_pcg::Pcg64Mcg;
+
+    /// A ground plane, a wall and scattered points, so densities differ by orders.
+    fn lidar_like(rng: &mut Pcg64Mcg, n: usize) -> Vec<[f32; 3]> {
+        (0..n)
+            .map(|i| match i % 3 {
+                0 => [
+                    rng.random_range(-40.0..40.0),
+                    rng.random_range(-40.0..40.0),
+                    -1.7,
+                ],
+                1 => [
+                    5.0,
+                    rng.random_range(-2.0..2.0),
+                    rng.random_range(-1.7..1.0),
+                ],
+                _ => [
+                    rng.random_range(-60.0..60.0),
+                    rng.random_range(-60.0..60.0),
+                    rng.random_range(-3.0..3.0),
+                ],
+            })
+            .collect()
+    }
+
+    fn check(points: &[[f32; 3]], sites: &[[f32; 3]]) {
+        let got = nearest_sites(points, sites);
+        assert_eq!(got.len(), points.len());
+        for (i, (p, &s)) in points.iter().zip(&got).enumerate() {
+            let best = sites
+                .iter()
+                .map(|q| dist2(p, q))
+                .fold(f32::INFINITY, f32::min);
+            assert_eq!(
+                dist2(p, &sites[s as usize]),
+                best,
+                "point {i} took site {s}"
+            );
+        }
+    }
+
+    #[test]
+    fn every_point_gets_a_site_at_the_brute_force_distance() {
+        let mut rng = Pcg64Mcg::seed_from_u64(8);
+        // 1 and 17 sites: a lone leaf and a tree of two; 512 sites, as the paper's nodes.
+        for sites in [1usize, 17, 512] {
+            let nodes = lidar_like(&mut rng, sites);
+            // Ragged last blocks, serial and parallel; one order scan-like, one shuffled.
+            for n in [1usize, 15, 16, 17, 3000] {
+                let mut pts = lidar_like(&mut rng, n);
+                pts.sort_by(|a, b| a[1].atan2(a[0]).total_cmp(&b[1].atan2(b[0])));
+                check(&pts, &nodes);
+                pts.shuffle(&mut rng);
+                check(&pts, &nodes);
+            }
+        }
+    }
+
+    #[test]
+    fn vector_and_portable_offers_pick_the_same_sites_ties_included() {
+        if !std::arch::is_x86_feature_detected!("avx512f") {
+            eprintln!("skipped: this CPU has no AVX-512F, so only the portable form runs");
+            return;
+        }
+        let mut rng = Pcg64Mcg::seed_from_u64(13);
+        // Under PARALLEL_MIN points, so every block runs on this thread. A coarse grid makes
+        // many equally near sites, of which both forms must take the same one.
+        let grid = |rng: &mut Pcg64Mcg| {
+            [
+                rng.random_range(0..20) as f32 * 0.5,
+                rng.random_range(0..20) as f32 * 0.5,
+                rng.random_range(0..3) as f32,
+            ]
+        };
+        let sites: Vec<[f32; 3]> = (0..200).map(|_| grid(&mut rng)).collect();
+        let pts: Vec<[f32; 3]> = (0..2000).map(|_| grid(&mut rng)).collect();
+        let vector = nearest_sites(&pts, &sites);
+        PORTABLE_ONLY.set(true);
+        let portable = nearest_sites(&pts, &sites);
+        PORTABLE_ONLY.set(false);
+        assert_eq!(vector, portable);
+        check(&pts, &sites);
+    }
+
+    #[test]
+    fn a_non_finite_point_gets_a_valid_site_and_the_others_stay_exact() {
+        let mut rng = Pcg64Mcg::seed_from_u64(2);
+        let sites = lidar_like(&mut rng, 40);
+        let mut pts = lidar_like(&mut rng, 40);
+        pts[5] = [f32::NAN, 0.0, 0.0];
+        let got = nearest_sites(&pts, &sites);
+        assert!((got[5] as usize) < sites.len());
+        for (i, (p, &s)) in pts.iter().zip(&got).enumerate().filter(|&(i, _)| i != 5) {
+            let best = sites
+                .iter()
+                .map(|q| dist2(p, q))
+                .fold(f32::INFINITY, f32::min);
+            assert_eq!(dist2(p, &sites[s as usize]), best, "point {i}");
+        }
+    }
+}
