@@ -142,26 +142,24 @@ impl Tree {
         }
     }
 
-    /// `f` of the coordinates of each point of `leaf`'s k nearest (nearest first), into `out`
-    /// in tree order.
+    /// `f` of the coordinates of the k nearest of all of `leaf`'s points (rows of k, nearest
+    /// first), writing their results into `out` in tree order.
     fn map_leaf<T>(
         &self,
         leaf: u32,
         k: usize,
         scratch: &mut Scratch,
-        f: &impl Fn(&[[f32; 3]]) -> T,
+        f: &impl Fn(&[[f32; 3]], &mut [T]),
         out: &mut [T],
     ) {
         let nq = self.search_leaf(leaf, k, scratch);
         let mut near = std::mem::take(&mut scratch.near);
-        for (q, slot) in out.iter_mut().take(nq).enumerate() {
-            near.clear();
-            near.extend(scratch.pos[q * k..(q + 1) * k].iter().map(|&pos| {
-                let pos = pos as usize;
-                [self.xs[pos], self.ys[pos], self.zs[pos]]
-            }));
-            *slot = f(&near);
-        }
+        near.clear();
+        near.extend(scratch.pos[..nq * k].iter().map(|&pos| {
+            let pos = pos as usize;
+            [self.xs[pos], self.ys[pos], self.zs[pos]]
+        }));
+        f(&near, &mut out[..nq]);
         scratch.near = near;
     }
 
@@ -498,7 +496,7 @@ struct Scratch {
     pos: Vec<u32>,
     bound: f32,
     stack: Vec<(u32, f32)>,
-    /// One point's neighbours' coordinates, for [`map_knn`].
+    /// A leaf's neighbours' coordinates, for [`map_knn_leaves`].
     near: Vec<[f32; 3]>,
 }
 
@@ -558,6 +556,21 @@ pub fn map_knn<T, F>(points: &[[f32; 3]], k: usize, f: F) -> Vec<T>
 where
     T: Copy + Default + Send,
     F: Fn(&[[f32; 3]]) -> T + Sync,
+{
+    map_knn_leaves(points, k, |near, out| {
+        for (row, o) in near.chunks_exact(k).zip(out) {
+            *o = f(row);
+        }
+    })
+}
+
+/// [`map_knn`] a leaf of the tree at a time, so `f` can work on several points together:
+/// `near` holds the neighbours of a leaf's points (16 at most) as rows of `k` (each as [`map_knn`]
+/// gives them), and `f` writes one result a row into `out`. Results come in input order.
+pub fn map_knn_leaves<T, F>(points: &[[f32; 3]], k: usize, f: F) -> Vec<T>
+where
+    T: Copy + Default + Send,
+    F: Fn(&[[f32; 3]], &mut [T]) + Sync,
 {
     let n = points.len();
     assert!(k <= n, "k = {k} neighbours of {n} points");

@@ -1,7 +1,9 @@
-use nalgebra::{Matrix3, Vector3};
+use nalgebra::Vector3;
 
+#[cfg(test)]
 use super::eigen3::smallest_eigen;
-use crate::geometry::map_knn;
+use super::eigen3::{LANES, SmallestEigen, smallest_eigen_lanes};
+use crate::geometry::map_knn_leaves;
 
 /// A unit surface normal and the surface variation lambda_min / (l0 + l1 + l2) in 0..=1/3.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -17,7 +19,24 @@ pub fn estimate_normals(points: &[[f32; 3]], k: usize, viewpoint: [f32; 3]) -> V
         return Vec::new();
     }
     let k = k.clamp(1, points.len());
-    map_knn(points, k, |near| pca_normal(near, viewpoint))
+    map_knn_leaves(points, k, |near, out| pca_normals(near, k, viewpoint, out))
+}
+
+/// [`pca_normal`] of each row of `k` in `near` (one a slot of `out`), the eigen-decompositions
+/// [`LANES`] at a time in vector lanes; the same bits as one at a time.
+fn pca_normals(near: &[[f32; 3]], k: usize, viewpoint: [f32; 3], out: &mut [SurfaceNormal]) {
+    for (rows, out) in near.chunks(k * LANES).zip(out.chunks_mut(LANES)) {
+        let mut upper = [[0.0f64; LANES]; 6];
+        for (l, row) in rows.chunks_exact(k).enumerate() {
+            for (entry, v) in upper.iter_mut().zip(covariance(row)) {
+                entry[l] = v;
+            }
+        }
+        let eig = smallest_eigen_lanes(&upper, out.len());
+        for ((o, row), e) in out.iter_mut().zip(rows.chunks_exact(k)).zip(&eig) {
+            *o = oriented(e, row[0], viewpoint);
+        }
+    }
 }
 
 impl Default for SurfaceNormal {
@@ -29,11 +48,20 @@ impl Default for SurfaceNormal {
     }
 }
 
-/// The normal of `near`, a point's neighbours with the point itself first. Offsets from the
-/// point are exact in f32 (close floats subtract exactly); mean and covariance are then taken
-/// in f64, in two passes (mean, then spread), so a flat patch's tiny smallest eigenvalue keeps
-/// its precision however far the patch is from the sensor.
+/// The normal of `near`, a point's neighbours with the point itself first, one point at a time:
+/// the definition that [`pca_normals`] is tested against.
+#[cfg(test)]
 fn pca_normal(near: &[[f32; 3]], viewpoint: [f32; 3]) -> SurfaceNormal {
+    let [xx, xy, xz, yy, yz, zz] = covariance(near);
+    let cov = nalgebra::Matrix3::new(xx, xy, xz, xy, yy, yz, xz, yz, zz);
+    oriented(&smallest_eigen(&cov), near[0], viewpoint)
+}
+
+/// The covariance of `near` as its upper triangle (xx, xy, xz, yy, yz, zz). Offsets from the
+/// point `near[0]` are exact in f32 (close floats subtract exactly); mean and covariance are
+/// then taken in f64, in two passes (mean, then spread), so a flat patch's tiny smallest
+/// eigenvalue keeps its precision however far the patch is from the sensor.
+fn covariance(near: &[[f32; 3]]) -> [f64; 6] {
     let at = near[0];
     let offset = |q: &[f32; 3]| {
         [
@@ -62,9 +90,12 @@ fn pca_normal(near: &[[f32; 3]], viewpoint: [f32; 3]) -> SurfaceNormal {
         yz += y * z;
         zz += z * z;
     }
-    let [xx, xy, xz, yy, yz, zz] = [xx, xy, xz, yy, yz, zz].map(|v| v / n);
-    let cov = Matrix3::new(xx, xy, xz, xy, yy, yz, xz, yz, zz);
-    let eig = smallest_eigen(&cov);
+    [xx, xy, xz, yy, yz, zz].map(|v| v / n)
+}
+
+/// The surface normal of point `at` from its covariance's decomposition: the smallest
+/// eigenvector turned towards `viewpoint`, and the surface variation.
+fn oriented(eig: &SmallestEigen, at: [f32; 3], viewpoint: [f32; 3]) -> SurfaceNormal {
     let sum: f64 = eig.values.iter().map(|v| v.max(0.0)).sum();
     let curvature = if sum > 0.0 {
         (eig.values[0].max(0.0) / sum) as f32
@@ -111,7 +142,7 @@ mod tests {
 
     #[test]
     fn covariance_about_the_point_matches_an_f64_reference_far_from_the_sensor() {
-        use nalgebra::SymmetricEigen;
+        use nalgebra::{Matrix3, SymmetricEigen};
         use rand::{Rng, SeedableRng};
         let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(3);
         // Noisy, tilted planar patches 40-70 m out, where f32 coordinates have ~4 um steps.
@@ -158,6 +189,38 @@ mod tests {
                 "curvature {} vs {curvature}",
                 got.curvature
             );
+        }
+    }
+
+    #[test]
+    fn estimated_normals_are_each_points_own_pca_bit_for_bit() {
+        use crate::geometry::map_knn;
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(6);
+        // A ground plane, a pole (line-like neighbourhoods) and a scattered cloud (corners).
+        let pts: Vec<[f32; 3]> = (0..3000)
+            .map(|i| match i % 3 {
+                0 => [
+                    rng.random_range(-20.0..20.0),
+                    rng.random_range(-20.0..20.0),
+                    -1.7 + rng.random_range(-0.01..0.01),
+                ],
+                1 => [
+                    4.0 + rng.random_range(-0.02..0.02),
+                    rng.random_range(-0.02..0.02),
+                    rng.random_range(-1.7..2.0),
+                ],
+                _ => [
+                    rng.random_range(-20.0..20.0),
+                    rng.random_range(-20.0..20.0),
+                    rng.random_range(-2.0..2.0),
+                ],
+            })
+            .collect();
+        for k in [3, 9, 20] {
+            let batched = estimate_normals(&pts, k, [0.0; 3]);
+            let single = map_knn(&pts, k, |near| pca_normal(near, [0.0; 3]));
+            assert_eq!(batched, single, "k = {k}");
         }
     }
 
