@@ -353,6 +353,11 @@ impl BenchArgs {
                     p.ratio_range[0],
                     p.ratio_range[1]
                 );
+                let [pre, normals, nodes, network] = p.stages.map(|s| s * 1e3);
+                println!(
+                    "usip's stages in the pairs (medians, after Open3D): preprocess {pre:.2} ms, normals {normals:.2}, \
+                     FPS + grouping {nodes:.2}, network {network:.2}"
+                );
             }
             Err(e) => println!("| Open3D ISS | unavailable: {e:#} | |"),
         }
@@ -370,12 +375,21 @@ impl BenchArgs {
         let mut open3d = Open3dTimer::start(self.python.as_deref(), reduced)?;
         let rounds = self.repeat.max(3);
         let (mut usip_all, mut open3d_all, mut ratios) = (Vec::new(), Vec::new(), Vec::new());
+        let mut stages: [Vec<f64>; 4] = Default::default();
         for _ in 0..rounds {
             for (i, cloud) in reduced.iter().enumerate() {
                 std::thread::sleep(SETTLE);
                 let t = Instant::now();
-                detector.detect(cloud, options)?;
+                let timings = detector.detect(cloud, options)?.timings;
                 let usip = t.elapsed().as_secs_f64();
+                for (all, v) in stages.iter_mut().zip([
+                    timings.preprocess,
+                    timings.normals,
+                    timings.sampling + timings.grouping,
+                    timings.network,
+                ]) {
+                    all.push(v);
+                }
                 std::thread::sleep(SETTLE);
                 let theirs = open3d.time(i)?;
                 ratios.push(theirs / usip);
@@ -391,6 +405,7 @@ impl BenchArgs {
             open3d: median(&open3d_all).unwrap_or(f64::NAN),
             ratio: median(&ratios).unwrap_or(f64::NAN),
             ratio_range: [lo, hi],
+            stages: stages.map(|v| median(&v).unwrap_or(f64::NAN)),
         })
     }
 
@@ -490,6 +505,9 @@ struct Paired {
     /// Median over the pairs (a scan's usip time, then its Open3D time) of their ratio.
     ratio: f64,
     ratio_range: [f64; 2],
+    /// Medians of usip's stages in the pairs (preprocess, normals, FPS and grouping, network):
+    /// each call comes after Open3D has had the caches.
+    stages: [f64; 4],
 }
 
 /// tests/python/iss_open3d_timing.py: the scans loaded and warmed up once, then one timed
