@@ -1,6 +1,7 @@
 //! USIP: unsupervised stable interest point detection for 3D lidar point clouds
 //! (Li and Lee, ICCV 2019), with the service that serves it.
 
+pub mod affinity;
 pub mod atomic_file;
 pub mod bench;
 pub mod classical;

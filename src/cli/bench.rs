@@ -7,6 +7,7 @@ use clap::Args;
 use rand::SeedableRng;
 use rand_pcg::Pcg64Mcg;
 
+use usip::affinity::Pinning;
 use usip::bench::sgemm_gflops;
 use usip::classical::ClassicalConfig;
 use usip::cloud::{self, PointCloud};
@@ -49,6 +50,10 @@ pub struct BenchArgs {
     /// network is also timed in f32 on the same weights.
     #[arg(long, env = "USIP_MATMUL", value_enum, default_value_t = Matmul::Auto)]
     pub matmul: Matmul,
+    /// Pin the compute threads to distinct CPUs, as `usip serve --pin-compute-threads` (auto:
+    /// where there is a thread for every allowed CPU, as in this bench's pool).
+    #[arg(long, env = "USIP_PIN_COMPUTE_THREADS", value_enum, default_value_t = Pinning::Auto)]
+    pub pin_compute_threads: Pinning,
 }
 
 /// Median seconds of each USIP stage over all scans and repetitions.
@@ -90,6 +95,20 @@ fn sgemm_roof(config: &FpnConfig) -> [f64; 3] {
 
 impl BenchArgs {
     pub fn run(self) -> anyhow::Result<()> {
+        let cpus = usip::affinity::allowed_cpus();
+        let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
+        let pinned = self.pin_compute_threads.pins(threads, &cpus);
+        if pinned {
+            rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .start_handler(move |i| {
+                    if let Err(e) = usip::affinity::pin_current_thread(&cpus, i) {
+                        eprintln!("cannot pin compute thread {i}: {e}");
+                    }
+                })
+                .build_global()
+                .context("the compute pool had already started")?;
+        }
         let paths = if self.clouds.is_empty() {
             real_scans()?
         } else {
@@ -130,14 +149,19 @@ impl BenchArgs {
             ..Default::default()
         };
         println!(
-            "{} scans reduced to {} points (0.2 m voxel + subsample); network config {} ({} points, {} nodes, K {}); {} threads",
+            "{} scans reduced to {} points (0.2 m voxel + subsample); network config {} ({} points, {} nodes, K {}); {} threads{}",
             raw.len(),
             reduction.n_points,
             config.name,
             config.points,
             config.nodes,
             config.knn,
-            rayon::current_num_threads()
+            rayon::current_num_threads(),
+            if pinned {
+                ", each pinned to its own CPU"
+            } else {
+                ", unpinned"
+            }
         );
 
         // The machine's own limit, measured before each scan (this VM drifts over seconds):

@@ -6,6 +6,7 @@ use std::time::Duration;
 
 use super::auth::ApiKey;
 use super::limits::Limits;
+use crate::affinity::Pinning;
 use crate::model::Matmul;
 
 /// How the dynamic batcher groups requests into forward passes.
@@ -33,6 +34,10 @@ pub struct BatchingConfig {
     #[arg(long, env = "USIP_COMPUTE_NICE", default_value_t = DEFAULT_COMPUTE_NICE,
           value_parser = clap::value_parser!(i32).range(0..=19))]
     pub compute_nice: i32,
+    /// Pin each compute pool's workers to distinct CPUs: auto does where the pool has a worker
+    /// for every CPU the process may use (on, off force it).
+    #[arg(long, env = "USIP_PIN_COMPUTE_THREADS", value_enum, default_value_t = Pinning::Auto)]
+    pub pin_compute_threads: Pinning,
 }
 
 /// Measured with `usip overload`: at nice 5 a shed answer's p99 fell from 22-40 ms to 9-10 ms,
@@ -51,6 +56,7 @@ impl Default for BatchingConfig {
             compute_threads: 0,
             max_passes: DEFAULT_MAX_PASSES,
             compute_nice: DEFAULT_COMPUTE_NICE,
+            pin_compute_threads: Pinning::Auto,
         }
     }
 }

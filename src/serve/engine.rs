@@ -135,12 +135,20 @@ impl Engine {
         // nest, and a pass stolen into an older one holds that older pass until it ends.
         let max_passes = batching.max_passes.max(1);
         let nice = batching.compute_nice;
+        let cpus = crate::affinity::allowed_cpus();
+        let pin = batching.pin_compute_threads.pins(threads, &cpus);
         let pools = (0..max_passes)
             .map(|slot| {
+                let cpus = cpus.clone();
                 rayon::ThreadPoolBuilder::new()
                     .num_threads(threads)
                     .thread_name(move |i| format!("usip-compute-{slot}-{i}"))
-                    .start_handler(move |_| lower_priority(nice))
+                    .start_handler(move |i| {
+                        lower_priority(nice);
+                        if pin {
+                            pin_to_cpu(&cpus, i);
+                        }
+                    })
                     .build()
                     .map(Arc::new)
                     .map_err(|e| format!("cannot start the compute pool: {e}"))
@@ -420,6 +428,14 @@ fn lower_priority(nice: i32) {
     };
     if rc != 0 {
         tracing::warn!(nice, error = %std::io::Error::last_os_error(), "cannot lower the compute threads' priority");
+    }
+}
+
+/// Pins compute worker `index` to its CPU (see [`crate::affinity`]); a failure only costs the
+/// placement, so it is logged, not fatal.
+fn pin_to_cpu(cpus: &[usize], index: usize) {
+    if let Err(error) = crate::affinity::pin_current_thread(cpus, index) {
+        tracing::warn!(index, %error, "cannot pin a compute thread");
     }
 }
 
