@@ -214,8 +214,30 @@ fn bench_prints_stage_times_and_both_bounds() {
         "end to end / bound = ",
         "against the factored work",
         "clouds/s batched",
+        "per alternation median",
     ] {
         assert!(text.contains(line), "no {line:?} in\n{text}");
+    }
+    // The header says whether the compute threads were pinned; on and off force it.
+    assert!(
+        text.contains("threads, each pinned to its own CPU") || text.contains("threads, unpinned"),
+        "{text}"
+    );
+    for (pin, says) in [
+        ("on", "threads, each pinned to its own CPU"),
+        ("off", "threads, unpinned"),
+    ] {
+        let forced = bench_on_spiral(&[
+            "--network-only",
+            "--batch",
+            "0",
+            "--pin-compute-threads",
+            pin,
+        ]);
+        assert!(
+            forced.contains(says),
+            "--pin-compute-threads {pin}:\n{forced}"
+        );
     }
     // Every ratio printed is a finite positive number.
     for part in text.split("bound = ").skip(1) {
@@ -251,4 +273,8 @@ fn bench_pairs_usip_with_open3d_scan_by_scan() {
         .unwrap_or_else(|| panic!("no median ratio in {paired:?}"));
     assert!(median.is_finite() && median > 0.0, "{paired}");
     assert!(text.contains("| Open3D ISS (compute_iss_keypoints, detection only) |"));
+    assert!(
+        text.contains("usip's stages in the pairs (medians, after Open3D): preprocess "),
+        "{text}"
+    );
 }

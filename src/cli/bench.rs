@@ -449,31 +449,35 @@ impl BenchArgs {
         detector.detect_batch(&clouds, &opts);
         let (mut single, mut batched) = (Vec::new(), Vec::new());
         let baseline_rss = reset_peak_rss();
-        for _ in 0..3 {
+        // Batches and runs of single calls alternate, so the VM's drift reaches both alike.
+        for _ in 0..5 {
             let t = Instant::now();
             for r in detector.detect_batch(&clouds, &opts) {
                 r?;
             }
             batched.push(t.elapsed().as_secs_f64());
-        }
-        let peak = peak_rss_mb();
-        for _ in 0..3 {
             let t = Instant::now();
             for (c, o) in clouds.iter().zip(&opts) {
                 detector.detect(c, o)?;
             }
             single.push(t.elapsed().as_secs_f64());
         }
+        // The kernel's high-water mark since the reset: a batch's, as single calls hold less.
+        let peak = peak_rss_mb();
         let (s, b) = (
             median(&single).unwrap_or(f64::NAN),
             median(&batched).unwrap_or(f64::NAN),
         );
+        let ratios: Vec<f64> = single.iter().zip(&batched).map(|(s, b)| s / b).collect();
+        let lo = ratios.iter().copied().fold(f64::INFINITY, f64::min);
         println!(
-            "\nbatch of {} raw scans: {:.1} clouds/s batched vs {:.1} clouds/s as single calls ({:.2}x)",
+            "\nbatch of {} raw scans: {:.1} clouds/s batched vs {:.1} clouds/s as single calls ({:.2}x; \
+             per alternation median {:.2}x, lowest {lo:.2}x)",
             self.batch,
             self.batch as f64 / b,
             self.batch as f64 / s,
-            s / b
+            s / b,
+            median(&ratios).unwrap_or(f64::NAN)
         );
         if let (Some(before), Some(peak)) = (baseline_rss, peak) {
             println!(

@@ -137,6 +137,13 @@ impl Engine {
         let nice = batching.compute_nice;
         let cpus = crate::affinity::allowed_cpus();
         let pin = batching.pin_compute_threads.pins(threads, &cpus);
+        tracing::info!(
+            threads,
+            passes = max_passes,
+            pinned = pin,
+            allowed_cpus = cpus.len(),
+            "compute pools"
+        );
         let pools = (0..max_passes)
             .map(|slot| {
                 let cpus = cpus.clone();
