@@ -661,31 +661,35 @@ pub(super) mod tests {
         }
     }
 
+    /// A ground plane, a wall and scattered points, so densities differ by orders.
+    pub(in crate::geometry) fn lidar_like(rng: &mut Pcg64Mcg, n: usize) -> Vec<[f32; 3]> {
+        (0..n)
+            .map(|i| match i % 3 {
+                0 => [
+                    rng.random_range(-40.0..40.0),
+                    rng.random_range(-40.0..40.0),
+                    -1.7,
+                ],
+                1 => [
+                    5.0,
+                    rng.random_range(-2.0..2.0),
+                    rng.random_range(-1.7..1.0),
+                ],
+                _ => [
+                    rng.random_range(-60.0..60.0),
+                    rng.random_range(-60.0..60.0),
+                    rng.random_range(-3.0..3.0),
+                ],
+            })
+            .collect()
+    }
+
     #[test]
     fn matches_brute_force_on_lidar_like_clouds_serial_and_parallel() {
         let mut rng = Pcg64Mcg::seed_from_u64(5);
         // 9000 points also build their tree's halves in parallel.
         for n in [1usize, 17, 300, 3000, 9000] {
-            // A ground plane, a few walls and scattered points, so densities differ by orders.
-            let pts: Vec<[f32; 3]> = (0..n)
-                .map(|i| match i % 3 {
-                    0 => [
-                        rng.random_range(-40.0..40.0),
-                        rng.random_range(-40.0..40.0),
-                        -1.7,
-                    ],
-                    1 => [
-                        5.0,
-                        rng.random_range(-2.0..2.0),
-                        rng.random_range(-1.7..1.0),
-                    ],
-                    _ => [
-                        rng.random_range(-60.0..60.0),
-                        rng.random_range(-60.0..60.0),
-                        rng.random_range(-3.0..3.0),
-                    ],
-                })
-                .collect();
+            let pts = lidar_like(&mut rng, n);
             for k in [1, 9, 16] {
                 if k <= n && (n < 9000 || k == 9) {
                     check(&pts, k);

@@ -214,34 +214,11 @@ unsafe fn offer_leaf_avx512(tree: &Tree, leaf: &Node, block: &mut Block) {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::geometry::all_knn::tests::PORTABLE_ONLY;
+    use crate::geometry::all_knn::tests::{PORTABLE_ONLY, lidar_like};
     use crate::geometry::dist2;
     use rand::seq::SliceRandom;
     use rand::{Rng, SeedableRng};
     use rand_pcg::Pcg64Mcg;
-
-    /// A ground plane, a wall and scattered points, so densities differ by orders.
-    fn lidar_like(rng: &mut Pcg64Mcg, n: usize) -> Vec<[f32; 3]> {
-        (0..n)
-            .map(|i| match i % 3 {
-                0 => [
-                    rng.random_range(-40.0..40.0),
-                    rng.random_range(-40.0..40.0),
-                    -1.7,
-                ],
-                1 => [
-                    5.0,
-                    rng.random_range(-2.0..2.0),
-                    rng.random_range(-1.7..1.0),
-                ],
-                _ => [
-                    rng.random_range(-60.0..60.0),
-                    rng.random_range(-60.0..60.0),
-                    rng.random_range(-3.0..3.0),
-                ],
-            })
-            .collect()
-    }
 
     fn check(points: &[[f32; 3]], sites: &[[f32; 3]]) {
         let got = nearest_sites(points, sites);
