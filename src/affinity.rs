@@ -61,16 +61,16 @@ pub fn pin_current_thread(cpus: &[usize], index: usize) -> std::io::Result<usize
     }
 }
 
-/// The calling thread's CPU now.
-pub fn current_cpu() -> Option<usize> {
-    // SAFETY: sched_getcpu takes nothing and returns an int.
-    let cpu = unsafe { libc::sched_getcpu() };
-    usize::try_from(cpu).ok()
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The calling thread's CPU now.
+    fn current_cpu() -> Option<usize> {
+        // SAFETY: sched_getcpu takes nothing and returns an int.
+        let cpu = unsafe { libc::sched_getcpu() };
+        usize::try_from(cpu).ok()
+    }
 
     #[test]
     fn auto_pins_only_a_pool_that_covers_every_allowed_cpu() {

@@ -186,19 +186,24 @@ impl Tree {
                 offer_leaf([&self.xs, &self.ys, &self.zs], s..e, &cand, scratch);
                 continue;
             }
-            let (l, r) = (cand.left, cand.right);
-            let dl = box_gap2(&node, &self.nodes[l as usize]);
-            let dr = box_gap2(&node, &self.nodes[r as usize]);
-            // The nearer child is popped first.
-            if dl <= dr {
-                scratch.stack.push((r, dr));
-                scratch.stack.push((l, dl));
-            } else {
-                scratch.stack.push((l, dl));
-                scratch.stack.push((r, dr));
-            }
+            self.push_children(&mut scratch.stack, &node, &cand);
         }
         nq
+    }
+
+    /// Pushes `parent`'s two children with their box gaps to `from`, the nearer one last so it
+    /// is popped first.
+    pub(super) fn push_children(&self, stack: &mut Vec<(u32, f32)>, from: &Node, parent: &Node) {
+        let (l, r) = (parent.left, parent.right);
+        let dl = box_gap2(from, &self.nodes[l as usize]);
+        let dr = box_gap2(from, &self.nodes[r as usize]);
+        if dl <= dr {
+            stack.push((r, dr));
+            stack.push((l, dl));
+        } else {
+            stack.push((l, dl));
+            stack.push((r, dr));
+        }
     }
 
     /// Fills each query point's list from its own leaf `s..e` by ranking the leaf's distances,
@@ -302,10 +307,7 @@ fn offer_leaf_portable(
     let k = scratch.k;
     let mut gap = [0.0f32; LEAF];
     for (((g, &x), &y), &z) in gap.iter_mut().zip(&xs[s..e]).zip(&ys[s..e]).zip(&zs[s..e]) {
-        let gx = (cand.lo[0] - x).max(x - cand.hi[0]).max(0.0);
-        let gy = (cand.lo[1] - y).max(y - cand.hi[1]).max(0.0);
-        let gz = (cand.lo[2] - z).max(z - cand.hi[2]).max(0.0);
-        *g = gx * gx + gy * gy + gz * gz;
+        *g = point_gap2(cand, &[x, y, z]);
     }
     let mut d = [0.0f32; LEAF];
     for q in 0..e - s {
@@ -478,8 +480,17 @@ pub(super) fn distances(q: &[f32; 3], xs: &[f32], ys: &[f32], zs: &[f32], d: &mu
     }
 }
 
+/// Squared gap from `p` to `node`'s box (0 inside it), (gx gx + gy gy) + gz gz unfused, as the
+/// AVX-512 offers round it.
+#[inline]
+pub(super) fn point_gap2(node: &Node, p: &[f32; 3]) -> f32 {
+    let g = |a: usize| (node.lo[a] - p[a]).max(p[a] - node.hi[a]).max(0.0);
+    let (gx, gy, gz) = (g(0), g(1), g(2));
+    gx * gx + gy * gy + gz * gz
+}
+
 /// Squared gap between two boxes (0 when they overlap).
-pub(super) fn box_gap2(a: &Node, b: &Node) -> f32 {
+fn box_gap2(a: &Node, b: &Node) -> f32 {
     (0..3)
         .map(|i| {
             let g = (b.lo[i] - a.hi[i]).max(a.lo[i] - b.hi[i]).max(0.0);

@@ -6,7 +6,7 @@
 
 use rayon::prelude::*;
 
-use super::all_knn::{LEAF, Node, Tree, box_gap2, distances, portable_only};
+use super::all_knn::{LEAF, Node, Tree, distances, point_gap2, portable_only};
 
 /// Consecutive query points that share one traversal.
 const BLOCK: usize = 16;
@@ -90,17 +90,7 @@ fn nearest_of_block(
             bound = block.best.iter().copied().fold(0.0, f32::max);
             continue;
         }
-        let (l, r) = (node.left, node.right);
-        let dl = box_gap2(&bounds, &tree.nodes[l as usize]);
-        let dr = box_gap2(&bounds, &tree.nodes[r as usize]);
-        // The nearer child is popped first.
-        if dl <= dr {
-            stack.push((r, dr));
-            stack.push((l, dl));
-        } else {
-            stack.push((l, dl));
-            stack.push((r, dr));
-        }
+        tree.push_children(stack, &bounds, node);
     }
     for (o, &at) in out.iter_mut().zip(&block.at) {
         *o = tree.ids[at as usize];
@@ -127,7 +117,7 @@ fn offer_leaf_portable(tree: &Tree, leaf: &Node, block: &mut Block) {
     let mut d = [0.0f32; LEAF];
     for q in 0..BLOCK {
         let p = [block.coords[0][q], block.coords[1][q], block.coords[2][q]];
-        if gap2(leaf, &p) >= block.best[q] {
+        if point_gap2(leaf, &p) >= block.best[q] {
             continue;
         }
         distances(&p, xs, ys, zs, &mut d);
@@ -138,13 +128,6 @@ fn offer_leaf_portable(tree: &Tree, leaf: &Node, block: &mut Block) {
             }
         }
     }
-}
-
-/// Squared gap from `p` to `node`'s box, rounded as the vector form rounds it.
-fn gap2(node: &Node, p: &[f32; 3]) -> f32 {
-    let g = |a: usize| (node.lo[a] - p[a]).max(p[a] - node.hi[a]).max(0.0);
-    let (gx, gy, gz) = (g(0), g(1), g(2));
-    gx * gx + gy * gy + gz * gz
 }
 
 /// [`offer_leaf`] with a query's distances to the whole leaf in one vector: the nearest lane
@@ -175,7 +158,7 @@ unsafe fn offer_leaf_avx512(tree: &Tree, leaf: &Node, block: &mut Block) {
             ),
             zero,
         );
-        // (gx gx + gy gy) + gz gz, unfused, as `gap2` rounds it.
+        // (gx gx + gy gy) + gz gz, unfused, as `point_gap2` rounds it.
         g2 = if a == 0 {
             _mm512_mul_ps(g, g)
         } else {
