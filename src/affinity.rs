@@ -1,8 +1,8 @@
 //! Pinning compute threads to distinct CPUs of the process's allowed set.
 //!
 //! After an idle spell the kernel may wake two compute threads on one CPU and take several
-//! milliseconds to spread them: on this 2-core VM a detection 300 ms after the last one took
-//! 36 ms unpinned against 22 ms warm, and 25-30 ms pinned (README, section Speed).
+//! milliseconds to spread them: on a 2-core Intel Xeon with AMX (family 6 model 167) a detection 300 ms after the last one took
+//! 36 ms unpinned against 22 ms warm, and 25-30 ms pinned (docs/performance.md).
 
 /// Whether a compute pool pins its workers, one to each allowed CPU in turn.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]

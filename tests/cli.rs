@@ -254,10 +254,12 @@ fn bench_pairs_usip_with_open3d_scan_by_scan() {
         .output()
         .is_ok_and(|o| o.status.success());
     if !has_open3d {
-        eprintln!(
-            "skipped: `{python} -c \"import open3d\"` failed (install open3d-cpu or set USIP_PYTHON)"
+        return usip::require::skip(
+            "open3d",
+            &format!(
+                "`{python} -c \"import open3d\"` failed (install open3d-cpu or set USIP_PYTHON)"
+            ),
         );
-        return;
     }
     let text = bench_on_spiral(&["--batch", "0", "--python", &python]);
     // Three rounds (the least) of one scan: three pairs, each ratio finite and positive.

@@ -31,8 +31,7 @@ fn agreeing(a: &[[f32; 3]], b: &[[f32; 3]], tol: f32) -> f64 {
 fn iss_agrees_with_open3d_on_a_real_scan() {
     let scan = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/kitti-real/000000.bin");
     if !scan.exists() {
-        println!("skipped: {} is absent", scan.display());
-        return;
+        return usip::require::skip("kitti-real", &format!("{} is absent", scan.display()));
     }
     let python = std::env::var("USIP_PYTHON").unwrap_or_else(|_| "python3".into());
     let has_open3d = Command::new(&python)
@@ -41,10 +40,12 @@ fn iss_agrees_with_open3d_on_a_real_scan() {
         .map(|o| o.status.success())
         .unwrap_or(false);
     if !has_open3d {
-        println!(
-            "skipped: `{python} -c \"import open3d\"` failed (install open3d-cpu or set USIP_PYTHON)"
+        return usip::require::skip(
+            "open3d",
+            &format!(
+                "`{python} -c \"import open3d\"` failed (install open3d-cpu or set USIP_PYTHON)"
+            ),
         );
-        return;
     }
     let cloud = usip::cloud::read(&scan).expect("read the scan");
     let points = ClassicalConfig::default().prepare(&cloud, &mut Pcg64Mcg::seed_from_u64(0));

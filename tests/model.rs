@@ -9,10 +9,8 @@ use usip::cloud::{self, PointCloud};
 use usip::detect::{
     DetectError, DetectOptions, Detector, TILE_TOLERANCE, UsipDetector, proposal_difference,
 };
-use usip::model::{
-    Fpn, FpnBatch, FpnConfig, Matmul, ModelError, ModelFiles, Provenance, segment_max,
-    tiles_available,
-};
+use usip::inference::{Matmul, tiles_available};
+use usip::model::{Fpn, FpnBatch, FpnConfig, ModelError, ModelFiles, Provenance, segment_max};
 use usip::pipeline::{SampledCloud, build_graph, sample_cloud};
 
 fn kitti(name: &str) -> Option<PathBuf> {
@@ -22,7 +20,7 @@ fn kitti(name: &str) -> Option<PathBuf> {
     if p.is_file() {
         Some(p)
     } else {
-        eprintln!("skipping: {} is absent", p.display());
+        usip::require::skip("kitti-real", &format!("{} is absent", p.display()));
         None
     }
 }
@@ -414,8 +412,7 @@ fn folded_forward_equals_burn_forward_for_the_shipped_model_on_real_scans() {
 #[test]
 fn auto_matmul_keeps_the_tiles_only_where_calibration_finds_them_within_tolerance() {
     if !tiles_available() {
-        eprintln!("skipped: this machine has no usable AMX-BF16 tiles");
-        return;
+        return usip::require::skip("amx", "this machine has no usable AMX-BF16 tiles");
     }
     let random = UsipDetector::random(FpnConfig::paper(), 1);
     let shipped = UsipDetector::load(&usip::model::default_model_dir()).unwrap();
@@ -435,4 +432,16 @@ fn auto_matmul_keeps_the_tiles_only_where_calibration_finds_them_within_toleranc
     forced.set_matmul(Matmul::Tiles);
     assert_eq!(forced.tiled_layers(), random.tiled_layers());
     assert_eq!(forced.tile_difference(), None);
+}
+
+#[test]
+fn the_detector_tests_pass_with_only_the_portable_kernels() {
+    usip::kernels::rerun_tests_portable(
+        &[
+            "folded_forward_equals_burn_forward",
+            "paper_configuration_detects_on_a_real_kitti_scan",
+            "batch_of_clouds_equals_single_forwards",
+        ],
+        &["portable_kernels"],
+    );
 }

@@ -158,8 +158,7 @@ fn beats_random_keypoints_on_real_kitti_pairs() {
     let root = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../shared/data/kitti-real");
     let pairs_file = root.join("relative_poses_icp.txt");
     if !pairs_file.is_file() {
-        eprintln!("skipping: {} is absent", pairs_file.display());
-        return;
+        return usip::require::skip("kitti-real", &format!("{} is absent", pairs_file.display()));
     }
     let detector = shipped();
     let pairs = usip::kitti::read_pairs_file(&pairs_file, 7).unwrap();

@@ -35,8 +35,10 @@ fn text(o: &Output) -> String {
 #[test]
 fn licences_sources_and_bans_pass_cargo_deny() {
     let Some(out) = cargo_deny(&["check", "licenses", "bans", "sources"]) else {
-        println!("skipped: cargo-deny is not installed (cargo install --locked cargo-deny)");
-        return;
+        return usip::require::skip(
+            "cargo-deny",
+            "cargo-deny is not installed (cargo install --locked cargo-deny)",
+        );
     };
     let log = text(&out);
     assert!(out.status.success(), "cargo deny failed:\n{log}");
@@ -47,8 +49,10 @@ fn licences_sources_and_bans_pass_cargo_deny() {
 #[test]
 fn no_known_advisory_where_the_database_is_reachable() {
     let Some(out) = cargo_deny(&["check", "advisories"]) else {
-        println!("skipped: cargo-deny is not installed (cargo install --locked cargo-deny)");
-        return;
+        return usip::require::skip(
+            "cargo-deny",
+            "cargo-deny is not installed (cargo install --locked cargo-deny)",
+        );
     };
     let log = text(&out);
     if !out.status.success() && log.contains("failed to fetch advisory database") {

@@ -9,11 +9,13 @@ use rand_pcg::Pcg64Mcg;
 
 use usip::affinity::Pinning;
 use usip::bench::sgemm_gflops;
+use usip::bench::tile_peak_gflops;
 use usip::classical::ClassicalConfig;
 use usip::cloud::{self, PointCloud};
 use usip::detect::{DetectOptions, Detector, TILE_TOLERANCE, UsipDetector, select_keypoints};
 use usip::eval::{detector_by_name, median};
-use usip::model::{FpnConfig, Matmul, tile_peak_gflops, tiles_available};
+use usip::inference::{Matmul, tiles_available};
+use usip::model::FpnConfig;
 
 use super::proc_stats::rss_mib;
 use super::wire::bin_files;
@@ -148,6 +150,7 @@ impl BenchArgs {
             keypoint_count: self.keypoints.min(config.nodes),
             ..Default::default()
         };
+        println!("CPU: {}", usip::bench::cpu::describe());
         println!(
             "{} scans reduced to {} points (0.2 m voxel + subsample); network config {} ({} points, {} nodes, K {}); {} threads{}",
             raw.len(),
@@ -164,7 +167,7 @@ impl BenchArgs {
             }
         );
 
-        // The machine's own limit, measured before each scan (this VM drifts over seconds):
+        // The machine's own limit, measured before each scan (a virtual machine's speed drifts over seconds):
         // the best of the square and the FPN's shapes. Each scan is held to its own bound.
         let med = |v: &[f64]| median(v).unwrap_or(f64::NAN);
         let mut s = StageSamples::default();
@@ -388,7 +391,7 @@ impl BenchArgs {
         Ok(())
     }
 
-    /// usip and Open3D's ISS alternating scan by scan, so a drift of this VM's speed (20-50%
+    /// usip and Open3D's ISS alternating scan by scan, so a drift of the machine's speed (20-50%
     /// within a minute) reaches both sides of each pair's ratio alike.
     fn paired_open3d(
         &self,
@@ -449,7 +452,7 @@ impl BenchArgs {
         detector.detect_batch(&clouds, &opts);
         let (mut single, mut batched) = (Vec::new(), Vec::new());
         let baseline_rss = reset_peak_rss();
-        // Batches and runs of single calls alternate, so the VM's drift reaches both alike.
+        // Batches and runs of single calls alternate, so the machine's drift reaches both alike.
         for _ in 0..5 {
             let t = Instant::now();
             for r in detector.detect_batch(&clouds, &opts) {

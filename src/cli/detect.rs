@@ -6,7 +6,8 @@ use clap::{Args, ValueEnum};
 
 use usip::cloud::{self, PointCloud};
 use usip::detect::{DetectOptions, Detector, Keypoints, UsipDetector};
-use usip::model::{Matmul, default_model_dir};
+use usip::inference::Matmul;
+use usip::model::default_model_dir;
 
 /// Detect keypoints in point cloud files (.bin, .pcd, .ply).
 #[derive(Debug, Args)]

@@ -5,7 +5,8 @@ use anyhow::Context;
 use clap::Args;
 
 use usip::detect::{Detector, UsipDetector};
-use usip::model::{FpnConfig, Matmul, default_model_dir};
+use usip::inference::Matmul;
+use usip::model::{FpnConfig, default_model_dir};
 use usip::serve::{LogFormat, ModelInfo, ServeConfig, Server};
 
 /// Serve the detector over gRPC and HTTP until SIGTERM or SIGINT, then drain and exit 0.

@@ -98,7 +98,7 @@ impl TrainArgs {
             resume: self.resume,
             init: self.init.clone(),
             checkpoint_every: Duration::from_secs_f64(self.checkpoint_minutes * 60.0),
-            command: std::env::args().collect::<Vec<_>>().join(" "),
+            command: usip::paths::command_line(std::env::args()),
             model_name: self.name.clone(),
         };
         let manifest = train(&run)?;

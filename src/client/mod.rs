@@ -3,6 +3,7 @@
 
 pub mod backoff;
 pub mod balancer;
+pub mod context;
 pub mod endpoint;
 pub mod error;
 pub mod input;
@@ -14,8 +15,9 @@ pub mod shard;
 pub mod stream;
 
 pub use balancer::{Balancer, Endpoint, EndpointStats};
+pub use context::{Context, RunSettings};
 pub use error::ClientError;
 pub use input::ScanJob;
 pub use output::ResultFormat;
-pub use runner::{RunSettings, Summary, run};
+pub use runner::{Summary, run};
 pub use shard::Shard;

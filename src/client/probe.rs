@@ -4,7 +4,6 @@
 use std::net::SocketAddr;
 use std::time::Duration;
 
-use tokio::io::{AsyncReadExt, AsyncWriteExt};
 use tonic::transport::Channel;
 use tonic_health::pb::HealthCheckRequest;
 use tonic_health::pb::health_check_response::ServingStatus;
@@ -45,41 +44,30 @@ pub async fn grpc_serving(
         .map_err(|_| format!("no answer from {addr} within {timeout:?}"))?
 }
 
-/// Sends `GET path` over HTTP/1.1 to `addr` and succeeds on a 2xx status.
+/// Sends `GET path` over HTTP/1.1 to `addr` (hyper's client) and succeeds on a 2xx status.
 pub async fn http_ok(addr: SocketAddr, path: &str, timeout: Duration) -> Result<(), String> {
     let get = async {
-        let mut stream = tokio::net::TcpStream::connect(addr)
+        let stream = tokio::net::TcpStream::connect(addr)
             .await
             .map_err(|e| format!("connecting to {addr}: {e}"))?;
-        let request = format!("GET {path} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\n\r\n");
-        stream
-            .write_all(request.as_bytes())
-            .await
-            .map_err(|e| e.to_string())?;
-        let mut head = [0u8; 64];
-        let mut got = 0;
-        // The status line is all we need; read until it is complete.
-        while got < head.len() && !head[..got].contains(&b'\n') {
-            let n = stream
-                .read(&mut head[got..])
+        let (mut sender, connection) =
+            hyper::client::conn::http1::handshake(hyper_util::rt::TokioIo::new(stream))
                 .await
-                .map_err(|e| e.to_string())?;
-            if n == 0 {
-                break;
-            }
-            got += n;
-        }
-        let line = String::from_utf8_lossy(&head[..got]);
-        let line = line.lines().next().unwrap_or("");
-        let code: u16 = line
-            .split_whitespace()
-            .nth(1)
-            .and_then(|c| c.parse().ok())
-            .ok_or_else(|| format!("not an HTTP answer: {line:?}"))?;
-        if (200..300).contains(&code) {
+                .map_err(|e| format!("HTTP handshake with {addr}: {e}"))?;
+        tokio::spawn(connection);
+        let request = http::Request::get(path)
+            .header(http::header::HOST, addr.to_string())
+            .body(http_body_util::Empty::<prost::bytes::Bytes>::new())
+            .map_err(|e| format!("GET {path}: {e}"))?;
+        let status = sender
+            .send_request(request)
+            .await
+            .map_err(|e| format!("GET {path}: not an HTTP answer: {e}"))?
+            .status();
+        if status.is_success() {
             Ok(())
         } else {
-            Err(format!("GET {path}: {line}"))
+            Err(format!("GET {path}: {status}"))
         }
     };
     tokio::time::timeout(timeout, get)
@@ -89,6 +77,8 @@ pub async fn http_ok(addr: SocketAddr, path: &str, timeout: Duration) -> Result<
 
 #[cfg(test)]
 mod tests {
+    use tokio::io::{AsyncReadExt, AsyncWriteExt};
+
     use super::*;
     use crate::client::balancer::HEALTH_SERVICE;
 

@@ -12,10 +12,10 @@ use tonic::Code;
 
 use super::backoff::{is_retryable, is_transport_failure};
 use super::balancer::Endpoint;
+use super::context::Context;
 use super::input::load_cloud;
 use super::output::{encode, result_path, write_result};
 use super::queue::{Pending, Take};
-use super::runner::Context;
 use crate::serve::proto::DetectRequest;
 use crate::serve::proto::keypoint_detector_client::KeypointDetectorClient;
 

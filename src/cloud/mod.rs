@@ -117,8 +117,7 @@ mod tests {
         let scan =
             Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/kitti-real/000000.bin");
         if !scan.exists() {
-            println!("skipped: {} is absent", scan.display());
-            return;
+            return crate::require::skip("kitti-real", &format!("{} is absent", scan.display()));
         }
         let cloud = read(&scan).unwrap();
         assert!(cloud.len() > 100_000, "{} points", cloud.len());

@@ -2,6 +2,11 @@
 //!
 //! Fields x, y, z are required, intensity (or `reflectance`, `i`) is optional; fields may come in
 //! any order with any SIZE/TYPE/COUNT, and fields not needed are skipped.
+//!
+//! Written here rather than taken from a crate: a server must bound every allocation by the
+//! bytes actually received, never by a header's POINTS or WIDTH (a 40-byte body can claim 10^12
+//! points), and must refuse malformed input with an error rather than a panic; the fuzz targets (`fuzz/fuzz_targets/cloud_parsers.rs`) hold this
+//! parser to both, and a crate would have to pass them too.
 
 use super::layout::{self, Scalar, Slots};
 use super::{CloudError, PointCloud};

@@ -2,6 +2,11 @@
 //!
 //! Reads `element vertex` with x, y, z and optional intensity (or `reflectance`, `i`) in any order
 //! and of any scalar type; other properties are skipped, and elements after the vertices ignored.
+//!
+//! Written here rather than taken from a crate: a server must bound every allocation by the
+//! bytes actually received, never by a header's `element vertex` count, and must refuse malformed
+//! input with an error rather than a panic; the fuzz targets (`fuzz/fuzz_targets/cloud_parsers.rs`)
+//! hold this parser to both, and a crate would have to pass them too.
 
 use super::layout::{self, Scalar, Slots};
 use super::{CloudError, PointCloud};

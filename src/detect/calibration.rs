@@ -7,7 +7,7 @@ use rand_pcg::Pcg64Mcg;
 use super::Keypoint;
 use crate::cloud::PointCloud;
 
-/// Largest difference [`crate::model::Matmul::Auto`] accepts between the tiled and the f32
+/// Largest difference [`crate::inference::Matmul::Auto`] accepts between the tiled and the f32
 /// proposals on the calibration scene: a tenth of the 1e-4 the equivalence tests allow against
 /// burn's forward, since a trained network can amplify the tiles' rounding (about 1e-5 a product)
 /// well past it.

@@ -7,9 +7,9 @@ use rayon::prelude::*;
 
 use crate::cloud::PointCloud;
 use crate::geometry::greedy_nms;
+use crate::inference::{FoldedFpn, Matmul};
 use crate::model::{
-    FoldedFpn, Fpn, FpnBatch, FpnConfig, Matmul, ModelError, ModelFiles, ModelManifest,
-    PreparedCloud, Provenance,
+    Fpn, FpnBatch, FpnConfig, ModelError, ModelFiles, ModelManifest, PreparedCloud, Provenance,
 };
 use crate::pipeline::{SampledCloud, build_nodes, sample_points};
 use crate::preprocess::estimate_normals;

@@ -3,6 +3,7 @@
 mod all_knn;
 mod fps;
 mod grouping;
+mod kdtree;
 mod knn;
 mod nearest_site;
 mod nms;

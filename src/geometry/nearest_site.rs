@@ -6,7 +6,7 @@
 
 use rayon::prelude::*;
 
-use super::all_knn::{LEAF, Node, Tree, distances, point_gap2, portable_only};
+use super::kdtree::{LEAF, Node, Tree, distances, point_gap2};
 
 /// Consecutive query points that share one traversal.
 const BLOCK: usize = 16;
@@ -101,7 +101,7 @@ fn nearest_of_block(
 /// it (the same sites chosen, ties included).
 fn offer_leaf(tree: &Tree, leaf: &Node, block: &mut Block) {
     #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx512f") && !portable_only() {
+    if crate::kernels::avx512f() {
         // SAFETY: AVX-512F is present; `leaf` is a leaf of `tree`.
         unsafe { offer_leaf_avx512(tree, leaf, block) };
         return;
@@ -197,7 +197,7 @@ unsafe fn offer_leaf_avx512(tree: &Tree, leaf: &Node, block: &mut Block) {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::geometry::all_knn::tests::{PORTABLE_ONLY, lidar_like};
+    use crate::geometry::all_knn::tests::lidar_like;
     use crate::geometry::dist2;
     use rand::seq::SliceRandom;
     use rand::{Rng, SeedableRng};
@@ -238,9 +238,11 @@ mod tests {
 
     #[test]
     fn vector_and_portable_offers_pick_the_same_sites_ties_included() {
-        if !std::arch::is_x86_feature_detected!("avx512f") {
-            eprintln!("skipped: this CPU has no AVX-512F, so only the portable form runs");
-            return;
+        if !crate::kernels::avx512f() {
+            return crate::require::skip(
+                "avx512",
+                "no AVX-512F kernels here, so only the portable form runs",
+            );
         }
         let mut rng = Pcg64Mcg::seed_from_u64(13);
         // Under PARALLEL_MIN points, so every block runs on this thread. A coarse grid makes
@@ -255,9 +257,7 @@ mod tests {
         let sites: Vec<[f32; 3]> = (0..200).map(|_| grid(&mut rng)).collect();
         let pts: Vec<[f32; 3]> = (0..2000).map(|_| grid(&mut rng)).collect();
         let vector = nearest_sites(&pts, &sites);
-        PORTABLE_ONLY.set(true);
-        let portable = nearest_sites(&pts, &sites);
-        PORTABLE_ONLY.set(false);
+        let portable = crate::kernels::test_override::portable(|| nearest_sites(&pts, &sites));
         assert_eq!(vector, portable);
         check(&pts, &sites);
     }

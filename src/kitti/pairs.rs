@@ -141,8 +141,7 @@ mod tests {
         let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/kitti-real");
         let path = dir.join("relative_poses_icp.txt");
         if !path.is_file() {
-            eprintln!("skipped: {} not present", path.display());
-            return;
+            return crate::require::skip("kitti-real", &format!("{} is absent", path.display()));
         }
         let pairs = read_pairs_file(&path, 1).unwrap();
         assert_eq!(pairs.len(), 15);

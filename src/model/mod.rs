@@ -1,23 +1,17 @@
-//! The Feature Proposal Network in burn, its configuration and its model files.
+//! The Feature Proposal Network as burn defines it (training and the reference forward), its
+//! configuration and its model files; `crate::inference` runs it on the CPU.
 
-mod amx;
 mod config;
-mod cpu_forward;
-mod dense;
 mod file;
-mod folded;
 mod fpn;
 mod input;
 mod mlp;
 mod segment;
 
-pub use amx::{available as tiles_available, tile_peak_gflops};
 pub use config::FpnConfig;
-pub use dense::{Dense, DenseChain, Matmul};
 pub use file::{
     MANIFEST_FORMAT, ModelError, ModelFiles, ModelManifest, Provenance, default_model_dir,
 };
-pub use folded::FoldedFpn;
 pub use fpn::{Fpn, FpnOutput, SIGMA_FLOOR};
 pub use input::{FpnBatch, PreparedCloud};
 pub use mlp::Mlp;

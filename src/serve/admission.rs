@@ -8,7 +8,7 @@ use tokio::sync::{OwnedSemaphorePermit, Semaphore, TryAcquireError};
 use tokio::time::Instant;
 
 use super::ServeError;
-use super::engine::Deadline;
+use super::deadline::Deadline;
 use super::health::{Phase, Readiness};
 use super::pace::Pace;
 

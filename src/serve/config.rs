@@ -7,7 +7,7 @@ use std::time::Duration;
 use super::auth::ApiKey;
 use super::limits::Limits;
 use crate::affinity::Pinning;
-use crate::model::Matmul;
+use crate::inference::Matmul;
 
 /// How the dynamic batcher groups requests into forward passes.
 #[derive(Debug, Clone, PartialEq, clap::Args)]
@@ -44,21 +44,52 @@ pub struct BatchingConfig {
 /// with the same throughput and no admitted request expiring (docs/hardening.md).
 pub const DEFAULT_COMPUTE_NICE: i32 = 5;
 
-/// Passes in flight by default (chosen by `usip loadgen`, see README "Server benchmark").
+/// Passes in flight by default (chosen by `usip loadgen`, see docs/performance.md).
 pub const DEFAULT_MAX_PASSES: usize = 2;
 
 impl Default for BatchingConfig {
+    /// The flags' own defaults, so there is no second copy to drift from them.
     fn default() -> Self {
-        Self {
-            max_batch_clouds: 8,
-            max_batch_points: 2_000_000,
-            max_queue_delay_us: 0,
-            compute_threads: 0,
-            max_passes: DEFAULT_MAX_PASSES,
-            compute_nice: DEFAULT_COMPUTE_NICE,
-            pin_compute_threads: Pinning::Auto,
-        }
+        flag_defaults()
     }
+}
+
+/// The values an option struct takes with no flags and no environment: its `default_value`s.
+pub fn flag_defaults<T: clap::Args + clap::FromArgMatches>() -> T {
+    let command = T::augment_args(clap::Command::new("defaults")).mut_args(|a| a.env(None));
+    let matches = command
+        .try_get_matches_from(["defaults"])
+        .expect("every option has a default");
+    T::from_arg_matches(&matches).expect("defaults parse into their own struct")
+}
+
+/// A setting under which the server could never serve, named by its option.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum ConfigError {
+    #[error("{option} must be at least {min}, got {got}")]
+    TooSmall {
+        option: &'static str,
+        min: u64,
+        got: u64,
+    },
+    #[error("{option} must be in {min}..={max}, got {got}")]
+    OutOfRange {
+        option: &'static str,
+        min: i64,
+        max: i64,
+        got: i64,
+    },
+    #[error(
+        "--max-batch ({batch}) must not exceed --max-concurrent ({concurrent}): such a batch could never be admitted"
+    )]
+    BatchOverConcurrency { batch: usize, concurrent: usize },
+    #[error("{option}: {reason}")]
+    Tls {
+        option: &'static str,
+        reason: String,
+    },
+    #[error(transparent)]
+    Kernels(#[from] crate::kernels::UnknownKernels),
 }
 
 impl BatchingConfig {
@@ -66,15 +97,26 @@ impl BatchingConfig {
         Duration::from_micros(self.max_queue_delay_us)
     }
 
-    pub fn validate(&self) -> Result<(), String> {
-        if self.max_batch_clouds == 0 || self.max_batch_points == 0 {
-            return Err("--max-batch-clouds and --max-batch-points must be at least 1".into());
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        for (option, got) in [
+            ("--max-batch-clouds", self.max_batch_clouds),
+            ("--max-batch-points", self.max_batch_points),
+        ] {
+            if got == 0 {
+                return Err(ConfigError::TooSmall {
+                    option,
+                    min: 1,
+                    got: 0,
+                });
+            }
         }
         if !(0..=19).contains(&self.compute_nice) {
-            return Err(format!(
-                "--compute-nice must be in 0..=19, got {}",
-                self.compute_nice
-            ));
+            return Err(ConfigError::OutOfRange {
+                option: "--compute-nice",
+                min: 0,
+                max: 19,
+                got: self.compute_nice.into(),
+            });
         }
         Ok(())
     }
@@ -128,14 +170,7 @@ impl ServeConfig {
         Self {
             grpc_addr: any,
             http_addr: any,
-            model: None,
-            matmul: Matmul::Auto,
-            limits: Limits::default(),
-            batching: BatchingConfig::default(),
-            tls: super::tls::TlsArgs::default(),
-            log_format: LogFormat::Text,
-            api_key: None,
-            drain_timeout_s: 30,
+            ..flag_defaults()
         }
     }
 
@@ -143,8 +178,10 @@ impl ServeConfig {
         Duration::from_secs(self.drain_timeout_s)
     }
 
-    pub fn validate(&self) -> Result<(), String> {
+    pub fn validate(&self) -> Result<(), ConfigError> {
         self.limits.validate()?;
-        self.batching.validate()
+        self.batching.validate()?;
+        crate::kernels::check_env()?;
+        Ok(())
     }
 }

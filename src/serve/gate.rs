@@ -17,7 +17,7 @@ use tower::{Layer, Service};
 
 use super::ServeError;
 use super::admission::Permit;
-use super::engine::Deadline;
+use super::deadline::Deadline;
 use super::state::AppState;
 
 /// When a request reached the server, stamped before anything else looks at it.

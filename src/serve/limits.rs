@@ -6,6 +6,7 @@ use crate::cloud::PointCloud;
 use crate::detect::DetectOptions;
 
 use super::ServeError;
+use super::config::ConfigError;
 use super::model_info::ModelInfo;
 
 pub const DEFAULT_MAX_POINTS: usize = 200_000;
@@ -56,25 +57,15 @@ pub struct Limits {
 }
 
 impl Default for Limits {
+    /// The flags' own defaults, so there is no second copy to drift from them.
     fn default() -> Self {
-        Self {
-            max_points: DEFAULT_MAX_POINTS,
-            max_body_bytes: DEFAULT_MAX_BODY_BYTES,
-            max_batch: DEFAULT_MAX_BATCH,
-            max_concurrent: DEFAULT_MAX_CONCURRENT,
-            max_stream_in_flight: DEFAULT_MAX_STREAM_IN_FLIGHT,
-            max_concurrent_streams: DEFAULT_MAX_CONCURRENT_STREAMS,
-            default_deadline_ms: DEFAULT_DEADLINE_MS,
-            body_timeout_ms: DEFAULT_BODY_TIMEOUT_MS,
-            header_timeout_ms: DEFAULT_HEADER_TIMEOUT_MS,
-            max_connection_age_s: 0,
-        }
+        super::config::flag_defaults()
     }
 }
 
 impl Limits {
     /// Rejects settings under which no request could ever be served.
-    pub fn validate(&self) -> Result<(), String> {
+    pub fn validate(&self) -> Result<(), ConfigError> {
         let positive = [
             ("--max-points", self.max_points as u64),
             ("--max-body-bytes", self.max_body_bytes as u64),
@@ -89,14 +80,18 @@ impl Limits {
             ("--body-timeout-ms", self.body_timeout_ms),
             ("--header-timeout-ms", self.header_timeout_ms),
         ];
-        if let Some((name, _)) = positive.iter().find(|(_, v)| *v == 0) {
-            return Err(format!("{name} must be at least 1"));
+        if let Some(&(option, _)) = positive.iter().find(|(_, v)| *v == 0) {
+            return Err(ConfigError::TooSmall {
+                option,
+                min: 1,
+                got: 0,
+            });
         }
         if self.max_batch > self.max_concurrent {
-            return Err(format!(
-                "--max-batch ({}) must not exceed --max-concurrent ({}): such a batch could never be admitted",
-                self.max_batch, self.max_concurrent
-            ));
+            return Err(ConfigError::BatchOverConcurrency {
+                batch: self.max_batch,
+                concurrent: self.max_concurrent,
+            });
         }
         Ok(())
     }
@@ -208,11 +203,21 @@ mod tests {
             max_batch: 65,
             ..Limits::default()
         };
-        assert!(l.validate().unwrap_err().contains("--max-batch"));
+        assert!(
+            l.validate()
+                .unwrap_err()
+                .to_string()
+                .contains("--max-batch")
+        );
         let l = Limits {
             max_points: 0,
             ..Limits::default()
         };
-        assert!(l.validate().unwrap_err().contains("--max-points"));
+        assert!(
+            l.validate()
+                .unwrap_err()
+                .to_string()
+                .contains("--max-points")
+        );
     }
 }

@@ -6,6 +6,8 @@
 pub mod admission;
 pub mod auth;
 pub mod config;
+pub mod deadline;
+pub mod drain;
 pub mod engine;
 pub mod error;
 pub mod gate;

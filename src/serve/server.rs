@@ -18,12 +18,14 @@ use super::ServeError;
 use super::admission::Admission;
 use super::auth::Auth;
 use super::config::ServeConfig;
-use super::engine::{Deadline, Engine, EngineStats, Job};
+use super::deadline::Deadline;
+use super::drain::{DrainReport, drain};
+use super::engine::{Engine, EngineStats, Job};
 use super::health::Readiness;
 use super::metrics::Metrics;
 use super::model_info::ModelInfo;
 use super::pace::Pace;
-use super::shutdown::{DrainReport, Stop, drain};
+use super::shutdown::Stop;
 use super::state::AppState;
 use super::{grpc, http};
 
@@ -31,7 +33,7 @@ use super::{grpc, http};
 #[derive(Debug, Error)]
 pub enum StartError {
     #[error("invalid configuration: {0}")]
-    Config(String),
+    Config(#[from] super::config::ConfigError),
     #[error("cannot listen on {addr}: {source}")]
     Bind {
         addr: SocketAddr,

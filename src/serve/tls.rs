@@ -9,6 +9,8 @@ use tokio_rustls::rustls::pki_types::{CertificateDer, PrivateKeyDer};
 use tokio_rustls::rustls::server::WebPkiClientVerifier;
 use tokio_rustls::rustls::{RootCertStore, ServerConfig};
 
+use super::config::ConfigError;
+
 /// TLS options; without a certificate both listeners speak plain TCP.
 #[derive(Debug, Clone, PartialEq, Default, clap::Args)]
 pub struct TlsArgs {
@@ -44,13 +46,20 @@ fn ring_provider() -> tokio_rustls::rustls::crypto::CryptoProvider {
     tokio_rustls::rustls::crypto::ring::default_provider()
 }
 
-fn read(path: &Path, what: &str) -> Result<Vec<u8>, String> {
-    std::fs::read(path).map_err(|e| format!("{what} {}: {e}", path.display()))
+fn tls(option: &'static str, reason: impl std::fmt::Display) -> ConfigError {
+    ConfigError::Tls {
+        option,
+        reason: reason.to_string(),
+    }
+}
+
+fn read(path: &Path, option: &'static str) -> Result<Vec<u8>, ConfigError> {
+    std::fs::read(path).map_err(|e| tls(option, format!("{}: {e}", path.display())))
 }
 
 impl TlsArgs {
     /// Reads the files when TLS is configured.
-    pub fn load(&self) -> Result<Option<TlsFiles>, String> {
+    pub fn load(&self) -> Result<Option<TlsFiles>, ConfigError> {
         let (Some(cert), Some(key)) = (&self.tls_cert, &self.tls_key) else {
             return Ok(None);
         };
@@ -73,41 +82,40 @@ impl TlsArgs {
 
 impl TlsFiles {
     /// rustls configuration for the HTTP listener (ALPN h2 and http/1.1).
-    pub fn rustls_config(&self) -> Result<Arc<ServerConfig>, String> {
+    pub fn rustls_config(&self) -> Result<Arc<ServerConfig>, ConfigError> {
         let certs: Vec<CertificateDer<'static>> = CertificateDer::pem_slice_iter(&self.cert)
             .collect::<Result<_, _>>()
-            .map_err(|e| format!("--tls-cert: {e}"))?;
+            .map_err(|e| tls("--tls-cert", e))?;
         if certs.is_empty() {
-            return Err("--tls-cert holds no PEM certificate".into());
+            return Err(tls("--tls-cert", "holds no PEM certificate"));
         }
-        let key =
-            PrivateKeyDer::from_pem_slice(&self.key).map_err(|e| format!("--tls-key: {e}"))?;
+        let key = PrivateKeyDer::from_pem_slice(&self.key).map_err(|e| tls("--tls-key", e))?;
         let provider = Arc::new(ring_provider());
         let builder = ServerConfig::builder_with_provider(provider.clone())
             .with_safe_default_protocol_versions()
-            .map_err(|e| format!("TLS: {e}"))?;
+            .map_err(|e| tls("--tls-cert", e))?;
         let builder = match &self.client_ca {
             None => builder.with_no_client_auth(),
             Some(pem) => {
                 let mut roots = RootCertStore::empty();
                 for ca in CertificateDer::pem_slice_iter(pem) {
-                    let ca = ca.map_err(|e| format!("--tls-client-ca: {e}"))?;
-                    roots.add(ca).map_err(|e| format!("--tls-client-ca: {e}"))?;
+                    let ca = ca.map_err(|e| tls("--tls-client-ca", e))?;
+                    roots.add(ca).map_err(|e| tls("--tls-client-ca", e))?;
                 }
                 let verifier = WebPkiClientVerifier::builder_with_provider(roots.into(), provider)
                     .build()
-                    .map_err(|e| format!("--tls-client-ca: {e}"))?;
+                    .map_err(|e| tls("--tls-client-ca", e))?;
                 builder.with_client_cert_verifier(verifier)
             }
         };
         let mut config = builder
             .with_single_cert(certs, key)
-            .map_err(|e| format!("--tls-cert / --tls-key: {e}"))?;
+            .map_err(|e| tls("--tls-cert / --tls-key", e))?;
         config.alpn_protocols = vec![b"h2".to_vec(), b"http/1.1".to_vec()];
         Ok(Arc::new(config))
     }
 
-    pub fn acceptor(&self) -> Result<TlsAcceptor, String> {
+    pub fn acceptor(&self) -> Result<TlsAcceptor, ConfigError> {
         self.rustls_config().map(TlsAcceptor::from)
     }
 

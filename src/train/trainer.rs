@@ -244,8 +244,12 @@ fn dataset_description(root: &std::path::Path) -> String {
                 .map(str::to_owned)
         });
     match made_by {
-        Some(line) => format!("{} ({})", root.display(), line.trim_end_matches('.')),
-        None => root.display().to_string(),
+        Some(line) => format!(
+            "{} ({})",
+            crate::paths::relative(root).display(),
+            line.trim_end_matches('.')
+        ),
+        None => crate::paths::relative(root).display().to_string(),
     }
 }
 

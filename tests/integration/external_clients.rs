@@ -130,10 +130,10 @@ async fn python_grpcio_and_curl_get_the_rust_clients_keypoints() {
     let python = python();
     let curl = curl_available();
     if let Err(why) = &python {
-        println!("skipping the Python client: {why}");
+        usip::require::skip("grpcio", &format!("the Python client: {why}"));
     }
     if !curl {
-        println!("skipping curl: no curl on PATH");
+        usip::require::skip("curl", "no curl on PATH");
     }
     if python.is_err() && !curl {
         return;
@@ -187,7 +187,7 @@ async fn python_grpcio_and_curl_get_the_rust_clients_keypoints() {
 async fn a_reflection_only_client_like_grpcurl_discovers_and_calls_detect() {
     let python = match python() {
         Ok(p) => p,
-        Err(why) => return println!("skipping the reflection client: {why}"),
+        Err(why) => return usip::require::skip("grpcio", &format!("the reflection client: {why}")),
     };
     let probe = Command::new(&python)
         .args([
@@ -197,7 +197,10 @@ async fn a_reflection_only_client_like_grpcurl_discovers_and_calls_detect() {
         .output()
         .expect("python runs");
     if !probe.status.success() {
-        return println!("skipping the reflection client: {python} lacks grpcio-reflection");
+        return usip::require::skip(
+            "grpcio",
+            &format!("the reflection client: {python} lacks grpcio-reflection"),
+        );
     }
     let seq = scans::simulated(2);
     let dir = tempfile::tempdir().unwrap();

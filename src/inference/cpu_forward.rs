@@ -1,9 +1,10 @@
 use rayon::prelude::*;
 
-use super::dense::{DenseChain, bias_act, grown, max_over_groups};
+use super::dense::{DenseChain, max_over_groups};
 use super::folded::FoldedFpn;
-use super::{PreparedCloud, SIGMA_FLOOR};
+use super::rows::{bias_act, grown};
 use crate::detect::Keypoint;
+use crate::model::{PreparedCloud, SIGMA_FLOOR};
 
 /// Points one task sends through both PointNets: whole clusters, about this many rows, so a
 /// block's activations and their split copies stay in L2 between layers (blocks of 2,048 rows

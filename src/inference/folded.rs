@@ -2,7 +2,7 @@ use burn::nn::{BatchNorm, Linear};
 use burn::tensor::Tensor;
 
 use super::dense::{Dense, DenseChain};
-use super::{Fpn, FpnConfig, Mlp};
+use crate::model::{Fpn, FpnConfig, Mlp};
 
 /// The FPN's weights laid out for the CPU inference path: batch norm folded into each linear
 /// layer (exact at inference, where BN is an affine map of its running statistics), and the

@@ -1,4 +1,5 @@
 use super::amx::{self, PackedWeight};
+use super::rows::{bias_act, grown};
 
 /// How the CPU inference path computes its matrix products.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum)]
@@ -99,15 +100,6 @@ impl Dense {
     }
 }
 
-/// The first `n` elements of a reused buffer that only ever grows, so it is not filled again
-/// before its user overwrites it.
-pub(super) fn grown<T: Clone + Default>(buffer: &mut Vec<T>, n: usize) -> &mut [T] {
-    if buffer.len() < n {
-        buffer.resize(n, T::default());
-    }
-    &mut buffer[..n]
-}
-
 /// `out (+)= x[rows, d_in] w[d_in, d_out]`, single-threaded: callers parallelise over row blocks,
 /// so the bias and activation run while the block is still in cache.
 pub fn matmul(
@@ -146,21 +138,6 @@ pub fn matmul(
             false,
             gemm::Parallelism::None,
         );
-    }
-}
-
-/// Adds the bias (or a factored layer's shared half) to every row and applies ReLU when asked,
-/// in one pass.
-#[multiversion::multiversion(targets("x86_64+avx512f+avx512vl+avx2+fma", "x86_64+avx2+fma"))]
-pub fn bias_act(out: &mut [f32], bias: &[f32], relu: bool) {
-    for row in out.chunks_exact_mut(bias.len()) {
-        if relu {
-            row.iter_mut()
-                .zip(bias)
-                .for_each(|(v, b)| *v = (*v + b).max(0.0));
-        } else {
-            row.iter_mut().zip(bias).for_each(|(v, b)| *v += b);
-        }
     }
 }
 
