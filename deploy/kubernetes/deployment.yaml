@@ -7,6 +7,10 @@ metadata:
 spec:
   replicas: 2
   revisionHistoryLimit: 3
+  # A new pod counts as available (and the next old one may go) only after 5 s ready: balancers
+  # in front take it back in that time (HAProxy: rise 2 x inter 1 s; nginx: fail_timeout 2 s),
+  # so a rollout never has two replicas out of rotation at once.
+  minReadySeconds: 5
   selector:
     matchLabels:
       app.kubernetes.io/name: usip
@@ -63,11 +67,17 @@ spec:
               service: usip.v1.KeypointDetector
             periodSeconds: 2
             failureThreshold: 60
+          # A pod that stops answering (SIGSTOP in tests/load_balancer.rs) leaves the endpoints
+          # after at most 2 failed probes 2 s apart, each allowed 1 s: about 5 s, against the
+          # measured 2.2-3.2 s of HAProxy's checks and 2.6-3.0 s of nginx's read timeout in
+          # front of the same replicas. Tighter would eject busy pods. Deletion needs no probe: the
+          # endpoint goes at once and preStop covers its propagation.
           readinessProbe:
             grpc:
               port: 50051
               service: usip.v1.KeypointDetector
-            periodSeconds: 5
+            periodSeconds: 2
+            timeoutSeconds: 1
             failureThreshold: 2
           # The named service goes NOT_SERVING while draining; 4 x 15 s > the 30 s drain, so a
           # draining pod is never restarted by its own liveness probe.

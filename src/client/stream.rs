@@ -10,7 +10,7 @@ use tokio::sync::mpsc;
 use tokio_stream::wrappers::ReceiverStream;
 use tonic::Code;
 
-use super::backoff::{is_retryable, is_transport_failure};
+use super::backoff::{is_transport_failure, item_pushback, pushback, retry_after};
 use super::balancer::Endpoint;
 use super::context::Context;
 use super::input::load_cloud;
@@ -95,9 +95,18 @@ async fn session(ctx: &Arc<Context>, endpoint: &Arc<Endpoint>, first: Pending) -
             if is_transport_failure(status.code()) {
                 ctx.balancer.mark_down(endpoint);
             }
-            // A refusal at the door (bad key, unknown method) would refuse every retry too.
-            let retry = is_retryable(status.code()) || is_transport_failure(status.code());
-            ctx.give_back_all(&mut in_flight, endpoint, &status.to_string(), retry);
+            // A refusal at the door (bad key, unknown method, RESOURCE_EXHAUSTED without
+            // pushback) would refuse every retry too; a shed one waits for the pushback.
+            let wait = retry_after(status.code(), pushback(&status));
+            let retry = wait.is_some() || is_transport_failure(status.code());
+            let why = status.to_string();
+            ctx.give_back_all(
+                &mut in_flight,
+                endpoint,
+                &why,
+                retry,
+                wait.unwrap_or_default(),
+            );
             return SessionEnd::Broken { progressed };
         }
     };
@@ -147,7 +156,7 @@ async fn session(ctx: &Arc<Context>, endpoint: &Arc<Endpoint>, first: Pending) -
                         // Answers must come in request order; anything else means a broken peer.
                         let why = format!("answer for {:?} while waiting for {:?}", response.id, done.pending.job.name);
                         in_flight.push_front(done);
-                        ctx.give_back_all(&mut in_flight, endpoint, &why, true);
+                        ctx.give_back_all(&mut in_flight, endpoint, &why, true, Duration::ZERO);
                         return SessionEnd::Broken { progressed };
                     }
                     match &response.error {
@@ -156,7 +165,10 @@ async fn session(ctx: &Arc<Context>, endpoint: &Arc<Endpoint>, first: Pending) -
                             if code == Code::Unavailable {
                                 ctx.balancer.mark_down(endpoint);
                             }
-                            ctx.give_back(done.pending, endpoint, &format!("{code:?}: {}", e.message), is_retryable(code));
+                            // A shed cloud carries its reason instead of pushback metadata.
+                            let wait = retry_after(code, item_pushback(&e.reason));
+                            let why = format!("{code:?}: {}", e.message);
+                            ctx.give_back(done.pending, endpoint, &why, wait.is_some(), wait.unwrap_or_default());
                         }
                         None => {
                             progressed = true;
@@ -170,7 +182,7 @@ async fn session(ctx: &Arc<Context>, endpoint: &Arc<Endpoint>, first: Pending) -
                         return SessionEnd::Finished;
                     }
                     ctx.balancer.mark_down(endpoint);
-                    ctx.give_back_all(&mut in_flight, endpoint, "stream ended by the server", true);
+                    ctx.give_back_all(&mut in_flight, endpoint, "stream ended by the server", true, Duration::ZERO);
                     return SessionEnd::Broken { progressed };
                 }
                 Err(status) => {
@@ -178,13 +190,13 @@ async fn session(ctx: &Arc<Context>, endpoint: &Arc<Endpoint>, first: Pending) -
                     if is_transport_failure(status.code()) || status.code() == Code::Internal {
                         ctx.balancer.mark_down(endpoint);
                     }
-                    ctx.give_back_all(&mut in_flight, endpoint, &status.to_string(), true);
+                    ctx.give_back_all(&mut in_flight, endpoint, &status.to_string(), true, Duration::ZERO);
                     return SessionEnd::Broken { progressed };
                 }
             },
             _ = tokio::time::sleep_until(deadline) => {
                 let why = format!("no answer within {:?}", ctx.settings.timeout);
-                ctx.give_back_all(&mut in_flight, endpoint, &why, true);
+                ctx.give_back_all(&mut in_flight, endpoint, &why, true, Duration::ZERO);
                 return SessionEnd::Broken { progressed };
             }
         }
@@ -250,8 +262,16 @@ impl Context {
         }
     }
 
-    /// Retries a scan that came back failed or unanswered, or fails it for good.
-    fn give_back(&self, mut pending: Pending, endpoint: &Endpoint, why: &str, retry: bool) {
+    /// Retries a scan that came back failed or unanswered, no sooner than `at_least` (the
+    /// server's pushback), or fails it for good.
+    fn give_back(
+        &self,
+        mut pending: Pending,
+        endpoint: &Endpoint,
+        why: &str,
+        retry: bool,
+        at_least: Duration,
+    ) {
         endpoint.failed.fetch_add(1, Ordering::Relaxed);
         if !retry {
             self.fail(pending, why);
@@ -269,7 +289,10 @@ impl Context {
             let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(
                 self.retries.fetch_add(1, Ordering::Relaxed) ^ 0x5EED,
             );
-            self.settings.backoff.delay(pending.attempts, &mut rng)
+            self.settings
+                .backoff
+                .delay(pending.attempts, &mut rng)
+                .max(at_least)
         };
         pending.attempts += 1;
         self.bar
@@ -283,9 +306,10 @@ impl Context {
         endpoint: &Endpoint,
         why: &str,
         retry: bool,
+        at_least: Duration,
     ) {
         for f in in_flight.drain(..) {
-            self.give_back(f.pending, endpoint, why, retry);
+            self.give_back(f.pending, endpoint, why, retry, at_least);
         }
     }
 
