@@ -108,6 +108,12 @@ impl Admission {
     fn check_reachable(&self, permit: &Permit, deadline: &Deadline) -> Result<(), ServeError> {
         let own = permit.clouds();
         let ahead = self.in_flight().saturating_sub(own);
+        // Nothing ahead, so the queue is not why it would be late; and a pace measured across a
+        // stall (SIGSTOP, a paused VM) would otherwise refuse every arrival, with no pass left
+        // to measure a better one.
+        if ahead == 0 {
+            return Ok(());
+        }
         match self.pace.expected_wait(ahead, own) {
             Some(wait) if Instant::now() + wait > deadline.reply_by() => {
                 Err(ServeError::DeadlineUnreachable {
@@ -160,5 +166,30 @@ impl Admission {
         if let Ok(all) = self.semaphore.acquire_many(n).await {
             drop(all);
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[tokio::test]
+    async fn a_stale_pace_never_refuses_an_arrival_with_nothing_ahead() {
+        let readiness = Arc::new(Readiness::new().await);
+        readiness.set_serving().await;
+        let gauge = IntGauge::new("in_flight", "test").unwrap();
+        let pace = Arc::new(Pace::new(1));
+        // A pass that spanned a 5 s stall: at this pace no 1 s deadline is reachable.
+        pace.record(5.0);
+        let admission = Admission::new(4, readiness, gauge, pace);
+        let deadline = Deadline::after(Instant::now(), std::time::Duration::from_secs(1));
+        let first = admission
+            .try_acquire(1, &deadline)
+            .expect("an empty queue admits");
+        // With one cloud ahead the same deadline is unreachable, as before.
+        let e = admission.try_acquire(1, &deadline).unwrap_err();
+        assert_eq!(e.reason(), "deadline_unreachable");
+        drop(first);
+        assert!(admission.try_acquire(1, &deadline).is_ok());
     }
 }
