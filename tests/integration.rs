@@ -10,6 +10,8 @@ mod external_clients;
 mod harness;
 #[path = "integration/load.rs"]
 mod load;
+#[path = "integration/registration.rs"]
+mod registration;
 #[path = "integration/scans.rs"]
 mod scans;
 #[path = "integration/streaming.rs"]

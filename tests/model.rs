@@ -173,6 +173,7 @@ fn options_and_clouds_are_validated() {
         sigma_threshold: t,
         nms_radius: r,
         seed: 0,
+        ..Default::default()
     };
     assert!(matches!(
         detector.detect(&cloud, &opt(0, None, 0.0)),

@@ -193,6 +193,7 @@ pub(crate) fn run_pipeline(
         points,
         proposals,
         timings,
+        ..Default::default()
     })
 }
 

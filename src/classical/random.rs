@@ -84,6 +84,7 @@ impl Detector for RandomDetector {
             points: keypoints,
             proposals: points.len(),
             timings,
+            ..Default::default()
         })
     }
 }

@@ -144,6 +144,7 @@ impl ClientArgs {
                 sigma_threshold: self.sigma_threshold,
                 nms_radius: self.nms_radius,
                 seed: self.seed,
+                ..Default::default()
             },
             concurrency: self.concurrency,
             window: self.window,

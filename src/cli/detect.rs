@@ -8,6 +8,7 @@ use usip::cloud::{self, PointCloud};
 use usip::detect::{DetectOptions, Detector, Keypoints, UsipDetector};
 use usip::inference::Matmul;
 use usip::model::default_model_dir;
+use usip::register::DescriptorKind;
 
 /// Detect keypoints in point cloud files (.bin, .pcd, .ply).
 #[derive(Debug, Args)]
@@ -34,6 +35,12 @@ pub struct DetectArgs {
     /// Seed for subsampling and FPS.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
+    /// A descriptor at every keypoint (written in the JSON output).
+    #[arg(long, value_enum)]
+    pub descriptor: Option<DescriptorKind>,
+    /// The descriptor's support radius in metres (default 1.5).
+    #[arg(long)]
+    pub descriptor_radius: Option<f32>,
     /// Output format.
     #[arg(long, value_enum, default_value_t = OutputFormat::Json)]
     pub format: OutputFormat,
@@ -59,6 +66,8 @@ impl DetectArgs {
             sigma_threshold: self.sigma_threshold,
             nms_radius: self.nms_radius,
             seed: self.seed,
+            descriptor: self.descriptor,
+            descriptor_radius: self.descriptor_radius,
         };
         options.validate(detector.max_keypoints())?;
         if let Some(out) = &self.out {
@@ -109,6 +118,7 @@ fn encode(file: &Path, kps: &Keypoints, format: OutputFormat) -> anyhow::Result<
                 "proposals": kps.proposals,
                 "keypoints": kps.points.iter().map(|k| [k.position[0], k.position[1], k.position[2], k.sigma]).collect::<Vec<_>>(),
                 "timings": kps.timings,
+                "descriptors": kps.descriptors,
             }))?;
             v.push(b'\n');
             v

@@ -5,7 +5,7 @@ use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
 
 use usip::classical::ClassicalConfig;
-use usip::eval::{EvalConfig, detector_by_name, evaluate, write_plots};
+use usip::eval::{DEFAULT_EDGES, EvalConfig, detector_by_name, evaluate_seeds, write_seed_plots};
 use usip::kitti::{OdometryRoot, protocol_pairs, read_pairs_file};
 
 /// Measure keypoint repeatability on scan pairs with known poses (paper Eq. 9, Fig. 4-6,
@@ -65,9 +65,19 @@ pub struct EvalArgs {
     /// Keypoint count of the noise and downsampling sweeps and of the timing.
     #[arg(long, default_value_t = 128)]
     pub sweep_keypoints: usize,
-    /// Seeds the pair yaws, subsampling, noise and detectors.
+    /// Seeds the pair yaws, subsampling, noise and detectors (one run; see --seeds).
     #[arg(long, env = "USIP_EVAL_SEED", default_value_t = 0)]
     pub seed: u64,
+    /// Several seeds, comma separated (e.g. 0,1,2,3,4): the evaluation runs once per seed and
+    /// every figure is reported as the mean over seeds ± the sample standard deviation, with
+    /// the min-max; wins over --seed. The timing runs once, with the first seed.
+    #[arg(long, value_delimiter = ',')]
+    pub seeds: Vec<u64>,
+    /// Edges (m) of the pair-distance bins of the breakdown by distance (the translation norm
+    /// of the pair's relative pose); bins are [lo, hi), so a pair on an edge counts in the bin
+    /// above it [default: 0,1,2,3,4,6,8,10].
+    #[arg(long, value_delimiter = ',')]
+    pub distance_bins: Vec<f64>,
     /// Evaluate only the first this many pairs.
     #[arg(long)]
     pub max_pairs: Option<usize>,
@@ -77,6 +87,11 @@ pub struct EvalArgs {
     /// Output folder for repeatability.md, repeatability.json and the plots.
     #[arg(long, env = "USIP_EVAL_OUT", default_value = "eval-out")]
     pub out: PathBuf,
+    /// Evaluate registration (descriptors, matching, RANSAC) instead of repeatability.
+    #[arg(long)]
+    pub registration: bool,
+    #[command(flatten)]
+    pub registration_options: super::register::RegistrationEvalArgs,
 }
 
 impl EvalArgs {
@@ -122,28 +137,46 @@ impl EvalArgs {
         if let Some(m) = self.max_pairs {
             pairs.truncate(m);
         }
+        if self.registration {
+            return self
+                .registration_options
+                .run(&pairs, &detectors, self.seed, &self.out);
+        }
+        let seeds = if self.seeds.is_empty() {
+            vec![self.seed]
+        } else {
+            self.seeds.clone()
+        };
+        let distance_bins = if self.distance_bins.is_empty() {
+            DEFAULT_EDGES.to_vec()
+        } else {
+            self.distance_bins.clone()
+        };
         let config = EvalConfig {
             keypoints: self.keypoints,
             epsilon: self.epsilon,
             noise: self.noise,
             downsample: self.downsample,
             sweep_keypoints: self.sweep_keypoints,
-            seed: self.seed,
+            seed: seeds[0],
             classical: ClassicalConfig::default(),
             timing_clouds: self.timing_clouds,
+            distance_bins,
         };
-        let bar = ProgressBar::new((pairs.len() * detectors.len() + detectors.len()) as u64);
+        let bar = ProgressBar::new(
+            (seeds.len() * pairs.len() * detectors.len() + detectors.len()) as u64,
+        );
         bar.set_style(
             ProgressStyle::with_template(
-                "{elapsed_precise} [{bar:40}] {pos}/{len} pair x detector, eta {eta}",
+                "{elapsed_precise} [{bar:40}] {pos}/{len} seed x pair x detector, eta {eta}",
             )
             .context("progress template")?
             .progress_chars("=> "),
         );
-        let report = evaluate(&pairs, &detectors, &config, &|| bar.inc(1))?;
+        let report = evaluate_seeds(&pairs, &detectors, &config, &seeds, &|| bar.inc(1))?;
         bar.finish_and_clear();
         let mut written = report.write_tables(&self.out)?;
-        written.extend(write_plots(&report, &self.out)?);
+        written.extend(write_seed_plots(&report, &self.out)?);
         print!("{}", report.to_markdown());
         for p in written {
             eprintln!("wrote {}", p.display());

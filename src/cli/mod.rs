@@ -9,6 +9,7 @@ mod outcome;
 mod overload;
 mod probe;
 mod proc_stats;
+mod register;
 mod render;
 mod serve;
 mod sim_compare;
@@ -48,6 +49,7 @@ pub enum Command {
     /// Burst a server at a multiple of its sustainable rate; check shedding, deadlines and recovery.
     Overload(overload::OverloadArgs),
     Eval(eval::EvalArgs),
+    Register(register::RegisterArgs),
     Render(render::RenderArgs),
 }
 
@@ -66,6 +68,7 @@ impl Command {
             Command::Soak(a) => soak::run(a),
             Command::Overload(a) => overload::run(a),
             Command::Eval(args) => args.run(),
+            Command::Register(args) => args.run(),
             Command::Render(args) => args.run(),
         }
     }

@@ -158,6 +158,7 @@ impl Wire {
                 sigma_threshold: None,
                 nms_radius: Some(0.0),
                 seed: Some(self.options.seed),
+                ..Default::default()
             }),
         }
     }

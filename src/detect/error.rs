@@ -17,6 +17,8 @@ pub enum DetectError {
         "after the {voxel} m voxel grid the cloud keeps {got} points, fewer than the {min} the model needs"
     )]
     TooFewAfterVoxel { got: usize, min: usize, voxel: f32 },
+    #[error(transparent)]
+    Describe(crate::register::RegisterError),
     #[error("inference failed: {0}")]
     Inference(String),
 }

@@ -1,5 +1,7 @@
 use serde::{Deserialize, Serialize};
 
+use crate::register::describe::{Descriptors, SharedSupport};
+
 /// One interest point: its position and its saliency uncertainty (smaller = more stable).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct Keypoint {
@@ -16,11 +18,20 @@ pub struct StageTimings {
     pub grouping: f64,
     pub network: f64,
     pub select: f64,
+    /// Descriptors at the keypoints, with the voxel cloud's normals.
+    #[serde(default)]
+    pub describe: f64,
 }
 
 impl StageTimings {
     pub fn total(&self) -> f64 {
-        self.preprocess + self.normals + self.sampling + self.grouping + self.network + self.select
+        self.preprocess
+            + self.normals
+            + self.sampling
+            + self.grouping
+            + self.network
+            + self.select
+            + self.describe
     }
 }
 
@@ -32,4 +43,10 @@ pub struct Keypoints {
     /// Candidates the detector produced before the sigma threshold, NMS and the count cut.
     pub proposals: usize,
     pub timings: StageTimings,
+    /// One a keypoint, in the same order, when the options asked for them.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub descriptors: Option<Descriptors>,
+    /// The voxel cloud the descriptors were taken on (for a registration's refinement).
+    #[serde(skip)]
+    pub support: Option<SharedSupport>,
 }

@@ -10,7 +10,7 @@ pub use calibration::{TILE_TOLERANCE, calibration_scene, proposal_difference};
 pub use error::DetectError;
 pub use keypoints::{Keypoint, Keypoints, StageTimings};
 pub use options::DetectOptions;
-pub use usip::{DEFAULT_MAX_POINTS, UsipDetector, select_keypoints};
+pub use usip::{DEFAULT_MAX_POINTS, UsipDetector, describe_keypoints, select_keypoints};
 
 use crate::cloud::PointCloud;
 

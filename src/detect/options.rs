@@ -1,6 +1,7 @@
 use serde::{Deserialize, Serialize};
 
 use super::DetectError;
+use crate::register::describe::DescriptorKind;
 
 /// What the caller asks of one detection.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -14,6 +15,10 @@ pub struct DetectOptions {
     pub nms_radius: f32,
     /// Seeds the random subsampling and FPS, so equal inputs give bitwise equal keypoints.
     pub seed: u64,
+    /// A descriptor for every keypoint, taken on the voxel cloud; None computes none.
+    pub descriptor: Option<DescriptorKind>,
+    /// The descriptor's support radius in metres; None takes the descriptor's default.
+    pub descriptor_radius: Option<f32>,
 }
 
 impl Default for DetectOptions {
@@ -23,6 +28,8 @@ impl Default for DetectOptions {
             sigma_threshold: None,
             nms_radius: 0.0,
             seed: 0,
+            descriptor: None,
+            descriptor_radius: None,
         }
     }
 }
@@ -46,6 +53,15 @@ impl DetectOptions {
                 got: self.nms_radius,
             });
         }
+        if let Some(r) = self.descriptor_radius {
+            crate::register::describe::check_radius(r).map_err(DetectError::Describe)?;
+        }
         Ok(())
+    }
+
+    /// The descriptor asked for and its radius, defaults filled in.
+    pub fn descriptor_settings(&self) -> Option<(DescriptorKind, f32)> {
+        self.descriptor
+            .map(|k| (k, self.descriptor_radius.unwrap_or(k.default_radius())))
     }
 }

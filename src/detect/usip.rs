@@ -11,8 +11,9 @@ use crate::inference::{FoldedFpn, Matmul};
 use crate::model::{
     Fpn, FpnBatch, FpnConfig, ModelError, ModelFiles, ModelManifest, PreparedCloud, Provenance,
 };
-use crate::pipeline::{SampledCloud, build_nodes, sample_points};
+use crate::pipeline::{SampledCloud, build_nodes, sample_points_keeping_voxels};
 use crate::preprocess::estimate_normals;
+use crate::register::describe::{DescriptorKind, SupportCloud, describe};
 
 use super::{
     DetectError, DetectOptions, Detector, Keypoint, Keypoints, StageTimings, TILE_TOLERANCE,
@@ -155,13 +156,24 @@ impl UsipDetector {
         cloud: &PointCloud,
         options: &DetectOptions,
     ) -> Result<(PreparedCloud, StageTimings), DetectError> {
+        self.prepare_keeping_voxels(cloud, options)
+            .map(|(prepared, timings, _)| (prepared, timings))
+    }
+
+    /// [`Self::prepare`], also handing back the whole voxel cloud.
+    pub fn prepare_keeping_voxels(
+        &self,
+        cloud: &PointCloud,
+        options: &DetectOptions,
+    ) -> Result<(PreparedCloud, StageTimings, Vec<[f32; 3]>), DetectError> {
         let config = &self.manifest.config;
         options.validate(config.nodes)?;
         cloud.check_size(self.min_points(), DEFAULT_MAX_POINTS)?;
         cloud.check_finite()?;
         let mut rng = Pcg64Mcg::seed_from_u64(options.seed);
-        let (points, source_points, t_sample) =
-            sample_points(cloud, config.voxel, config.points, &mut rng);
+        let (points, voxels, t_sample) =
+            sample_points_keeping_voxels(cloud, config.voxel, config.points, &mut rng);
+        let source_points = voxels.len();
         if source_points < config.nodes {
             return Err(DetectError::TooFewAfterVoxel {
                 got: source_points,
@@ -190,6 +202,7 @@ impl UsipDetector {
                 grouping: t_group,
                 ..Default::default()
             },
+            voxels,
         ))
     }
 
@@ -223,6 +236,27 @@ impl UsipDetector {
             })
             .collect())
     }
+}
+
+/// One cloud's preparation: the network's input, the stage times, the voxel cloud.
+type PrepareResult = Result<(PreparedCloud, StageTimings, Vec<[f32; 3]>), DetectError>;
+
+/// Adds descriptors of `kind` at the keypoints, taken on the voxel cloud `voxels`, and keeps
+/// that cloud (with its normals) for a registration's refinement.
+pub fn describe_keypoints(
+    keypoints: &mut Keypoints,
+    voxels: Vec<[f32; 3]>,
+    kind: DescriptorKind,
+    radius: f32,
+) -> Result<(), DetectError> {
+    let t = Instant::now();
+    let support = SupportCloud::new(voxels);
+    let at: Vec<[f32; 3]> = keypoints.points.iter().map(|k| k.position).collect();
+    let descriptors = describe(&support, &at, kind, radius).map_err(DetectError::Describe)?;
+    keypoints.descriptors = Some(descriptors);
+    keypoints.support = Some(std::sync::Arc::new(support));
+    keypoints.timings.describe = t.elapsed().as_secs_f64();
+    Ok(())
 }
 
 /// Sorts proposals by sigma, then applies the threshold, NMS and the count.
@@ -267,10 +301,10 @@ impl Detector for UsipDetector {
         clouds: &[&PointCloud],
         options: &[DetectOptions],
     ) -> Vec<Result<Keypoints, DetectError>> {
-        let prepared: Vec<Result<(PreparedCloud, StageTimings), DetectError>> = clouds
+        let prepared: Vec<PrepareResult> = clouds
             .par_iter()
             .zip(options.par_iter())
-            .map(|(c, o)| self.prepare(c, o))
+            .map(|(c, o)| self.prepare_keeping_voxels(c, o))
             .collect();
         let ok: Vec<&PreparedCloud> = prepared
             .iter()
@@ -294,7 +328,7 @@ impl Detector for UsipDetector {
             .into_iter()
             .zip(options)
             .map(|(r, o)| {
-                let (_, mut timings) = r?;
+                let (_, mut timings, voxels) = r?;
                 let props = proposals
                     .next()
                     .expect("one proposal set per prepared cloud");
@@ -303,11 +337,16 @@ impl Detector for UsipDetector {
                 let points = select_keypoints(props, o);
                 timings.network = network;
                 timings.select = t1.elapsed().as_secs_f64();
-                Ok(Keypoints {
+                let mut keypoints = Keypoints {
                     points,
                     proposals: count,
                     timings,
-                })
+                    ..Default::default()
+                };
+                if let Some((kind, radius)) = o.descriptor_settings() {
+                    describe_keypoints(&mut keypoints, voxels, kind, radius)?;
+                }
+                Ok(keypoints)
             })
             .collect()
     }

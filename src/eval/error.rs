@@ -24,6 +24,8 @@ pub enum EvalError {
     Config(String),
     #[error("cannot draw {path}: {reason}")]
     Plot { path: String, reason: String },
+    #[error("registration: {0}")]
+    Register(#[from] crate::register::RegisterError),
     #[error("cannot encode the report: {0}")]
     Encode(String),
 }

@@ -4,8 +4,54 @@ use plotters::coord::Shift;
 use plotters::prelude::*;
 
 use super::EvalError;
+use super::multiseed::{SeedCurve, SeedsReport};
 use super::report::{Curve, EvalReport};
 use crate::plot::ensure_font as text_available;
+
+/// One detector's line: per sweep value x, the repeatability and optionally an error bar
+/// (low, high).
+struct Series {
+    detector: String,
+    points: Vec<SeriesPoint>,
+}
+
+/// (x, repeatability, error bar (low, high)).
+type SeriesPoint = (f64, f64, Option<(f64, f64)>);
+
+fn plain(curves: &[Curve]) -> Vec<Series> {
+    curves
+        .iter()
+        .map(|c| Series {
+            detector: c.detector.clone(),
+            points: c
+                .points
+                .iter()
+                .map(|p| (p.x, p.repeatability, None))
+                .collect(),
+        })
+        .collect()
+}
+
+/// Mean over seeds with a bar of one sample standard deviation either side (clipped to
+/// [0, 1]); no bar for a single seed.
+fn with_bars(curves: &[SeedCurve]) -> Vec<Series> {
+    curves
+        .iter()
+        .map(|c| Series {
+            detector: c.detector.clone(),
+            points: c
+                .points
+                .iter()
+                .map(|p| {
+                    let r = p.repeatability;
+                    let bar =
+                        (r.n > 1).then(|| ((r.mean - r.std).max(0.0), (r.mean + r.std).min(1.0)));
+                    (p.x, r.mean, bar)
+                })
+                .collect(),
+        })
+        .collect()
+}
 
 /// One figure in the style of the paper's Fig. 4-6: repeatability against a sweep, a line
 /// with markers per detector.
@@ -13,7 +59,7 @@ struct Figure<'a> {
     stem: &'a str,
     title: &'a str,
     x_label: &'a str,
-    curves: &'a [Curve],
+    curves: Vec<Series>,
     /// Plot x on a log2 axis (keypoint counts 4 ... 512).
     log2_x: bool,
 }
@@ -32,38 +78,73 @@ pub fn write_plots_with(
     dir: &Path,
     text: bool,
 ) -> Result<Vec<PathBuf>, EvalError> {
+    let sweeps = [
+        plain(&report.by_keypoints),
+        plain(&report.by_noise),
+        plain(&report.by_downsample),
+    ];
+    write_figures(sweeps, report.sweep_keypoints, "", dir, text)
+}
+
+/// As [`write_plots`] for a multi-seed report: the mean over seeds with a bar of one sample
+/// standard deviation either side.
+pub fn write_seed_plots(report: &SeedsReport, dir: &Path) -> Result<Vec<PathBuf>, EvalError> {
+    write_seed_plots_with(report, dir, text_available())
+}
+
+/// As [`write_seed_plots`], with text drawn only when `text` is true.
+pub fn write_seed_plots_with(
+    report: &SeedsReport,
+    dir: &Path,
+    text: bool,
+) -> Result<Vec<PathBuf>, EvalError> {
+    let sweeps = [
+        with_bars(&report.by_keypoints),
+        with_bars(&report.by_noise),
+        with_bars(&report.by_downsample),
+    ];
+    let note = if report.seeds.len() > 1 {
+        format!(", mean ± std of {} seeds", report.seeds.len())
+    } else {
+        String::new()
+    };
+    write_figures(sweeps, report.sweep_keypoints, &note, dir, text)
+}
+
+fn write_figures(
+    [by_keypoints, by_noise, by_downsample]: [Vec<Series>; 3],
+    sweep_keypoints: usize,
+    note: &str,
+    dir: &Path,
+    text: bool,
+) -> Result<Vec<PathBuf>, EvalError> {
     std::fs::create_dir_all(dir).map_err(|e| EvalError::Io {
         path: dir.display().to_string(),
         reason: e.to_string(),
     })?;
-    let noise_title = format!(
-        "Repeatability vs noise ({} keypoints)",
-        report.sweep_keypoints
-    );
-    let down_title = format!(
-        "Repeatability vs downsampling ({} keypoints)",
-        report.sweep_keypoints
-    );
+    let k_title = format!("Repeatability vs number of keypoints{note}");
+    let noise_title = format!("Repeatability vs noise ({sweep_keypoints} keypoints{note})");
+    let down_title = format!("Repeatability vs downsampling ({sweep_keypoints} keypoints{note})");
     let figures = [
         Figure {
             stem: "repeatability_vs_keypoints",
-            title: "Repeatability vs number of keypoints",
+            title: &k_title,
             x_label: "number of keypoints",
-            curves: &report.by_keypoints,
+            curves: by_keypoints,
             log2_x: true,
         },
         Figure {
             stem: "repeatability_vs_noise",
             title: &noise_title,
             x_label: "noise sigma (m)",
-            curves: &report.by_noise,
+            curves: by_noise,
             log2_x: false,
         },
         Figure {
             stem: "repeatability_vs_downsample",
             title: &down_title,
             x_label: "downsampling factor alpha",
-            curves: &report.by_downsample,
+            curves: by_downsample,
             log2_x: true,
         },
     ];
@@ -110,7 +191,7 @@ fn draw<DB: DrawingBackend>(
     let xs: Vec<f64> = fig
         .curves
         .iter()
-        .flat_map(|c| c.points.iter().map(|p| tx(p.x)))
+        .flat_map(|c| c.points.iter().map(|p| tx(p.0)))
         .collect();
     let (mut x0, mut x1) = xs
         .iter()
@@ -124,7 +205,7 @@ fn draw<DB: DrawingBackend>(
     let y_max = fig
         .curves
         .iter()
-        .flat_map(|c| c.points.iter().map(|p| p.repeatability))
+        .flat_map(|c| c.points.iter().map(|p| p.2.map_or(p.1, |b| b.1.max(p.1))))
         .fold(0.0f64, f64::max);
     // round the top up to a tenth so small curves still fill the plot
     let y_top = ((y_max * 1.1 * 10.0).ceil() / 10.0).clamp(0.1, 1.0);
@@ -164,11 +245,7 @@ fn draw<DB: DrawingBackend>(
     }
     for (i, curve) in fig.curves.iter().enumerate() {
         let color = Palette99::pick(i).to_rgba();
-        let pts: Vec<(f64, f64)> = curve
-            .points
-            .iter()
-            .map(|p| (tx(p.x), p.repeatability))
-            .collect();
+        let pts: Vec<(f64, f64)> = curve.points.iter().map(|p| (tx(p.0), p.1)).collect();
         let series = chart
             .draw_series(LineSeries::new(pts.clone(), color.stroke_width(2)))
             .map_err(e)?;
@@ -180,6 +257,22 @@ fn draw<DB: DrawingBackend>(
         chart
             .draw_series(pts.iter().map(|&p| Circle::new(p, 4, color.filled())))
             .map_err(e)?;
+        // error bars: a vertical line with short caps, nudged sideways per detector so the
+        // bars of nearby curves do not hide each other
+        let cap = 0.012 * (x1 - x0 + 2.0 * pad);
+        let nudge = (i as f64 - 0.5 * (fig.curves.len() as f64 - 1.0)) * 0.6 * cap;
+        for p in &curve.points {
+            let Some((lo, hi)) = p.2 else { continue };
+            let x = tx(p.0) + nudge;
+            let style = color.stroke_width(1);
+            chart
+                .draw_series([
+                    PathElement::new(vec![(x, lo), (x, hi)], style),
+                    PathElement::new(vec![(x - cap, lo), (x + cap, lo)], style),
+                    PathElement::new(vec![(x - cap, hi), (x + cap, hi)], style),
+                ])
+                .map_err(e)?;
+        }
     }
     if text {
         chart

@@ -37,6 +37,9 @@ pub struct EvalConfig {
     pub classical: ClassicalConfig,
     /// At most this many distinct clouds are timed.
     pub timing_clouds: usize,
+    /// Edges (m) of the pair-distance bins of [`evaluate_seeds`](super::evaluate_seeds): bin i
+    /// holds the pairs with `edges[i] <= distance < edges[i + 1]`.
+    pub distance_bins: Vec<f64>,
 }
 
 impl Default for EvalConfig {
@@ -50,6 +53,7 @@ impl Default for EvalConfig {
             seed: 0,
             classical: ClassicalConfig::default(),
             timing_clouds: 10,
+            distance_bins: super::distance::DEFAULT_EDGES.to_vec(),
         }
     }
 }
@@ -75,6 +79,7 @@ impl EvalConfig {
         if self.downsample.contains(&0) {
             return bad("downsampling factors must be >= 1".into());
         }
+        super::distance::DistanceBins::new(&self.distance_bins)?;
         for d in detectors {
             for &k in self.keypoints.iter().chain([&self.sweep_keypoints]) {
                 let options = DetectOptions {
@@ -91,11 +96,11 @@ impl EvalConfig {
 }
 
 /// One pair's repeatability for one detector and setting.
-#[derive(Debug, Clone, Copy, Default)]
-struct Sample {
-    reference: f64,
-    symmetric: f64,
-    proposals: f64,
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub(super) struct Sample {
+    pub reference: f64,
+    pub symmetric: f64,
+    pub proposals: f64,
 }
 
 /// Per detector, the samples of each sweep, in the order of the config's values.
@@ -154,6 +159,21 @@ pub fn evaluate(
     config: &EvalConfig,
     progress: &(dyn Fn() + Sync),
 ) -> Result<EvalReport, EvalError> {
+    evaluate_detailed(pairs, detectors, config, true, progress).map(|(report, _)| report)
+}
+
+/// The keypoint sweep's samples of one run, indexed `[pair][detector][keypoint count]`.
+pub(super) type PairSamples = Vec<Vec<Vec<Sample>>>;
+
+/// As [`evaluate`], also returning every pair's keypoint-sweep samples; the timing is run only
+/// when `timing` is true (otherwise the report's timing is empty).
+pub(super) fn evaluate_detailed(
+    pairs: &[ScanPair],
+    detectors: &[Box<dyn Detector>],
+    config: &EvalConfig,
+    timing: bool,
+    progress: &(dyn Fn() + Sync),
+) -> Result<(EvalReport, PairSamples), EvalError> {
     config.validate(pairs.len(), detectors)?;
     let outcomes: Vec<PairOutcome> = pairs
         .par_iter()
@@ -191,8 +211,12 @@ pub fn evaluate(
     let by_keypoints = curves(&|o| &o.by_keypoints, &ks);
     let by_noise = curves(&|o| &o.by_noise, &noise);
     let by_downsample = curves(&|o| &o.by_downsample, &down);
-    let timing = time_detectors(pairs, detectors, config, progress)?;
-    Ok(EvalReport {
+    let timing = if timing {
+        time_detectors(pairs, detectors, config, progress)?
+    } else {
+        Vec::new()
+    };
+    let report = EvalReport {
         pairs: pairs.len(),
         epsilon: config.epsilon,
         seed: config.seed,
@@ -202,7 +226,9 @@ pub fn evaluate(
         by_noise,
         by_downsample,
         timing,
-    })
+    };
+    let samples = outcomes.into_iter().map(|o| o.by_keypoints).collect();
+    Ok((report, samples))
 }
 
 fn evaluate_pair(

@@ -21,19 +21,28 @@ pub fn sample_points(
     n: usize,
     rng: &mut impl Rng,
 ) -> (Vec<[f32; 3]>, usize, f64) {
+    let (points, voxels, seconds) = sample_points_keeping_voxels(cloud, voxel, n, rng);
+    (points, voxels.len(), seconds)
+}
+
+/// [`sample_points`], also handing back the whole voxel cloud (descriptors are taken on it).
+pub fn sample_points_keeping_voxels(
+    cloud: &PointCloud,
+    voxel: f32,
+    n: usize,
+    rng: &mut impl Rng,
+) -> (Vec<[f32; 3]>, Vec<[f32; 3]>, f64) {
     let t0 = std::time::Instant::now();
-    let reduced;
     let source = if voxel > 0.0 {
-        reduced = voxel_downsample(cloud, voxel);
-        &reduced.points
+        voxel_downsample(cloud, voxel).points
     } else {
-        &cloud.points
+        cloud.points.clone()
     };
     let points: Vec<[f32; 3]> = random_subsample(source.len(), n, rng)
         .into_iter()
         .map(|i| source[i])
         .collect();
-    (points, source.len(), t0.elapsed().as_secs_f64())
+    (points, source, t0.elapsed().as_secs_f64())
 }
 
 impl SampledCloud {

@@ -50,6 +50,11 @@ pub enum ServeError {
     Unavailable(&'static str),
     #[error("deadline of {budget_ms} ms exceeded {stage}")]
     DeadlineExceeded { budget_ms: u64, stage: &'static str },
+    #[error("{field}: {source}")]
+    Register {
+        field: String,
+        source: crate::register::RegisterError,
+    },
     #[error("inference failed: {0}")]
     Internal(String),
 }
@@ -72,8 +77,10 @@ impl ServeError {
                 DetectError::NmsRadius { .. } => "nms_radius",
                 DetectError::TooFewAfterVoxel { .. } => "too_few_points",
                 DetectError::Cloud(_) => "invalid_cloud",
+                DetectError::Describe(_) => "descriptor_radius",
                 DetectError::Inference(_) => "internal",
             },
+            Self::Register { .. } => "registration",
             Self::UnknownLayout { .. } => "unknown_layout",
             Self::Malformed { .. } => "malformed",
             Self::BodyTooLarge { .. } => "body_too_large",
@@ -103,7 +110,7 @@ impl ServeError {
                 DetectError::Inference(_) => StatusCode::INTERNAL_SERVER_ERROR,
                 _ => StatusCode::UNPROCESSABLE_ENTITY,
             },
-            Self::EmptyCloud { .. } => StatusCode::UNPROCESSABLE_ENTITY,
+            Self::EmptyCloud { .. } | Self::Register { .. } => StatusCode::UNPROCESSABLE_ENTITY,
             Self::UnknownLayout { .. } | Self::Malformed { .. } => StatusCode::BAD_REQUEST,
             Self::BodyTooLarge { .. } | Self::BatchTooLarge { .. } => StatusCode::PAYLOAD_TOO_LARGE,
             Self::BodyTimeout { .. } => StatusCode::REQUEST_TIMEOUT,

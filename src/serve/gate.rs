@@ -84,7 +84,10 @@ pub fn grpc_timeout(headers: &HeaderMap) -> Option<Duration> {
 
 /// Unary methods, admitted at the gate; a stream admits each of its scans as it reads them.
 fn is_unary_detection(method: &str) -> bool {
-    matches!(method, "Detect" | "DetectBatch")
+    matches!(
+        method,
+        "Detect" | "DetectBatch" | "Register" | "RegisterFeatures"
+    )
 }
 
 #[derive(Clone)]

@@ -18,7 +18,8 @@ use super::engine::Detection;
 use super::gate::{Arrival, GateLayer, admitted};
 use super::proto as pb;
 use super::proto::keypoint_detector_server::{KeypointDetector, KeypointDetectorServer};
-use super::request::job_from_proto;
+use super::register::{self, RegisterOptionsBody, register_detections};
+use super::request::{job_from_proto, job_from_proto_cloud};
 use super::state::AppState;
 
 /// The KeypointDetector service.
@@ -80,9 +81,24 @@ fn to_proto(id: String, d: Detection, model_version: &str) -> pb::DetectResponse
             grouping: t.grouping,
             network: t.network,
             select: t.select,
+            describe: t.describe,
         }),
         model_version: model_version.to_string(),
         error: None,
+        descriptors: d.keypoints.descriptors.as_ref().map(descriptors_to_proto),
+    }
+}
+
+/// Descriptors as little-endian float32 rows.
+pub fn descriptors_to_proto(d: &crate::register::Descriptors) -> pb::Descriptors {
+    pb::Descriptors {
+        kind: match d.kind {
+            crate::register::DescriptorKind::Fpfh => pb::Descriptor::Fpfh,
+            crate::register::DescriptorKind::Shot => pb::Descriptor::Shot,
+        } as i32,
+        dim: d.dim as u32,
+        radius: d.radius,
+        data: d.data.iter().flat_map(|v| v.to_le_bytes()).collect(),
     }
 }
 
@@ -205,6 +221,102 @@ impl KeypointDetector for DetectorService {
             })
             .buffered(in_flight);
         Ok(Response::new(Box::pin(out)))
+    }
+
+    async fn register(
+        &self,
+        request: Request<pb::RegisterRequest>,
+    ) -> Result<Response<pb::RegisterResponse>, Status> {
+        let started = arrival(&request);
+        let state = &self.state;
+        let result = async {
+            let gate = admitted(&request)?;
+            let (permit, deadline) = (gate.take_permit()?, gate.deadline);
+            let pb::RegisterRequest {
+                id,
+                source,
+                target,
+                options,
+            } = request.into_inner();
+            let (detect, settings) =
+                RegisterOptionsBody::from_proto(options).settings(&state.limits, true)?;
+            let job = |cloud, side: &str| {
+                job_from_proto_cloud(&state.limits, &state.model, cloud, detect)
+                    .map_err(|e| e.within(&format!("{side}.")))
+            };
+            let jobs = vec![job(source, "source")?, job(target, "target")?];
+            let t = std::time::Instant::now();
+            // Both clouds share one forward pass.
+            let mut found = state
+                .detect_batch(permit, jobs.into_iter().map(Ok).collect(), deadline)
+                .await?
+                .into_iter();
+            let (Some(s), Some(t2)) = (found.next(), found.next()) else {
+                return Err(ServeError::Internal("two detections expected".into()));
+            };
+            let (s, t2) = (
+                s.map_err(|e| e.within("source."))?,
+                t2.map_err(|e| e.within("target."))?,
+            );
+            let detect_seconds = t.elapsed().as_secs_f64();
+            let describe = s.keypoints.timings.describe + t2.keypoints.timings.describe;
+            let counts = (s.keypoints.points.len(), t2.keypoints.points.len());
+            let r = tokio::task::spawn_blocking(move || {
+                register_detections(&s.keypoints, &t2.keypoints, &settings)
+            })
+            .await
+            .map_err(|e| ServeError::Internal(format!("registration task: {e}")))??;
+            state.metrics.observe_registration(&r.timings);
+            Ok(register::to_proto(
+                id,
+                &r,
+                detect_seconds,
+                describe,
+                counts,
+                &state.model.version,
+            ))
+        }
+        .await;
+        self.finish("Register", started, &result);
+        result.map(Response::new).map_err(Status::from)
+    }
+
+    async fn register_features(
+        &self,
+        request: Request<pb::RegisterFeaturesRequest>,
+    ) -> Result<Response<pb::RegisterResponse>, Status> {
+        let started = arrival(&request);
+        let state = &self.state;
+        let result = async {
+            let gate = admitted(&request)?;
+            let _permit = gate.take_permit()?;
+            let pb::RegisterFeaturesRequest {
+                id,
+                source,
+                target,
+                options,
+            } = request.into_inner();
+            let (_, settings) =
+                RegisterOptionsBody::from_proto(options).settings(&state.limits, false)?;
+            let s = register::features_from_proto(source, "source")?;
+            let t = register::features_from_proto(target, "target")?;
+            let counts = (s.points.len(), t.points.len());
+            let r = tokio::task::spawn_blocking(move || register_detections(&s, &t, &settings))
+                .await
+                .map_err(|e| ServeError::Internal(format!("registration task: {e}")))??;
+            state.metrics.observe_registration(&r.timings);
+            Ok(register::to_proto(
+                id,
+                &r,
+                0.0,
+                0.0,
+                counts,
+                &state.model.version,
+            ))
+        }
+        .await;
+        self.finish("RegisterFeatures", started, &result);
+        result.map(Response::new).map_err(Status::from)
     }
 
     async fn get_model(

@@ -250,6 +250,84 @@ async fn detect_many(
     Ok(json::DetectBatchResponse { results })
 }
 
+async fn register(State(state): State<Arc<AppState>>, request: Request) -> Response {
+    match register_one(&state, request).await {
+        Ok(body) => Json(body).into_response(),
+        Err(e) => e.into_response(),
+    }
+}
+
+async fn register_one(
+    state: &AppState,
+    request: Request,
+) -> Result<super::register::RegisterResponseBody, ServeError> {
+    let arrived = Instant::now();
+    let deadline = state.deadline(arrived, requested_deadline(request.headers())?);
+    let permit = state.admission.try_acquire(1, &deadline)?;
+    let (parts, body) = request.into_parts();
+    body_kind(&parts.headers, true)?;
+    let limits = &state.limits;
+    let bytes = read_body(
+        &parts.headers,
+        body,
+        limits.max_body_bytes,
+        limits.body_timeout_ms,
+    )
+    .await?;
+    let r: super::register::RegisterRequestBody = parse_json(&bytes)?;
+    let (detect, settings) = r.options.settings(limits, true)?;
+    let job = |points: Vec<[f32; 3]>, side: &str| {
+        if points.len() > limits.max_points {
+            return Err(ServeError::Cloud {
+                field: format!("{side}.points"),
+                source: crate::cloud::CloudError::TooManyPoints {
+                    got: points.len(),
+                    max: limits.max_points,
+                },
+            });
+        }
+        request::checked_job(
+            limits,
+            &state.model,
+            crate::cloud::PointCloud::new(points),
+            detect,
+            &format!("{side}.points"),
+        )
+    };
+    let jobs = vec![
+        Ok(job(r.source.points, "source")?),
+        Ok(job(r.target.points, "target")?),
+    ];
+    let t = Instant::now();
+    let mut found = state
+        .detect_batch(permit, jobs, deadline)
+        .await?
+        .into_iter();
+    let (Some(s), Some(tg)) = (found.next(), found.next()) else {
+        return Err(ServeError::Internal("two detections expected".into()));
+    };
+    let (s, tg) = (
+        s.map_err(|e| e.within("source."))?,
+        tg.map_err(|e| e.within("target."))?,
+    );
+    let detect_seconds = t.elapsed().as_secs_f64();
+    let counts = (s.keypoints.points.len(), tg.keypoints.points.len());
+    let registration = tokio::task::spawn_blocking(move || {
+        super::register::register_detections(&s.keypoints, &tg.keypoints, &settings)
+    })
+    .await
+    .map_err(|e| ServeError::Internal(format!("registration task: {e}")))??;
+    state.metrics.observe_registration(&registration.timings);
+    Ok(super::register::RegisterResponseBody {
+        id: r.id,
+        registration,
+        source_keypoints: counts.0,
+        target_keypoints: counts.1,
+        detect_seconds,
+        model_version: state.model.version.clone(),
+    })
+}
+
 async fn model(State(state): State<Arc<AppState>>) -> Json<json::ModelBody> {
     Json(state.model_body())
 }
@@ -329,6 +407,7 @@ pub fn router(state: Arc<AppState>) -> Router {
     let guarded = Router::new()
         .route("/v1/detect", post(detect))
         .route("/v1/detect/batch", post(detect_batch))
+        .route("/v1/register", post(register))
         .route("/v1/model", get(model))
         .route_layer(middleware::from_fn_with_state(
             state.clone(),

@@ -2,7 +2,8 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::detect::{DetectOptions, Keypoint};
+use crate::detect::DetectOptions;
+use crate::register::DescriptorKind;
 
 use super::engine::Detection;
 use super::error::ErrorBody;
@@ -22,6 +23,13 @@ pub struct DetectRequest {
     pub options: DetectOptions,
 }
 
+/// A cloud as points, x, y, z in metres.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PointsBody {
+    pub points: Vec<[f32; 3]>,
+}
+
 /// `POST /v1/detect/batch`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -39,6 +47,25 @@ pub struct Timings {
     pub grouping: f64,
     pub network: f64,
     pub select: f64,
+    #[serde(default)]
+    pub describe: f64,
+}
+
+/// One keypoint of an answer: its position, its sigma and, when asked for, its descriptor.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct KeypointBody {
+    pub position: [f32; 3],
+    pub sigma: f32,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub descriptor: Option<Vec<f32>>,
+}
+
+/// Which descriptor the keypoints carry.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct DescriptorInfo {
+    pub kind: DescriptorKind,
+    pub dim: usize,
+    pub radius: f32,
 }
 
 /// Keypoints of one cloud.
@@ -47,20 +74,40 @@ pub struct DetectResponse {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub id: Option<String>,
     /// Sorted by ascending sigma.
-    pub keypoints: Vec<Keypoint>,
+    pub keypoints: Vec<KeypointBody>,
     /// Candidates before the sigma threshold, NMS and the count cut.
     pub proposals: usize,
     pub timings: Timings,
     pub model_version: String,
+    /// Set when the options asked for a descriptor; each keypoint then carries one.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub descriptor: Option<DescriptorInfo>,
 }
 
 impl DetectResponse {
     pub fn new(id: Option<String>, d: Detection, model_version: &str) -> Self {
         let t = d.keypoints.timings;
+        let descriptors = d.keypoints.descriptors.as_ref();
+        let keypoints = d
+            .keypoints
+            .points
+            .iter()
+            .enumerate()
+            .map(|(i, k)| KeypointBody {
+                position: k.position,
+                sigma: k.sigma,
+                descriptor: descriptors.map(|ds| ds.row(i).to_vec()),
+            })
+            .collect();
         Self {
             id,
             proposals: d.keypoints.proposals,
-            keypoints: d.keypoints.points,
+            keypoints,
+            descriptor: descriptors.map(|ds| DescriptorInfo {
+                kind: ds.kind,
+                dim: ds.dim,
+                radius: ds.radius,
+            }),
             timings: Timings {
                 queue: d.queue_seconds,
                 preprocess: t.preprocess,
@@ -69,6 +116,7 @@ impl DetectResponse {
                 grouping: t.grouping,
                 network: t.network,
                 select: t.select,
+                describe: t.describe,
             },
             model_version: model_version.to_string(),
         }

@@ -54,6 +54,9 @@ pub struct Limits {
     /// (connection-pinning) load balancer reconnect and spread again; 0 = never.
     #[arg(long, env = "USIP_MAX_CONNECTION_AGE_S", default_value_t = 0)]
     pub max_connection_age_s: u64,
+    /// Most RANSAC trials one registration may ask for (a request asking more is refused).
+    #[arg(long, env = "USIP_MAX_RANSAC_ITERATIONS", default_value_t = 10_000)]
+    pub max_ransac_iterations: usize,
 }
 
 impl Default for Limits {
@@ -79,6 +82,7 @@ impl Limits {
             ("--default-deadline-ms", self.default_deadline_ms),
             ("--body-timeout-ms", self.body_timeout_ms),
             ("--header-timeout-ms", self.header_timeout_ms),
+            ("--max-ransac-iterations", self.max_ransac_iterations as u64),
         ];
         if let Some(&(option, _)) = positive.iter().find(|(_, v)| *v == 0) {
             return Err(ConfigError::TooSmall {

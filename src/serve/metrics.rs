@@ -153,6 +153,25 @@ impl Metrics {
                 .with_label_values(&[stage])
                 .observe(s);
         }
+        // Only detections that asked for descriptors spent time describing.
+        if t.describe > 0.0 {
+            self.inference_duration
+                .with_label_values(&["describe"])
+                .observe(t.describe);
+        }
+    }
+
+    /// Records a registration's stages after the detections.
+    pub fn observe_registration(&self, t: &crate::register::RegisterTimings) {
+        for (stage, s) in [
+            ("matching", t.matching),
+            ("ransac", t.ransac),
+            ("refine", t.refine),
+        ] {
+            self.inference_duration
+                .with_label_values(&[stage])
+                .observe(s);
+        }
     }
 
     /// The Prometheus text exposition of every metric.

@@ -21,6 +21,7 @@ pub mod metrics;
 pub mod model_info;
 pub mod pace;
 pub mod proto;
+pub mod register;
 pub mod request;
 pub mod server;
 pub mod shutdown;

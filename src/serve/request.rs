@@ -5,6 +5,7 @@ use serde::Deserialize;
 
 use crate::cloud::PointCloud;
 use crate::detect::DetectOptions;
+use crate::register::DescriptorKind;
 
 use super::ServeError;
 use super::engine::Job;
@@ -36,7 +37,17 @@ pub fn options_from_proto(o: Option<pb::DetectOptions>) -> DetectOptions {
             sigma_threshold: o.sigma_threshold,
             nms_radius: o.nms_radius.unwrap_or(d.nms_radius),
             seed: o.seed.unwrap_or(d.seed),
+            descriptor: descriptor_from_proto(o.descriptor()),
+            descriptor_radius: o.descriptor_radius,
         },
+    }
+}
+
+fn descriptor_from_proto(d: pb::Descriptor) -> Option<DescriptorKind> {
+    match d {
+        pb::Descriptor::None => None,
+        pb::Descriptor::Fpfh => Some(DescriptorKind::Fpfh),
+        pb::Descriptor::Shot => Some(DescriptorKind::Shot),
     }
 }
 
@@ -46,6 +57,16 @@ pub fn job_from_proto(
     model: &ModelInfo,
     cloud: Option<pb::Cloud>,
     options: Option<pb::DetectOptions>,
+) -> Result<Job, ServeError> {
+    job_from_proto_cloud(limits, model, cloud, options_from_proto(options))
+}
+
+/// [`job_from_proto`] with the options already decoded.
+pub fn job_from_proto_cloud(
+    limits: &Limits,
+    model: &ModelInfo,
+    cloud: Option<pb::Cloud>,
+    options: DetectOptions,
 ) -> Result<Job, ServeError> {
     let Some(cloud) = cloud else {
         return Err(ServeError::EmptyCloud {
@@ -64,13 +85,7 @@ pub fn job_from_proto(
         }
     };
     let decoded = wire::decode_cloud(&cloud.data, layout, limits.max_points, "cloud.data")?;
-    checked_job(
-        limits,
-        model,
-        decoded,
-        options_from_proto(options),
-        "cloud.data",
-    )
+    checked_job(limits, model, decoded, options, "cloud.data")
 }
 
 /// A JSON body's bytes as a value of `T`, or 400 naming the body.
@@ -114,6 +129,8 @@ pub struct BinaryParams {
     pub nms_radius: Option<f32>,
     pub layout: Option<String>,
     pub seed: Option<u64>,
+    pub descriptor: Option<DescriptorKind>,
+    pub descriptor_radius: Option<f32>,
 }
 
 impl BinaryParams {
@@ -132,6 +149,8 @@ impl BinaryParams {
             sigma_threshold: self.sigma_threshold,
             nms_radius: self.nms_radius.unwrap_or(d.nms_radius),
             seed: self.seed.unwrap_or(d.seed),
+            descriptor: self.descriptor,
+            descriptor_radius: self.descriptor_radius,
         }
     }
 
@@ -167,6 +186,7 @@ mod tests {
             sigma_threshold: Some(0.5),
             nms_radius: None,
             seed: Some(7),
+            ..Default::default()
         }));
         assert_eq!(o.keypoint_count, 0);
         assert_eq!(o.sigma_threshold, Some(0.5));

@@ -24,6 +24,12 @@ pub fn from_detect(k: &[Keypoint]) -> Vec<Kp> {
         .collect()
 }
 
+pub fn from_json(k: &[usip::serve::json::KeypointBody]) -> Vec<Kp> {
+    k.iter()
+        .map(|k| [k.position[0], k.position[1], k.position[2], k.sigma])
+        .collect()
+}
+
 pub fn positions(k: &[Kp]) -> Vec<[f32; 3]> {
     k.iter().map(|k| [k[0], k[1], k[2]]).collect()
 }

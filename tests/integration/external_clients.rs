@@ -8,7 +8,7 @@ use usip::detect::DetectOptions;
 use usip::serve::json;
 use usip::serve::proto as pb;
 
-use super::checks::{Kp, assert_same, from_detect, from_pb};
+use super::checks::{Kp, assert_same, from_json, from_pb};
 use super::harness::{ServerProcess, repo};
 use super::scans::{self, request};
 use super::transports::query;
@@ -122,7 +122,7 @@ fn curl_detect(server: &ServerProcess, file: &Path, o: &DetectOptions) -> Vec<Kp
     );
     let body: json::DetectResponse =
         serde_json::from_slice(&out.stdout).expect("curl gets a DetectResponse");
-    from_detect(&body.keypoints)
+    from_json(&body.keypoints)
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

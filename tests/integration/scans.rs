@@ -140,6 +140,7 @@ pub fn pb_options(o: &DetectOptions) -> pb::DetectOptions {
         sigma_threshold: o.sigma_threshold,
         nms_radius: Some(o.nms_radius),
         seed: Some(o.seed),
+        ..Default::default()
     }
 }
 

@@ -4,7 +4,7 @@ use usip::detect::DetectOptions;
 use usip::serve::json;
 use usip::serve::proto as pb;
 
-use super::checks::{assert_same, from_detect, from_pb};
+use super::checks::{assert_same, from_json, from_pb};
 use super::harness::ServerProcess;
 use super::scans::{self, Scan, request};
 
@@ -68,7 +68,7 @@ async fn detect_batch_and_http_octet_stream_agree() {
         let body: json::DetectResponse = r.json().await.expect("a DetectResponse body");
         assert_same(
             &format!("{}: HTTP vs DetectBatch", s.id),
-            &from_detect(&body.keypoints),
+            &from_json(&body.keypoints),
             &from_pb(&b.keypoints),
         );
         assert_eq!(body.proposals, b.proposals as usize);

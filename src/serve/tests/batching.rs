@@ -15,6 +15,7 @@ fn options(i: u64) -> pb::DetectOptions {
         sigma_threshold: i.is_multiple_of(2).then_some(0.8),
         nms_radius: Some(if i.is_multiple_of(3) { 1.5 } else { 0.0 }),
         seed: Some(i),
+        ..Default::default()
     }
 }
 
@@ -76,6 +77,7 @@ async fn concurrent_requests_share_passes_and_match_single_results() {
             sigma_threshold: i.is_multiple_of(2).then_some(0.8),
             nms_radius: if i.is_multiple_of(3) { 1.5 } else { 0.0 },
             seed: i,
+            ..Default::default()
         };
         let direct = f
             .detector

@@ -117,6 +117,8 @@ impl Detector for EchoDetector {
         Ok(Keypoints {
             points,
             proposals: n,
+            descriptors: None,
+            support: None,
             timings: StageTimings {
                 network: self.delay.as_secs_f64(),
                 ..StageTimings::default()

@@ -1,0 +1,280 @@
+use std::io::Write;
+use std::path::PathBuf;
+
+use anyhow::{Context, bail};
+use clap::{Args, ValueEnum};
+
+use usip::cloud;
+use usip::detect::{DetectOptions, Detector, Keypoints, UsipDetector};
+use usip::geometry::Rigid;
+use usip::inference::Matmul;
+use usip::kitti::OdometryRoot;
+use usip::model::default_model_dir;
+use usip::register::{DescriptorKind, PairSettings, Registration, Side, register_pair};
+
+/// Register SOURCE into TARGET's frame (keypoints, descriptors, RANSAC, ICP), or chain a KITTI
+/// sequence's consecutive scans into poses.
+#[derive(Debug, Args)]
+pub struct RegisterArgs {
+    /// Source and target clouds (.bin, .pcd, .ply); omit with --kitti.
+    #[arg(num_args = 0..=2)]
+    pub clouds: Vec<PathBuf>,
+    /// KITTI odometry root: register each scan of --sequence onto the one before.
+    #[arg(long, requires = "sequence", conflicts_with = "clouds")]
+    pub kitti: Option<PathBuf>,
+    /// Sequence of --kitti, e.g. 00.
+    #[arg(long)]
+    pub sequence: Option<String>,
+    /// Model directory; defaults to the shipped model.
+    #[arg(long, env = "USIP_MODEL")]
+    pub model: Option<PathBuf>,
+    /// Keypoints a scan (1..=M).
+    #[arg(long, default_value_t = 256)]
+    pub keypoints: usize,
+    /// Descriptor at the keypoints.
+    #[arg(long, value_enum, default_value_t = DescriptorKind::Fpfh)]
+    pub descriptor: DescriptorKind,
+    /// Descriptor support radius in metres (default 1.5).
+    #[arg(long)]
+    pub descriptor_radius: Option<f32>,
+    /// Refinement after RANSAC.
+    #[arg(long, value_enum, default_value_t = Refine::Icp)]
+    pub refine: Refine,
+    /// RANSAC trials at most.
+    #[arg(long, default_value_t = 10_000)]
+    pub max_iterations: usize,
+    /// Rotation about z only (ground vehicles; 2-point samples).
+    #[arg(long)]
+    pub yaw_only: bool,
+    /// Output: the whole answer as JSON, or the KITTI 3x4 row.
+    #[arg(long, value_enum, default_value_t = PoseFormat::Json)]
+    pub format: PoseFormat,
+    /// With --kitti: the chained poses in KITTI format (the first scan's frame).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum Refine {
+    None,
+    Icp,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum PoseFormat {
+    Json,
+    Kitti,
+}
+
+impl RegisterArgs {
+    fn settings(&self) -> PairSettings {
+        let mut s = PairSettings {
+            refine: self.refine == Refine::Icp,
+            ..Default::default()
+        };
+        s.ransac.max_iterations = self.max_iterations;
+        s.ransac.yaw_only = self.yaw_only;
+        s
+    }
+
+    fn detect(
+        &self,
+        detector: &UsipDetector,
+        clouds: &[&cloud::PointCloud],
+    ) -> anyhow::Result<Vec<Keypoints>> {
+        let options = DetectOptions {
+            keypoint_count: self.keypoints.min(detector.max_keypoints()),
+            descriptor: Some(self.descriptor),
+            descriptor_radius: self.descriptor_radius,
+            ..Default::default()
+        };
+        options.validate(detector.max_keypoints())?;
+        // Both clouds share one forward pass.
+        detector
+            .detect_batch(clouds, &vec![options; clouds.len()])
+            .into_iter()
+            .map(|r| r.map_err(anyhow::Error::from))
+            .collect()
+    }
+
+    pub fn run(self) -> anyhow::Result<()> {
+        let dir = self.model.clone().unwrap_or_else(default_model_dir);
+        let detector = UsipDetector::load_with(&dir, Matmul::Auto)
+            .with_context(|| format!("loading model {}", dir.display()))?;
+        if let Some(root) = &self.kitti {
+            return self.run_sequence(&detector, root);
+        }
+        let [source, target] = self.clouds.as_slice() else {
+            bail!("give SOURCE and TARGET clouds, or --kitti ROOT --sequence NN");
+        };
+        let a = cloud::read(source).with_context(|| source.display().to_string())?;
+        let b = cloud::read(target).with_context(|| target.display().to_string())?;
+        let found = self.detect(&detector, &[&a, &b])?;
+        let r = register_detections(&found[0], &found[1], &self.settings())?;
+        let mut out = std::io::stdout();
+        match self.format {
+            PoseFormat::Json => writeln!(out, "{}", serde_json::to_string_pretty(&r)?)?,
+            PoseFormat::Kitti => writeln!(out, "{}", kitti_row(&r.transform))?,
+        }
+        Ok(())
+    }
+
+    fn run_sequence(&self, detector: &UsipDetector, root: &std::path::Path) -> anyhow::Result<()> {
+        let id = self.sequence.as_deref().expect("clap requires --sequence");
+        let seq = OdometryRoot::open(root)?.sequence(id)?;
+        let settings = self.settings();
+        let mut pose = Rigid::identity();
+        let mut lines = vec![kitti_row_rigid(&pose)];
+        let mut previous: Option<Keypoints> = None;
+        let (mut failed, mut sum_seconds) = (0, 0.0);
+        for scan in &seq.scans {
+            let cloud = cloud::read(scan).with_context(|| scan.display().to_string())?;
+            let t = std::time::Instant::now();
+            let current = self.detect(detector, &[&cloud])?.remove(0);
+            if let Some(prev) = &previous {
+                // The current scan registered into the previous one's frame.
+                let r = register_detections(&current, prev, &settings)?;
+                if !r.converged {
+                    failed += 1;
+                }
+                let step = Rigid::from_3x4(&row_major_3x4(&r.transform));
+                pose = pose.compose(&step);
+                lines.push(kitti_row_rigid(&pose));
+            }
+            sum_seconds += t.elapsed().as_secs_f64();
+            previous = Some(current);
+        }
+        let text = lines.join("\n") + "\n";
+        match &self.out {
+            Some(path) => std::fs::write(path, text).with_context(|| path.display().to_string())?,
+            None => print!("{text}"),
+        }
+        eprintln!(
+            "{} scans, {failed} registrations not converged, {:.1} ms a scan",
+            seq.scans.len(),
+            1e3 * sum_seconds / seq.scans.len().max(1) as f64
+        );
+        if let Some(poses) = &seq.poses {
+            let (rre, rte) = poses[0]
+                .inverse()
+                .compose(&poses[poses.len() - 1])
+                .inverse()
+                .compose(&pose)
+                .magnitude();
+            eprintln!("end-point drift against the sequence's poses: {rte:.2} m, {rre:.2} deg");
+        }
+        Ok(())
+    }
+}
+
+/// Registers two detections that carry descriptors and their voxel clouds.
+pub fn register_detections(
+    source: &Keypoints,
+    target: &Keypoints,
+    settings: &PairSettings,
+) -> anyhow::Result<Registration> {
+    let side = |k: &Keypoints| -> anyhow::Result<(Vec<[f32; 3]>, usize)> {
+        Ok((
+            k.points.iter().map(|p| p.position).collect(),
+            k.points.len(),
+        ))
+    };
+    let (sp, _) = side(source)?;
+    let (tp, _) = side(target)?;
+    let (Some(sd), Some(td)) = (&source.descriptors, &target.descriptors) else {
+        bail!("both detections need descriptors");
+    };
+    Ok(register_pair(
+        Side {
+            keypoints: &sp,
+            descriptors: sd,
+            support: source.support.as_deref(),
+        },
+        Side {
+            keypoints: &tp,
+            descriptors: td,
+            support: target.support.as_deref(),
+        },
+        settings,
+    )?)
+}
+
+fn row_major_3x4(t: &[[f64; 4]; 4]) -> [f64; 12] {
+    std::array::from_fn(|i| t[i / 4][i % 4])
+}
+
+fn kitti_row(t: &[[f64; 4]; 4]) -> String {
+    row_major_3x4(t)
+        .iter()
+        .map(|v| format!("{v:e}"))
+        .collect::<Vec<_>>()
+        .join(" ")
+}
+
+fn kitti_row_rigid(r: &Rigid) -> String {
+    r.to_3x4()
+        .iter()
+        .map(|v| format!("{v:e}"))
+        .collect::<Vec<_>>()
+        .join(" ")
+}
+
+/// `usip eval --registration`: the paper's registration protocol and the service's defaults.
+#[derive(Debug, Args)]
+pub struct RegistrationEvalArgs {
+    /// Descriptors to compare, comma separated.
+    #[arg(long, value_enum, value_delimiter = ',', default_value = "fpfh,shot")]
+    pub descriptors: Vec<DescriptorKind>,
+    /// Keypoints a scan, comma separated (the paper fixes k; M is 256 for the shipped model).
+    #[arg(long, value_delimiter = ',', default_value = "128,256")]
+    pub registration_keypoints: Vec<usize>,
+    /// Descriptor support radius in metres (default: each descriptor's own).
+    #[arg(long)]
+    pub descriptor_radius: Option<f32>,
+    /// RANSAC caps of the failure-rate curve, comma separated.
+    #[arg(long, value_delimiter = ',', default_value = "100,300,1000,3000,10000")]
+    pub ransac_caps: Vec<usize>,
+    /// Also run the service's defaults (mutual matches, ICP, the convergence rule).
+    #[arg(long)]
+    pub with_defaults: bool,
+    /// Bootstrap rounds of the confidence intervals.
+    #[arg(long, default_value_t = 1000)]
+    pub bootstrap: usize,
+}
+
+impl RegistrationEvalArgs {
+    pub fn run(
+        &self,
+        pairs: &[usip::kitti::ScanPair],
+        detectors: &[Box<dyn Detector>],
+        seed: u64,
+        out: &std::path::Path,
+    ) -> anyhow::Result<()> {
+        let paper = PairSettings {
+            refine: false,
+            ..Default::default()
+        };
+        let mut settings = vec![("paper".to_string(), paper)];
+        if self.with_defaults {
+            settings.push(("service".to_string(), PairSettings::default()));
+        }
+        let config = usip::eval::RegistrationEvalConfig {
+            descriptors: self.descriptors.clone(),
+            keypoints: self.registration_keypoints.clone(),
+            radius: self.descriptor_radius,
+            settings,
+            caps: self.ransac_caps.clone(),
+            seed,
+            voxel: 0.2,
+            bootstrap: self.bootstrap,
+        };
+        let bar = indicatif::ProgressBar::new(pairs.len() as u64);
+        let report = usip::eval::evaluate_registration(pairs, detectors, &config, &|| bar.inc(1))?;
+        bar.finish_and_clear();
+        for p in report.write(out)? {
+            eprintln!("wrote {}", p.display());
+        }
+        print!("{}", report.to_markdown());
+        Ok(())
+    }
+}

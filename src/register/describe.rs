@@ -1,0 +1,224 @@
+//! Descriptors at keypoints, taken on the detector's own 0.2 m voxel cloud in the cloud's frame.
+//!
+//! The network sees only a subsample, so the voxel cloud gets normals of its own: PCA over each
+//! voxel point's 9 nearest voxel points (the detector's kd-tree), facing the sensor at the
+//! origin. A USIP keypoint is not a cloud point, so its normal is fitted at its position to the
+//! voxel points within the descriptor radius (facing the sensor), and its descriptor is taken
+//! from those same neighbours ([`super::fpfh::fpfh_at_queries`]); SHOT builds its local frame at
+//! the keypoint's position from the same neighbours instead of a normal.
+
+use std::sync::Arc;
+
+use serde::{Deserialize, Serialize};
+
+use super::error::RegisterError;
+use super::{fpfh, normals, shot};
+
+/// Which descriptor a detection carries.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum DescriptorKind {
+    /// Fast Point Feature Histograms (Rusu 2009), 33 bins, as Open3D computes them.
+    Fpfh,
+    /// Signatures of Histograms of Orientations (Tombari 2010), 352 bins, as PCL computes them.
+    Shot,
+}
+
+impl DescriptorKind {
+    pub fn dim(self) -> usize {
+        match self {
+            DescriptorKind::Fpfh => fpfh::FPFH_BINS,
+            DescriptorKind::Shot => shot::SHOT_DIM,
+        }
+    }
+
+    pub fn name(self) -> &'static str {
+        match self {
+            DescriptorKind::Fpfh => "fpfh",
+            DescriptorKind::Shot => "shot",
+        }
+    }
+
+    /// The support radius in metres when the caller names none (chosen by measurement on
+    /// simulated KITTI-style pairs, docs/registration.md).
+    pub fn default_radius(self) -> f32 {
+        match self {
+            DescriptorKind::Fpfh => DEFAULT_FPFH_RADIUS,
+            DescriptorKind::Shot => DEFAULT_SHOT_RADIUS,
+        }
+    }
+}
+
+/// FPFH support radius by default, in metres.
+pub const DEFAULT_FPFH_RADIUS: f32 = 1.5;
+/// SHOT support radius by default, in metres: about 180 neighbours on a 0.2 m voxel cloud's
+/// surfaces, inside PCL's usual 50-200 (PCL itself has no default).
+pub const DEFAULT_SHOT_RADIUS: f32 = 1.5;
+/// Neighbours a histogram takes at most (Open3D's `max_nn`), nearest first.
+pub const FPFH_MAX_NN: usize = 100;
+/// Largest support radius a request may ask for: beyond it one histogram spans a street.
+pub const MAX_RADIUS: f32 = 5.0;
+/// Neighbours of a voxel point's own normal.
+const SUPPORT_NORMAL_K: usize = 9;
+
+/// One descriptor a keypoint, row-major, `dim` floats a row.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Descriptors {
+    pub kind: DescriptorKind,
+    pub dim: usize,
+    pub radius: f32,
+    pub data: Vec<f32>,
+}
+
+impl Descriptors {
+    pub fn len(&self) -> usize {
+        self.data.len().checked_div(self.dim).unwrap_or(0)
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    pub fn row(&self, i: usize) -> &[f32] {
+        &self.data[i * self.dim..(i + 1) * self.dim]
+    }
+
+    /// The rows as fixed-size arrays, for the matcher.
+    pub fn rows<const D: usize>(&self) -> Vec<[f32; D]> {
+        assert_eq!(
+            self.dim,
+            D,
+            "{} descriptors are {}-dimensional",
+            self.kind.name(),
+            self.dim
+        );
+        self.data
+            .chunks_exact(D)
+            .map(|r| r.try_into().expect("a row of D"))
+            .collect()
+    }
+}
+
+/// The voxel cloud a detection ran on, with the normals descriptors and ICP need.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct SupportCloud {
+    pub points: Vec<[f32; 3]>,
+    pub normals: Vec<[f32; 3]>,
+}
+
+impl SupportCloud {
+    /// Normals of every voxel point from its nearest voxel points, facing the sensor.
+    pub fn new(points: Vec<[f32; 3]>) -> Self {
+        let k = SUPPORT_NORMAL_K.min(points.len());
+        let normals = crate::preprocess::estimate_normals(&points, k, [0.0; 3])
+            .into_iter()
+            .map(|n| n.normal)
+            .collect();
+        Self { points, normals }
+    }
+}
+
+/// Descriptors of `kind` at `keypoints` from `support`, within `radius` metres.
+pub fn describe(
+    support: &SupportCloud,
+    keypoints: &[[f32; 3]],
+    kind: DescriptorKind,
+    radius: f32,
+) -> Result<Descriptors, RegisterError> {
+    check_radius(radius)?;
+    let data = match kind {
+        DescriptorKind::Fpfh => {
+            let normals = normals::normals_at(&support.points, keypoints, radius as f64, [0.0; 3])?;
+            fpfh::fpfh_at_queries(
+                &support.points,
+                &support.normals,
+                keypoints,
+                &normals,
+                radius as f64,
+                FPFH_MAX_NN,
+            )?
+            .into_iter()
+            .flatten()
+            .collect()
+        }
+        // SHOT's own local frame at the keypoint replaces a keypoint normal.
+        DescriptorKind::Shot => {
+            shot::shot_at_queries(&support.points, &support.normals, keypoints, radius as f64)?
+                .into_iter()
+                .flatten()
+                .collect()
+        }
+    };
+    Ok(Descriptors {
+        kind,
+        dim: kind.dim(),
+        radius,
+        data,
+    })
+}
+
+/// Fails unless `0 < radius <= MAX_RADIUS`.
+pub fn check_radius(radius: f32) -> Result<(), RegisterError> {
+    if !(radius.is_finite() && radius > 0.0 && radius <= MAX_RADIUS) {
+        return Err(RegisterError::OutOfRange {
+            field: "descriptor_radius",
+            value: radius as f64,
+            limit: "in (0, 5] metres",
+        });
+    }
+    Ok(())
+}
+
+/// A detection's support cloud, shared by the answer and the registration that follows it.
+pub type SharedSupport = Arc<SupportCloud>;
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn plane_with_box() -> Vec<[f32; 3]> {
+        let mut pts = Vec::new();
+        for i in 0..60 {
+            for j in 0..60 {
+                pts.push([i as f32 * 0.2 - 6.0, j as f32 * 0.2 - 6.0, -1.7]);
+            }
+        }
+        for i in 0..10 {
+            for j in 0..10 {
+                pts.push([1.0, i as f32 * 0.2, j as f32 * 0.2 - 1.7]);
+                pts.push([1.0 + i as f32 * 0.2, 0.0, j as f32 * 0.2 - 1.7]);
+            }
+        }
+        pts
+    }
+
+    #[test]
+    fn descriptors_are_one_row_a_keypoint_and_equal_for_a_keypoint_on_a_cloud_point() {
+        let support = SupportCloud::new(plane_with_box());
+        let on = support.points[1800];
+        let d = describe(
+            &support,
+            &[on, [1.05, 0.5, -1.0]],
+            DescriptorKind::Fpfh,
+            1.0,
+        )
+        .unwrap();
+        assert_eq!((d.len(), d.dim), (2, 33));
+        // Each FPFH is three sub-histograms, each rescaled to 100, plus the own SPFH (100 each).
+        for r in 0..2 {
+            let sum: f32 = d.row(r).iter().sum();
+            assert!((sum - 600.0).abs() < 0.1, "row {r} sums to {sum}");
+        }
+        // Ground normals face the sensor above them.
+        assert!(support.normals[1800][2] > 0.99);
+    }
+
+    #[test]
+    fn a_radius_outside_the_limit_is_refused_naming_the_field() {
+        let support = SupportCloud::new(plane_with_box());
+        for r in [0.0, -1.0, 5.5, f32::NAN] {
+            let e = describe(&support, &[[0.0; 3]], DescriptorKind::Fpfh, r).unwrap_err();
+            assert!(e.to_string().contains("descriptor_radius"), "{e}");
+        }
+    }
+}
