@@ -45,6 +45,14 @@ paths:
           in: query
           description: "Record layout: xyz (12 bytes a point) or xyzi (16 bytes, KITTI .bin). Octet-stream only."
           schema: { type: string, enum: [xyz, xyzi], default: xyzi }
+        - name: descriptor
+          in: query
+          description: A descriptor at every keypoint, on the 0.2 m voxel cloud (fpfh 33 floats, shot 352). Octet-stream only.
+          schema: { type: string, enum: [fpfh, shot] }
+        - name: descriptor_radius
+          in: query
+          description: The descriptor's support radius in metres, (0, 5]; default 1.5. Octet-stream only.
+          schema: { type: number, exclusiveMinimum: true, minimum: 0, maximum: 5 }
       requestBody:
         required: true
         content:
@@ -97,6 +105,40 @@ paths:
         "413": { $ref: "#/components/responses/TooLarge" }
         "415": { $ref: "#/components/responses/UnsupportedMediaType" }
         "429": { $ref: "#/components/responses/Overloaded" }
+        "503": { $ref: "#/components/responses/Unavailable" }
+        "504": { $ref: "#/components/responses/DeadlineExceeded" }
+  /v1/register:
+    post:
+      summary: The pose of the source cloud in the target's frame
+      description: |
+        Both clouds are detected in one forward pass, with descriptors at the keypoints; the
+        descriptors are matched, RANSAC finds the pose and point-to-plane ICP refines it on the
+        0.2 m voxel clouds. `converged` says whether the pose is trusted, `reason` why.
+        Idempotent: a retry gives the same answer.
+      security:
+        - {}
+        - bearer: []
+      parameters:
+        - $ref: "#/components/parameters/RequestTimeout"
+      requestBody:
+        required: true
+        content:
+          application/json:
+            schema: { $ref: "#/components/schemas/RegisterRequest" }
+      responses:
+        "200":
+          description: The pose, its inliers, fitness and information matrix, and the verdict
+          content:
+            application/json:
+              schema: { $ref: "#/components/schemas/RegisterResponse" }
+        "400": { $ref: "#/components/responses/BadRequest" }
+        "401": { $ref: "#/components/responses/Unauthorized" }
+        "408": { $ref: "#/components/responses/BodyTimeout" }
+        "413": { $ref: "#/components/responses/TooLarge" }
+        "415": { $ref: "#/components/responses/UnsupportedMediaType" }
+        "422": { $ref: "#/components/responses/Unprocessable" }
+        "429": { $ref: "#/components/responses/Overloaded" }
+        "500": { $ref: "#/components/responses/Internal" }
         "503": { $ref: "#/components/responses/Unavailable" }
         "504": { $ref: "#/components/responses/DeadlineExceeded" }
   /v1/model:
@@ -258,6 +300,18 @@ components:
           description: Keep only keypoints with sigma strictly below this (> 0); null keeps all
         nms_radius: { type: number, minimum: 0, default: 0, description: Greedy NMS radius in metres; 0 = off }
         seed: { type: integer, minimum: 0, default: 0 }
+        descriptor:
+          type: string
+          nullable: true
+          enum: [fpfh, shot, null]
+          description: A descriptor at every keypoint (FPFH 33 floats, SHOT 352); null computes none
+        descriptor_radius:
+          type: number
+          nullable: true
+          exclusiveMinimum: true
+          minimum: 0
+          maximum: 5
+          description: Support radius in metres; null takes 1.5
     DetectRequest:
       type: object
       additionalProperties: false
@@ -292,6 +346,10 @@ components:
           minItems: 3
           maxItems: 3
         sigma: { type: number, description: Uncertainty; smaller is more stable }
+        descriptor:
+          type: array
+          items: { type: number }
+          description: Present when the options asked for a descriptor (dim floats)
     Timings:
       type: object
       description: Seconds spent in each stage
@@ -304,6 +362,7 @@ components:
         grouping: { type: number }
         network: { type: number }
         select: { type: number }
+        describe: { type: number, description: Descriptors, when asked for }
     DetectResponse:
       type: object
       required: [keypoints, proposals, timings, model_version]
@@ -315,6 +374,101 @@ components:
           items: { $ref: "#/components/schemas/Keypoint" }
         proposals: { type: integer, description: Candidates before the sigma threshold, NMS and the count cut }
         timings: { $ref: "#/components/schemas/Timings" }
+        model_version: { type: string }
+        descriptor:
+          type: object
+          description: Present when the options asked for a descriptor; every keypoint then has one
+          required: [kind, dim, radius]
+          properties:
+            kind: { type: string, enum: [fpfh, shot] }
+            dim: { type: integer }
+            radius: { type: number }
+    PointsCloud:
+      type: object
+      additionalProperties: false
+      required: [points]
+      properties:
+        points:
+          type: array
+          description: x, y, z in metres; at most max_points
+          items:
+            type: array
+            items: { type: number }
+            minItems: 3
+            maxItems: 3
+    RegisterOptions:
+      type: object
+      additionalProperties: false
+      properties:
+        keypoints: { type: integer, minimum: 1, default: 256, description: "Keypoints a cloud, 1..=max_keypoints" }
+        sigma_threshold: { type: number, nullable: true, exclusiveMinimum: true, minimum: 0 }
+        nms_radius: { type: number, minimum: 0, default: 0 }
+        seed: { type: integer, minimum: 0, default: 0 }
+        descriptor: { type: string, enum: [fpfh, shot], default: fpfh }
+        descriptor_radius: { type: number, nullable: true, exclusiveMinimum: true, minimum: 0, maximum: 5, description: default 1.5 }
+        inlier_threshold: { type: number, nullable: true, exclusiveMinimum: true, minimum: 0, maximum: 10, description: RANSAC inlier distance in metres; default 1.0 }
+        max_iterations: { type: integer, nullable: true, minimum: 1, maximum: 10000, description: "RANSAC trials at most, up to the server's --max-ransac-iterations (10000 by default)" }
+        confidence: { type: number, nullable: true, exclusiveMinimum: true, minimum: 0, exclusiveMaximum: true, maximum: 1, description: default 0.99 }
+        mutual: { type: boolean, default: false, description: Keep only mutual nearest-neighbour matches }
+        ratio: { type: number, nullable: true, exclusiveMinimum: true, minimum: 0, maximum: 1, description: Lowe's ratio test; null = off }
+        refine: { type: string, nullable: true, enum: [icp, none, null], description: default icp }
+        yaw_only: { type: boolean, default: false, description: Rotation about z only (2-point samples) }
+        prior:
+          type: array
+          nullable: true
+          description: An initial guess, 4x4 row-major rigid pose (source into target); RANSAC keeps hypotheses near it
+          items:
+            type: array
+            items: { type: number }
+            minItems: 4
+            maxItems: 4
+          minItems: 4
+          maxItems: 4
+        prior_max_translation: { type: number, nullable: true, exclusiveMinimum: true, minimum: 0, maximum: 1000, description: metres; default 5 }
+        prior_max_rotation_deg: { type: number, nullable: true, exclusiveMinimum: true, minimum: 0, maximum: 180, description: degrees; default 30 }
+    RegisterRequest:
+      type: object
+      additionalProperties: false
+      required: [source, target]
+      properties:
+        id: { type: string, description: Echoed in the response }
+        source: { $ref: "#/components/schemas/PointsCloud" }
+        target: { $ref: "#/components/schemas/PointsCloud" }
+        options: { $ref: "#/components/schemas/RegisterOptions" }
+    RegisterResponse:
+      type: object
+      required: [transform, inliers, inlier_pairs, correspondences, inlier_ratio, iterations, information, converged, reason, timings, source_keypoints, target_keypoints, detect_seconds, model_version]
+      properties:
+        id: { type: string }
+        transform:
+          type: array
+          description: Source into target, 4x4 row-major
+          items: { type: array, items: { type: number }, minItems: 4, maxItems: 4 }
+        inliers: { type: integer, description: RANSAC inliers after the least-squares refit }
+        inlier_pairs:
+          type: array
+          description: (source keypoint, target keypoint) of each inlier
+          items: { type: array, items: { type: integer }, minItems: 2, maxItems: 2 }
+        correspondences: { type: integer }
+        inlier_ratio: { type: number }
+        iterations: { type: integer }
+        fitness: { type: number, nullable: true, description: After ICP, share of source voxel points with a target point within 1 m }
+        rmse: { type: number, nullable: true }
+        information:
+          type: array
+          description: 6x6 information matrix of the pose (rotation first), row-major
+          items: { type: array, items: { type: number }, minItems: 6, maxItems: 6 }
+        converged: { type: boolean }
+        reason: { type: string, description: The thresholds and the values that decided converged }
+        timings:
+          type: object
+          properties:
+            matching: { type: number }
+            ransac: { type: number }
+            refine: { type: number }
+        source_keypoints: { type: integer }
+        target_keypoints: { type: integer }
+        detect_seconds: { type: number, description: Both detections in one pass, descriptors included }
         model_version: { type: string }
     BatchItem:
       type: object

@@ -52,6 +52,10 @@ pub struct RegisterArgs {
     /// With --kitti: the chained poses in KITTI format (the first scan's frame).
     #[arg(long)]
     pub out: Option<PathBuf>,
+    /// Benchmark: register the pair this many times (clouds in memory, both detections, the
+    /// descriptors, RANSAC and the refinement) and print the stage medians.
+    #[arg(long)]
+    pub repeat: Option<usize>,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -109,6 +113,9 @@ impl RegisterArgs {
         };
         let a = cloud::read(source).with_context(|| source.display().to_string())?;
         let b = cloud::read(target).with_context(|| target.display().to_string())?;
+        if let Some(n) = self.repeat {
+            return self.bench(&detector, &a, &b, n);
+        }
         let found = self.detect(&detector, &[&a, &b])?;
         let r = register_detections(&found[0], &found[1], &self.settings())?;
         let mut out = std::io::stdout();
@@ -116,6 +123,55 @@ impl RegisterArgs {
             PoseFormat::Json => writeln!(out, "{}", serde_json::to_string_pretty(&r)?)?,
             PoseFormat::Kitti => writeln!(out, "{}", kitti_row(&r.transform))?,
         }
+        Ok(())
+    }
+
+    fn bench(
+        &self,
+        detector: &UsipDetector,
+        a: &cloud::PointCloud,
+        b: &cloud::PointCloud,
+        n: usize,
+    ) -> anyhow::Result<()> {
+        println!("CPU: {}", usip::bench::cpu::describe());
+        let settings = self.settings();
+        let mut rows: Vec<[f64; 6]> = Vec::new();
+        // One untimed round warms the caches and the compute pool.
+        for round in 0..=n {
+            let t = std::time::Instant::now();
+            let found = self.detect(detector, &[a, b])?;
+            let detect = t.elapsed().as_secs_f64();
+            let r = register_detections(&found[0], &found[1], &settings)?;
+            let total = t.elapsed().as_secs_f64();
+            let describe = found[0].timings.describe + found[1].timings.describe;
+            if round > 0 {
+                rows.push([
+                    total,
+                    detect - describe,
+                    describe,
+                    r.timings.matching,
+                    r.timings.ransac,
+                    r.timings.refine,
+                ]);
+            }
+        }
+        let median = |i: usize| {
+            let mut v: Vec<f64> = rows.iter().map(|r| r[i]).collect();
+            v.sort_by(f64::total_cmp);
+            1e3 * v[v.len() / 2]
+        };
+        println!(
+            "pair registration, {} keypoints, {}, refine {:?}, {n} rounds, medians (ms): end to end {:.1}; detection of both (one pass) {:.1}; descriptors {:.1}; matching {:.2}; RANSAC {:.2}; refinement {:.1}",
+            self.keypoints,
+            self.descriptor.name(),
+            self.refine,
+            median(0),
+            median(1),
+            median(2),
+            median(3),
+            median(4),
+            median(5)
+        );
         Ok(())
     }
 
@@ -240,6 +296,12 @@ pub struct RegistrationEvalArgs {
     /// Bootstrap rounds of the confidence intervals.
     #[arg(long, default_value_t = 1000)]
     pub bootstrap: usize,
+    /// Python with open3d: run Open3D's own global registration on the same pairs beside.
+    #[arg(long)]
+    pub open3d: Option<String>,
+    /// Voxel grid of the Open3D peer, in metres.
+    #[arg(long, default_value_t = 0.3)]
+    pub open3d_voxel: f32,
 }
 
 impl RegistrationEvalArgs {
@@ -269,8 +331,18 @@ impl RegistrationEvalArgs {
             bootstrap: self.bootstrap,
         };
         let bar = indicatif::ProgressBar::new(pairs.len() as u64);
-        let report = usip::eval::evaluate_registration(pairs, detectors, &config, &|| bar.inc(1))?;
+        let mut report =
+            usip::eval::evaluate_registration(pairs, detectors, &config, &|| bar.inc(1))?;
         bar.finish_and_clear();
+        if let Some(python) = &self.open3d {
+            report.cells.push(usip::eval::open3d_peer(
+                pairs,
+                python,
+                self.open3d_voxel,
+                self.bootstrap,
+                seed,
+            )?);
+        }
         for p in report.write(out)? {
             eprintln!("wrote {}", p.display());
         }

@@ -28,6 +28,7 @@ pub use plot::{write_plots, write_plots_with, write_seed_plots, write_seed_plots
 pub use protocol::{EvalConfig, evaluate, pair_yaw};
 pub use registration::{
     Cell, PairOutcome, RegistrationEvalConfig, RegistrationReport, evaluate_registration,
+    open3d_peer,
 };
 pub use registry::{DETECTOR_NAMES, detector_by_name};
 pub use repeatability::{PairRepeatability, pair_repeatability, relative_repeatability};

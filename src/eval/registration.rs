@@ -426,6 +426,93 @@ pub fn evaluate_registration(
     })
 }
 
+/// Open3D's global registration on the same pairs (its FPFH on every point of a `voxel` grid,
+/// `registration_ransac_based_on_feature_matching`), through `tests/python/open3d_registration.py`
+/// under `python`: one cell, timed by the script around its own pipeline.
+pub fn open3d_peer(
+    pairs: &[ScanPair],
+    python: &str,
+    voxel: f32,
+    bootstrap_rounds: usize,
+    seed: u64,
+) -> Result<Cell, EvalError> {
+    let dir = tempfile::tempdir().map_err(|e| EvalError::Io {
+        path: "a temporary folder".into(),
+        reason: e.to_string(),
+    })?;
+    let list = dir.path().join("pairs.txt");
+    let out = dir.path().join("poses.txt");
+    let lines: String = pairs
+        .iter()
+        .map(|p| format!("{} {} {}\n", p.first.display(), p.second.display(), p.yaw))
+        .collect();
+    let io = |path: &std::path::Path, e: std::io::Error| EvalError::Io {
+        path: path.display().to_string(),
+        reason: e.to_string(),
+    };
+    std::fs::write(&list, lines).map_err(|e| io(&list, e))?;
+    let script = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/tests/python/open3d_registration.py"
+    );
+    let status = std::process::Command::new(python)
+        .arg(script)
+        .arg(&list)
+        .arg(&out)
+        .arg(voxel.to_string())
+        .status()
+        .map_err(|e| EvalError::Unavailable {
+            name: "open3d".into(),
+            reason: format!("{python}: {e}"),
+        })?;
+    if !status.success() {
+        return Err(EvalError::Unavailable {
+            name: "open3d".into(),
+            reason: format!("{script} exited with {status}"),
+        });
+    }
+    let text = std::fs::read_to_string(&out).map_err(|e| io(&out, e))?;
+    let mut outcomes = Vec::new();
+    for (pair, line) in pairs.iter().zip(text.lines()) {
+        let v: Vec<f64> = line
+            .split_whitespace()
+            .filter_map(|x| x.parse().ok())
+            .collect();
+        if v.len() != 17 {
+            return Err(EvalError::Config(format!("open3d peer: bad line {line:?}")));
+        }
+        let m: [[f64; 4]; 4] = std::array::from_fn(|r| std::array::from_fn(|c| v[r * 4 + c]));
+        let (rre, rte) = pose_error(&rigid_of(&m), &truth(pair));
+        outcomes.push(PairOutcome {
+            rte,
+            rre,
+            success: rte < MAX_RTE && rre < MAX_RRE_DEGREES,
+            converged: true,
+            inlier_ratio: f64::NAN,
+            iterations: 0,
+            inliers: 0,
+            ransac_inlier_ratio: 0.0,
+            fitness: 0.0,
+            seconds: v[16],
+        });
+    }
+    let mut cell = summarise(
+        (
+            "open3d",
+            "fpfh (every point)",
+            0,
+            &format!("open3d, {voxel} m voxels"),
+        ),
+        &outcomes,
+        &[],
+        bootstrap_rounds,
+        seed,
+    );
+    cell.inlier_ratio = f64::NAN;
+    cell.inlier_ratio_ci = [f64::NAN; 2];
+    Ok(cell)
+}
+
 impl RegistrationReport {
     pub fn to_markdown(&self) -> String {
         let mut s = format!(

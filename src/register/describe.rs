@@ -54,7 +54,8 @@ pub const DEFAULT_FPFH_RADIUS: f32 = 1.5;
 /// SHOT support radius by default, in metres: about 180 neighbours on a 0.2 m voxel cloud's
 /// surfaces, inside PCL's usual 50-200 (PCL itself has no default).
 pub const DEFAULT_SHOT_RADIUS: f32 = 1.5;
-/// Neighbours a histogram takes at most (Open3D's `max_nn`), nearest first.
+/// Neighbours a histogram takes at most (Open3D's `max_nn`), nearest first: 50 ran 1.5x faster but
+/// failed 13.3% of 60 held-out simulated pairs against 8.3% (docs/registration.md).
 pub const FPFH_MAX_NN: usize = 100;
 /// Largest support radius a request may ask for: beyond it one histogram spans a street.
 pub const MAX_RADIUS: f32 = 5.0;

@@ -156,11 +156,16 @@ pub fn register_features<const D: usize>(
         ),
     };
     timings.refine = t.elapsed().as_secs_f64();
-    let verdict = verdict::judge(
+    let constraint = options
+        .refine
+        .as_ref()
+        .map(|r| verdict::constraint(r.target_normals));
+    let verdict = verdict::judge_with(
         &options.rule,
         found.inliers.len(),
         found.inlier_ratio,
         fitness,
+        constraint,
     );
     Ok(Registration {
         transform: rows4(&transform),
@@ -235,6 +240,7 @@ mod tests {
         min_inliers: 10,
         min_inlier_ratio: 0.2,
         min_fitness: 0.3,
+        min_constraint: 0.01,
     };
 
     fn register(a: &Side, b: &Side, refine: bool) -> Registration {

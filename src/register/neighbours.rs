@@ -42,15 +42,30 @@ impl<'a> CloudTree<'a> {
         // kiddo works in f32: widen its radius a little, then cut exactly in f64
         let loose = (radius * (1.0 + 1e-5) + 1e-6) as f32;
         let r2 = radius * radius;
-        let mut found: Vec<(usize, f64)> = tree
-            .query(at)
-            .within::<SquaredEuclidean<f32>>(loose * loose)
-            .execute()
-            .iter()
-            .map(|r| {
-                let i = r.item as usize;
-                (i, dist2(at, &self.points[i]))
-            })
+        // A bounded search where max_nn cuts the neighbourhood: the whole ball around a
+        // dense near-field point holds several times max_nn, and sorting it all dominated FPFH.
+        // The few spare slots absorb f32 ties at the cut, which the f64 sort below then orders.
+        let bounded = max_nn.checked_add(8).and_then(NonZero::new);
+        let items: Vec<usize> = match bounded {
+            Some(n) if n.get() < self.points.len() => tree
+                .query(at)
+                .nearest_n::<SquaredEuclidean<f32>>(n)
+                .within(loose * loose)
+                .execute()
+                .iter()
+                .map(|r| r.item as usize)
+                .collect(),
+            _ => tree
+                .query(at)
+                .within::<SquaredEuclidean<f32>>(loose * loose)
+                .execute()
+                .iter()
+                .map(|r| r.item as usize)
+                .collect(),
+        };
+        let mut found: Vec<(usize, f64)> = items
+            .into_iter()
+            .map(|i| (i, dist2(at, &self.points[i])))
             .filter(|&(_, d)| d < r2)
             .collect();
         found.sort_unstable_by(|a, b| a.1.total_cmp(&b.1).then(a.0.cmp(&b.0)));

@@ -9,6 +9,36 @@ pub struct ConvergenceRule {
     pub min_inlier_ratio: f64,
     /// Checked only when ICP ran.
     pub min_fitness: f64,
+    /// The weakest direction's share of the target's surface normals ([`constraint`]), checked
+    /// only when ICP ran: a plane or a corridor leaves a translation free, so any pose along it
+    /// fits as well as the true one.
+    #[serde(default = "default_min_constraint")]
+    pub min_constraint: f64,
+}
+
+fn default_min_constraint() -> f64 {
+    ConvergenceRule::default().min_constraint
+}
+
+/// The smallest eigenvalue of the mean of n nᵀ over the (non-zero) normals: 1/3 when they point
+/// every way equally, 0 when some direction has none (one plane: two; a corridor: its axis).
+pub fn constraint(normals: &[[f32; 3]]) -> f64 {
+    let mut m = nalgebra::Matrix3::<f64>::zeros();
+    let mut n_used = 0usize;
+    for n in normals {
+        let v = nalgebra::Vector3::new(n[0] as f64, n[1] as f64, n[2] as f64);
+        let len = v.norm();
+        if len > 1e-6 {
+            let u = v / len;
+            m += u * u.transpose();
+            n_used += 1;
+        }
+    }
+    if n_used == 0 {
+        return 0.0;
+    }
+    let eig = nalgebra::SymmetricEigen::new(m / n_used as f64);
+    eig.eigenvalues.min().max(0.0)
 }
 
 impl Default for ConvergenceRule {
@@ -17,6 +47,7 @@ impl Default for ConvergenceRule {
             min_inliers: 10,
             min_inlier_ratio: 0.05,
             min_fitness: 0.3,
+            min_constraint: 0.01,
         }
     }
 }
@@ -34,6 +65,17 @@ pub fn judge(
     inliers: usize,
     inlier_ratio: f64,
     fitness: Option<f64>,
+) -> Verdict {
+    judge_with(rule, inliers, inlier_ratio, fitness, None)
+}
+
+/// [`judge`], with the target's [`constraint`] where ICP ran.
+pub fn judge_with(
+    rule: &ConvergenceRule,
+    inliers: usize,
+    inlier_ratio: f64,
+    fitness: Option<f64>,
+    constraint: Option<f64>,
 ) -> Verdict {
     let mut failed = Vec::new();
     let mut passed = Vec::new();
@@ -62,6 +104,12 @@ pub fn judge(
             format!("fitness {f:.4} (limit {})", rule.min_fitness),
         );
     }
+    if let Some(c) = constraint {
+        check(
+            c >= rule.min_constraint,
+            format!("constraint {c:.4} (limit {})", rule.min_constraint),
+        );
+    }
     if failed.is_empty() {
         Verdict {
             converged: true,
@@ -78,6 +126,17 @@ pub fn judge(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn constraint_is_a_third_for_a_box_and_zero_for_a_plane_and_a_corridor() {
+        let axes = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0f32]];
+        assert!((constraint(&axes) - 1.0 / 3.0).abs() < 1e-9);
+        assert!(constraint(&[[0.0, 0.0, 1.0]; 50]) < 1e-12);
+        // Floor and two walls along x: nothing constrains x.
+        let corridor = [[0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [0.0, -1.0, 0.0f32]];
+        assert!(constraint(&corridor) < 1e-12);
+        assert_eq!(constraint(&[[0.0; 3]; 4]), 0.0, "no normals, no constraint");
+    }
 
     #[test]
     fn passes_at_the_limits() {

@@ -213,3 +213,122 @@ async fn registration_refusals_name_the_field_and_the_limit() {
         "identical clouds registered {off} from the identity"
     );
 }
+
+/// Scans of different simulated streets never overlap: a pose between them is wrong whatever it
+/// is, so none may come back converged under the service's rule (docs/registration.md has the
+/// 200-pair figure; this is its CI-sized check).
+#[test]
+fn unrelated_streets_are_never_registered_with_confidence() {
+    use usip::sim::SimSequence;
+    use usip::sim::sensor::SensorModel;
+    let sensor = SensorModel::hdl64e();
+    let scans: Vec<usip::cloud::PointCloud> = (0..7u64)
+        .map(|i| {
+            SimSequence::plan(0x5EED_0000 + i, 40)
+                .scan(&sensor, 30)
+                .cloud
+        })
+        .collect();
+    let detector = scans::in_process_detector();
+    let options = DetectOptions {
+        keypoint_count: 256,
+        descriptor: Some(DescriptorKind::Fpfh),
+        ..Default::default()
+    };
+    let refs: Vec<&usip::cloud::PointCloud> = scans.iter().collect();
+    let found: Vec<usip::detect::Keypoints> = detector
+        .detect_batch(&refs, &vec![options; refs.len()])
+        .into_iter()
+        .map(|r| r.expect("a simulated scan detects"))
+        .collect();
+    let mut accepted = Vec::new();
+    for i in 0..found.len() {
+        let j = (i + 1) % found.len();
+        let positions = |k: &usip::detect::Keypoints| -> Vec<[f32; 3]> {
+            k.points.iter().map(|p| p.position).collect()
+        };
+        let (sp, tp) = (positions(&found[i]), positions(&found[j]));
+        let r = register_pair(
+            Side {
+                keypoints: &sp,
+                descriptors: found[i].descriptors.as_ref().unwrap(),
+                support: found[i].support.as_deref(),
+            },
+            Side {
+                keypoints: &tp,
+                descriptors: found[j].descriptors.as_ref().unwrap(),
+                support: found[j].support.as_deref(),
+            },
+            &PairSettings::default(),
+        )
+        .expect("enough keypoints");
+        println!("street {i} onto {j}: {}", r.reason);
+        if r.converged {
+            accepted.push((i, j, r.reason));
+        }
+    }
+    assert!(
+        accepted.is_empty(),
+        "confident poses between unrelated streets: {accepted:?}"
+    );
+}
+
+/// One plane leaves two translations and a rotation free: the registration must refuse or
+/// say it has not converged, never hand back a confident pose.
+#[test]
+fn a_plane_gives_an_error_or_no_confident_pose() {
+    use rand::{Rng, SeedableRng};
+    let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(3);
+    let plane: Vec<[f32; 3]> = (0..40_000)
+        .map(|_| {
+            [
+                rng.random_range(-40.0..40.0),
+                rng.random_range(-40.0..40.0),
+                -1.7 + rng.random_range(-0.02..0.02),
+            ]
+        })
+        .collect();
+    let shifted: Vec<[f32; 3]> = plane.iter().map(|p| [p[0] + 2.0, p[1], p[2]]).collect();
+    let detector = scans::in_process_detector();
+    let options = DetectOptions {
+        keypoint_count: 256,
+        descriptor: Some(DescriptorKind::Fpfh),
+        ..Default::default()
+    };
+    let (a, b) = (
+        usip::cloud::PointCloud::new(plane),
+        usip::cloud::PointCloud::new(shifted),
+    );
+    let found = detector.detect_batch(&[&a, &b], &[options, options]);
+    let (Ok(s), Ok(t)) = (&found[0], &found[1]) else {
+        // A clear refusal is an answer too.
+        return println!(
+            "refused: {:?}",
+            found.iter().map(|r| r.as_ref().err()).collect::<Vec<_>>()
+        );
+    };
+    let positions = |k: &usip::detect::Keypoints| -> Vec<[f32; 3]> {
+        k.points.iter().map(|p| p.position).collect()
+    };
+    let (sp, tp) = (positions(s), positions(t));
+    match register_pair(
+        Side {
+            keypoints: &sp,
+            descriptors: s.descriptors.as_ref().unwrap(),
+            support: s.support.as_deref(),
+        },
+        Side {
+            keypoints: &tp,
+            descriptors: t.descriptors.as_ref().unwrap(),
+            support: t.support.as_deref(),
+        },
+        &PairSettings::default(),
+    ) {
+        Ok(r) => {
+            println!("plane: {}", r.reason);
+            assert!(!r.converged, "a confident pose on one plane: {}", r.reason);
+            assert!(r.reason.contains("constraint"), "{}", r.reason);
+        }
+        Err(e) => println!("refused: {e}"),
+    }
+}
