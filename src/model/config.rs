@@ -30,6 +30,23 @@ pub struct FpnConfig {
     pub head: Vec<usize>,
 }
 
+/// A network shape that cannot be built, naming the field and the limit.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum ConfigShapeError {
+    #[error("{stage} widths must be non-empty and positive")]
+    Widths { stage: &'static str },
+    #[error("head widths must be positive")]
+    HeadWidths,
+    #[error("need 1 <= knn ({knn}) <= nodes ({nodes})")]
+    Knn { knn: usize, nodes: usize },
+    #[error("points / fps_subset ({points} / {fps_subset}) must be at least nodes ({nodes})")]
+    Points {
+        points: usize,
+        fps_subset: usize,
+        nodes: usize,
+    },
+}
+
 impl FpnConfig {
     /// The outdoor lidar configuration of the paper and its reference code.
     pub fn paper() -> Self {
@@ -95,35 +112,36 @@ impl FpnConfig {
     }
 
     /// Checks the shape is buildable.
-    pub fn validate(&self) -> Result<(), String> {
+    pub fn validate(&self) -> Result<(), ConfigShapeError> {
         let stages = [
             ("pointnet1", &self.pointnet1),
             ("pointnet2", &self.pointnet2),
             ("knn1", &self.knn1),
             ("knn2", &self.knn2),
         ];
-        for (name, widths) in stages {
+        for (stage, widths) in stages {
             if widths.is_empty() || widths.contains(&0) {
-                return Err(format!("{name} widths must be non-empty and positive"));
+                return Err(ConfigShapeError::Widths { stage });
             }
         }
         if self.head.contains(&0) {
-            return Err("head widths must be positive".into());
+            return Err(ConfigShapeError::HeadWidths);
         }
         if self.nodes == 0 || self.knn == 0 || self.knn > self.nodes {
-            return Err(format!(
-                "need 1 <= knn ({}) <= nodes ({})",
-                self.knn, self.nodes
-            ));
+            return Err(ConfigShapeError::Knn {
+                knn: self.knn,
+                nodes: self.nodes,
+            });
         }
         if self.points < self.nodes
             || self.fps_subset == 0
             || self.points / self.fps_subset < self.nodes
         {
-            return Err(format!(
-                "points / fps_subset ({} / {}) must be at least nodes ({})",
-                self.points, self.fps_subset, self.nodes
-            ));
+            return Err(ConfigShapeError::Points {
+                points: self.points,
+                fps_subset: self.fps_subset,
+                nodes: self.nodes,
+            });
         }
         Ok(())
     }

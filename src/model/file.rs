@@ -136,13 +136,10 @@ impl ModelFiles {
                 got: manifest.format,
             });
         }
-        manifest
-            .config
-            .validate()
-            .map_err(|reason| ModelError::Config {
-                path: path.clone(),
-                reason,
-            })?;
+        manifest.config.validate().map_err(|e| ModelError::Config {
+            path: path.clone(),
+            reason: e.to_string(),
+        })?;
         Ok(manifest)
     }
 

@@ -8,7 +8,7 @@ mod input;
 mod mlp;
 mod segment;
 
-pub use config::FpnConfig;
+pub use config::{ConfigShapeError, FpnConfig};
 pub use file::{
     MANIFEST_FORMAT, ModelError, ModelFiles, ModelManifest, Provenance, default_model_dir,
 };
