@@ -328,6 +328,38 @@ async fn register_one(
     })
 }
 
+/// 404 with the Error body the spec promises, naming the path.
+async fn not_found(uri: http::Uri) -> Response {
+    routing_error(
+        StatusCode::NOT_FOUND,
+        "not_found",
+        format!("path: no route {}", uri.path()),
+    )
+}
+
+/// 405 with the Error body, naming the method (the `allow` header is axum's).
+async fn method_not_allowed(method: http::Method, uri: http::Uri) -> Response {
+    routing_error(
+        StatusCode::METHOD_NOT_ALLOWED,
+        "method_not_allowed",
+        format!("method: {method} is not allowed on {}", uri.path()),
+    )
+}
+
+fn routing_error(status: StatusCode, reason: &'static str, error: String) -> Response {
+    let body = ErrorBody {
+        error,
+        error_type: reason.to_string(),
+        status: status.as_u16(),
+    };
+    (
+        status,
+        [(super::error::ERROR_TYPE_HEADER, reason)],
+        Json(body),
+    )
+        .into_response()
+}
+
 async fn model(State(state): State<Arc<AppState>>) -> Json<json::ModelBody> {
     Json(state.model_body())
 }
@@ -420,6 +452,8 @@ pub fn router(state: Arc<AppState>) -> Router {
         .route("/health/ready", get(ready))
         .route("/metrics", get(metrics))
         .route("/openapi.yaml", get(openapi))
+        .fallback(not_found)
+        .method_not_allowed_fallback(method_not_allowed)
         .layer(middleware::from_fn_with_state(state.clone(), linger))
         .layer(middleware::from_fn_with_state(state.clone(), track))
         .layer(

@@ -41,7 +41,12 @@ impl Default for Metrics {
 
 impl Metrics {
     pub fn new() -> Self {
-        let seconds = exponential_buckets(0.0005, 2.0, 16).expect("static buckets");
+        // Fine where detections fall (10-100 ms), so 10, 20, 30, 50 and 80 ms land apart; a
+        // doubling series put 30-60 ms into two buckets.
+        let seconds = vec![
+            0.0005, 0.001, 0.002, 0.005, 0.01, 0.015, 0.02, 0.025, 0.03, 0.04, 0.05, 0.06, 0.07,
+            0.08, 0.1, 0.125, 0.15, 0.2, 0.3, 0.5, 0.75, 1.0, 2.0, 5.0, 10.0, 30.0,
+        ];
         let request_duration = HistogramVec::new(
             HistogramOpts::new(
                 "usip_request_duration_seconds",

@@ -74,3 +74,20 @@ async fn detect_batch_and_http_octet_stream_agree() {
         assert_eq!(body.proposals, b.proposals as usize);
     }
 }
+
+/// The server's text log goes to a pipe here, so it must carry no terminal colour codes.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_piped_server_log_has_no_colour_codes() {
+    let server = ServerProcess::start(&[]).await;
+    let mut client = server.client().await;
+    client
+        .get_model(pb::GetModelRequest {})
+        .await
+        .expect("GetModel answers");
+    let log = server.output();
+    assert!(log.contains("INFO"), "the log was captured: {log}");
+    assert!(
+        !log.contains('\u{1b}'),
+        "colour codes in a piped log: {log:?}"
+    );
+}

@@ -688,3 +688,19 @@ async fn a_cloud_the_next_pass_would_finish_too_late_is_answered_not_computed() 
     );
     assert_eq!(stats.expired + stats.cancelled, 1, "{stats:?}");
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn unknown_paths_and_methods_answer_with_the_error_body() {
+    let f = Fixture::start(config(), super::fixture::EchoDetector::new(Duration::ZERO)).await;
+    let r = f.http.get(f.url("/v1/nothing")).send().await.unwrap();
+    assert_eq!(r.status(), StatusCode::NOT_FOUND);
+    assert_eq!(r.headers().get(ERROR_TYPE_HEADER).unwrap(), "not_found");
+    let body: ErrorBody = r.json().await.unwrap();
+    assert_eq!((body.status, body.error_type.as_str()), (404, "not_found"));
+    assert!(body.error.contains("/v1/nothing"), "{}", body.error);
+    let r = f.http.get(f.url("/v1/detect")).send().await.unwrap();
+    assert_eq!(r.status(), StatusCode::METHOD_NOT_ALLOWED);
+    let body: ErrorBody = r.json().await.unwrap();
+    assert_eq!(body.error_type, "method_not_allowed");
+    assert!(body.error.contains("GET"), "{}", body.error);
+}
