@@ -10,7 +10,7 @@ use usip::geometry::Rigid;
 use usip::inference::Matmul;
 use usip::kitti::OdometryRoot;
 use usip::model::default_model_dir;
-use usip::register::{DescriptorKind, PairSettings, Registration, Side, register_pair};
+use usip::register::{DescriptorKind, PairSettings, Registration};
 
 /// Register SOURCE into TARGET's frame (keypoints, descriptors, RANSAC, ICP), or chain a KITTI
 /// sequence's consecutive scans into poses.
@@ -223,36 +223,14 @@ impl RegisterArgs {
     }
 }
 
-/// Registers two detections that carry descriptors and their voxel clouds.
-pub fn register_detections(
+/// The service's own registration of two detections, so CLI and server answer alike.
+fn register_detections(
     source: &Keypoints,
     target: &Keypoints,
     settings: &PairSettings,
 ) -> anyhow::Result<Registration> {
-    let side = |k: &Keypoints| -> anyhow::Result<(Vec<[f32; 3]>, usize)> {
-        Ok((
-            k.points.iter().map(|p| p.position).collect(),
-            k.points.len(),
-        ))
-    };
-    let (sp, _) = side(source)?;
-    let (tp, _) = side(target)?;
-    let (Some(sd), Some(td)) = (&source.descriptors, &target.descriptors) else {
-        bail!("both detections need descriptors");
-    };
-    Ok(register_pair(
-        Side {
-            keypoints: &sp,
-            descriptors: sd,
-            support: source.support.as_deref(),
-        },
-        Side {
-            keypoints: &tp,
-            descriptors: td,
-            support: target.support.as_deref(),
-        },
-        settings,
-    )?)
+    usip::serve::register::register_detections(source, target, settings)
+        .map_err(anyhow::Error::from)
 }
 
 fn row_major_3x4(t: &[[f64; 4]; 4]) -> [f64; 12] {

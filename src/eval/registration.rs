@@ -262,34 +262,63 @@ pub fn summarise(
 }
 
 /// Registers one prepared pair with the first `k` keypoints of each scan.
-fn register_prepared(
-    source: &Scan,
-    target: &Scan,
+/// A pair's first `k` keypoints with their descriptors, described once for every setting and
+/// RANSAC cap that registers them.
+struct Described<'a> {
+    source: &'a Scan,
+    target: &'a Scan,
+    /// Keypoints taken of each side (a detector may find fewer than k).
+    k: [usize; 2],
+    sd: crate::register::Descriptors,
+    td: crate::register::Descriptors,
+    seconds: f64,
+}
+
+fn describe_pair<'a>(
+    source: &'a Scan,
+    target: &'a Scan,
     k: usize,
     kind: DescriptorKind,
     radius: f32,
+) -> Result<Described<'a>, EvalError> {
+    let t = Instant::now();
+    let k = [k.min(source.keypoints.len()), k.min(target.keypoints.len())];
+    let sd = describe(&source.support, &source.keypoints[..k[0]], kind, radius)?;
+    let td = describe(&target.support, &target.keypoints[..k[1]], kind, radius)?;
+    Ok(Described {
+        source,
+        target,
+        k,
+        sd,
+        td,
+        seconds: t.elapsed().as_secs_f64(),
+    })
+}
+
+fn register_prepared(
+    d: &Described,
     settings: &PairSettings,
     truth: &Rigid,
 ) -> Result<PairOutcome, EvalError> {
     let t = Instant::now();
-    let sk = &source.keypoints[..k.min(source.keypoints.len())];
-    let tk = &target.keypoints[..k.min(target.keypoints.len())];
-    let sd = describe(&source.support, sk, kind, radius)?;
-    let td = describe(&target.support, tk, kind, radius)?;
+    let (source, target, sd, td) = (d.source, d.target, &d.sd, &d.td);
+    let sk = &source.keypoints[..d.k[0]];
+    let tk = &target.keypoints[..d.k[1]];
     let r = register_pair(
         Side {
             keypoints: sk,
-            descriptors: &sd,
+            descriptors: sd,
             support: Some(&source.support),
         },
         Side {
             keypoints: tk,
-            descriptors: &td,
+            descriptors: td,
             support: Some(&target.support),
         },
         settings,
     );
-    let seconds = t.elapsed().as_secs_f64();
+    // The descriptors count once in every pipeline's time, as if each described its own.
+    let seconds = d.seconds + t.elapsed().as_secs_f64();
     let r = match r {
         Ok(r) => r,
         // Too few keypoints or matches: a failed pair, not a failed evaluation.
@@ -308,7 +337,7 @@ fn register_prepared(
             });
         }
     };
-    let matches = crate::register::pair::matches(&sd, &td, &settings.matching);
+    let matches = crate::register::pair::matches(sd, td, &settings.matching);
     let (rre, rte) = pose_error(&rigid_of(&r.transform), truth);
     Ok(PairOutcome {
         rte,
@@ -358,12 +387,11 @@ pub fn evaluate_registration(
             for (e, &kind) in config.descriptors.iter().enumerate() {
                 let radius = config.radius.unwrap_or(kind.default_radius());
                 for (ki, &k) in config.keypoints.iter().enumerate() {
+                    let described = describe_pair(&source, &target, k, kind, radius)?;
                     for (s, (_, settings)) in config.settings.iter().enumerate() {
                         let mut settings = *settings;
                         settings.ransac.seed = seed;
-                        let o = register_prepared(
-                            &source, &target, k, kind, radius, &settings, &truth,
-                        )?;
+                        let o = register_prepared(&described, &settings, &truth)?;
                         outcomes.entry((d, e, ki, s)).or_default().push(o);
                     }
                     if let Some((_, base)) = config.settings.first() {
@@ -371,9 +399,7 @@ pub fn evaluate_registration(
                             let mut settings = *base;
                             settings.ransac.seed = seed;
                             settings.ransac.max_iterations = cap;
-                            let o = register_prepared(
-                                &source, &target, k, kind, radius, &settings, &truth,
-                            )?;
+                            let o = register_prepared(&described, &settings, &truth)?;
                             caps.entry((d, e, ki, c)).or_default().push(o.success);
                         }
                     }

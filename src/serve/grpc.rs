@@ -18,7 +18,7 @@ use super::engine::Detection;
 use super::gate::{Arrival, GateLayer, admitted};
 use super::proto as pb;
 use super::proto::keypoint_detector_server::{KeypointDetector, KeypointDetectorServer};
-use super::register::{self, RegisterOptionsBody, register_detections};
+use super::register::{self, RegisterOptionsBody};
 use super::request::{job_from_proto, job_from_proto_cloud};
 use super::state::AppState;
 
@@ -244,35 +244,16 @@ impl KeypointDetector for DetectorService {
                 job_from_proto_cloud(&state.limits, &state.model, cloud, detect)
                     .map_err(|e| e.within(&format!("{side}.")))
             };
-            let jobs = vec![job(source, "source")?, job(target, "target")?];
-            let t = std::time::Instant::now();
-            // Both clouds share one forward pass.
-            let mut found = state
-                .detect_batch(permit, jobs.into_iter().map(Ok).collect(), deadline)
-                .await?
-                .into_iter();
-            let (Some(s), Some(t2)) = (found.next(), found.next()) else {
-                return Err(ServeError::Internal("two detections expected".into()));
-            };
-            let (s, t2) = (
-                s.map_err(|e| e.within("source."))?,
-                t2.map_err(|e| e.within("target."))?,
-            );
-            let detect_seconds = t.elapsed().as_secs_f64();
-            let describe = s.keypoints.timings.describe + t2.keypoints.timings.describe;
-            let counts = (s.keypoints.points.len(), t2.keypoints.points.len());
-            let r = tokio::task::spawn_blocking(move || {
-                register_detections(&s.keypoints, &t2.keypoints, &settings)
-            })
-            .await
-            .map_err(|e| ServeError::Internal(format!("registration task: {e}")))??;
-            state.metrics.observe_registration(&r.timings);
+            let (source, target) = (job(source, "source")?, job(target, "target")?);
+            let (r, s, t, detect_seconds) =
+                register::register_clouds(state, permit, source, target, deadline, settings)
+                    .await?;
             Ok(register::to_proto(
                 id,
                 &r,
                 detect_seconds,
-                describe,
-                counts,
+                s.timings.describe + t.timings.describe,
+                (s.points.len(), t.points.len()),
                 &state.model.version,
             ))
         }
@@ -300,11 +281,8 @@ impl KeypointDetector for DetectorService {
                 RegisterOptionsBody::from_proto(options).settings(&state.limits, false)?;
             let s = register::features_from_proto(source, "source")?;
             let t = register::features_from_proto(target, "target")?;
+            let (r, s, t) = register::register_blocking(state, s, t, settings).await?;
             let counts = (s.points.len(), t.points.len());
-            let r = tokio::task::spawn_blocking(move || register_detections(&s, &t, &settings))
-                .await
-                .map_err(|e| ServeError::Internal(format!("registration task: {e}")))??;
-            state.metrics.observe_registration(&r.timings);
             Ok(register::to_proto(
                 id,
                 &r,

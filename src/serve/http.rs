@@ -294,30 +294,13 @@ async fn register_one(
             &format!("{side}.points"),
         )
     };
-    let jobs = vec![
-        Ok(job(r.source.points, "source")?),
-        Ok(job(r.target.points, "target")?),
-    ];
-    let t = Instant::now();
-    let mut found = state
-        .detect_batch(permit, jobs, deadline)
-        .await?
-        .into_iter();
-    let (Some(s), Some(tg)) = (found.next(), found.next()) else {
-        return Err(ServeError::Internal("two detections expected".into()));
-    };
-    let (s, tg) = (
-        s.map_err(|e| e.within("source."))?,
-        tg.map_err(|e| e.within("target."))?,
+    let (source, target) = (
+        job(r.source.points, "source")?,
+        job(r.target.points, "target")?,
     );
-    let detect_seconds = t.elapsed().as_secs_f64();
-    let counts = (s.keypoints.points.len(), tg.keypoints.points.len());
-    let registration = tokio::task::spawn_blocking(move || {
-        super::register::register_detections(&s.keypoints, &tg.keypoints, &settings)
-    })
-    .await
-    .map_err(|e| ServeError::Internal(format!("registration task: {e}")))??;
-    state.metrics.observe_registration(&registration.timings);
+    let (registration, s, tg, detect_seconds) =
+        super::register::register_clouds(state, permit, source, target, deadline, settings).await?;
+    let counts = (s.points.len(), tg.points.len());
     Ok(super::register::RegisterResponseBody {
         id: r.id,
         registration,

@@ -69,11 +69,7 @@ impl RegisterOptionsBody {
             sigma_threshold: d.sigma_threshold,
             nms_radius: d.nms_radius,
             seed: d.seed,
-            descriptor: match d.descriptor() {
-                pb::Descriptor::None => None,
-                pb::Descriptor::Fpfh => Some(DescriptorKind::Fpfh),
-                pb::Descriptor::Shot => Some(DescriptorKind::Shot),
-            },
+            descriptor: super::request::descriptor_from_proto(d.descriptor()),
             descriptor_radius: d.descriptor_radius,
             inlier_threshold: o.inlier_threshold,
             max_iterations: o.max_iterations.map(|m| m as usize),
@@ -197,35 +193,21 @@ pub fn register_detections(
     let missing = |field: &str| {
         ServeError::Internal(format!("{field}: the detection carries no descriptors"))
     };
-    let sd = source
-        .descriptors
-        .as_ref()
-        .ok_or_else(|| missing("source"))?;
-    let td = target
-        .descriptors
-        .as_ref()
-        .ok_or_else(|| missing("target"))?;
-    register_sides(&sp, sd, source, &tp, td, target, settings)
-}
-
-fn register_sides(
-    sp: &[[f32; 3]],
-    sd: &Descriptors,
-    source: &Keypoints,
-    tp: &[[f32; 3]],
-    td: &Descriptors,
-    target: &Keypoints,
-    settings: &PairSettings,
-) -> Result<Registration, ServeError> {
     register_pair(
         Side {
-            keypoints: sp,
-            descriptors: sd,
+            keypoints: &sp,
+            descriptors: source
+                .descriptors
+                .as_ref()
+                .ok_or_else(|| missing("source"))?,
             support: source.support.as_deref(),
         },
         Side {
-            keypoints: tp,
-            descriptors: td,
+            keypoints: &tp,
+            descriptors: target
+                .descriptors
+                .as_ref()
+                .ok_or_else(|| missing("target"))?,
             support: target.support.as_deref(),
         },
         settings,
@@ -234,6 +216,53 @@ fn register_sides(
         field: "registration".into(),
         source,
     })
+}
+
+/// Both clouds of a registration detected in one pass (each failure naming its side), then
+/// registered off the async threads, the stages recorded in the metrics. Returns the
+/// registration and the seconds of the two detections.
+pub async fn register_clouds(
+    state: &super::state::AppState,
+    permit: super::admission::Permit,
+    source: super::engine::Job,
+    target: super::engine::Job,
+    deadline: super::deadline::Deadline,
+    settings: PairSettings,
+) -> Result<(Registration, Keypoints, Keypoints, f64), ServeError> {
+    let t = std::time::Instant::now();
+    let mut found = state
+        .detect_batch(permit, vec![Ok(source), Ok(target)], deadline)
+        .await?
+        .into_iter();
+    let (Some(s), Some(tg)) = (found.next(), found.next()) else {
+        return Err(ServeError::Internal("two detections expected".into()));
+    };
+    let s = s.map_err(|e| e.within("source."))?.keypoints;
+    let tg = tg.map_err(|e| e.within("target."))?.keypoints;
+    let detect_seconds = t.elapsed().as_secs_f64();
+    let (r, s, tg) = register_blocking(state, s, tg, settings).await?;
+    Ok((r, s, tg, detect_seconds))
+}
+
+/// [`register_detections`] on tokio's blocking pool, its stages recorded in the metrics.
+pub async fn register_blocking(
+    state: &super::state::AppState,
+    source: Keypoints,
+    target: Keypoints,
+    settings: PairSettings,
+) -> Result<(Registration, Keypoints, Keypoints), ServeError> {
+    let (r, source, target) = tokio::task::spawn_blocking(move || {
+        (
+            register_detections(&source, &target, &settings),
+            source,
+            target,
+        )
+    })
+    .await
+    .map_err(|e| ServeError::Internal(format!("registration task: {e}")))?;
+    let r = r?;
+    state.metrics.observe_registration(&r.timings);
+    Ok((r, source, target))
 }
 
 /// Stored features from the protobuf message: keypoints and their descriptor rows.

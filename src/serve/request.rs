@@ -43,7 +43,8 @@ pub fn options_from_proto(o: Option<pb::DetectOptions>) -> DetectOptions {
     }
 }
 
-fn descriptor_from_proto(d: pb::Descriptor) -> Option<DescriptorKind> {
+/// The descriptor a protobuf enum names; NONE is no descriptor.
+pub fn descriptor_from_proto(d: pb::Descriptor) -> Option<DescriptorKind> {
     match d {
         pb::Descriptor::None => None,
         pb::Descriptor::Fpfh => Some(DescriptorKind::Fpfh),
