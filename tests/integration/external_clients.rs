@@ -234,7 +234,14 @@ async fn a_reflection_only_client_like_grpcurl_discovers_and_calls_detect() {
     assert_eq!(summary["request_type"], "usip.v1.DetectRequest");
     assert_eq!(
         summary["methods"],
-        serde_json::json!(["Detect", "DetectBatch", "DetectStream", "GetModel"])
+        serde_json::json!([
+            "Detect",
+            "DetectBatch",
+            "DetectStream",
+            "GetModel",
+            "Register",
+            "RegisterFeatures"
+        ])
     );
     let mut client = server.client().await;
     let responses = summary["responses"].as_array().unwrap();
