@@ -125,6 +125,37 @@ paths:
         content:
           application/json:
             schema: { $ref: "#/components/schemas/RegisterRequest" }
+          multipart/form-data:
+            schema:
+              type: object
+              description: |
+                The clouds as files (`curl -F source=@a.bin -F target=@b.bin`); a part not
+                named here is refused, and so is a part given twice.
+              required: [source, target]
+              additionalProperties: false
+              properties:
+                source:
+                  type: string
+                  format: binary
+                  description: Packed little-endian float32 records (a KITTI .bin as is).
+                target:
+                  type: string
+                  format: binary
+                  description: As `source`.
+                layout:
+                  type: string
+                  enum: [xyzi, xyz]
+                  default: xyzi
+                  description: Floats a point in both clouds.
+                options:
+                  $ref: "#/components/schemas/RegisterOptions"
+                id:
+                  type: string
+                  description: Echoed in the answer.
+            encoding:
+              source: { contentType: application/octet-stream }
+              target: { contentType: application/octet-stream }
+              options: { contentType: application/json }
       responses:
         "200":
           description: The pose, its inliers, fitness and information matrix, and the verdict

@@ -86,7 +86,7 @@ pub fn grpc_timeout(headers: &HeaderMap) -> Option<Duration> {
 fn is_unary_detection(method: &str) -> bool {
     matches!(
         method,
-        "Detect" | "DetectBatch" | "Register" | "RegisterFeatures"
+        "Detect" | "DetectBatch" | "Register" | "RegisterFeatures" | "RegisterCandidates"
     )
 }
 

@@ -16,6 +16,7 @@ use tower_http::trace::TraceLayer;
 use super::ServeError;
 use super::engine::Detection;
 use super::gate::{Arrival, GateLayer, admitted};
+use super::odometry::Odometry;
 use super::proto as pb;
 use super::proto::keypoint_detector_server::{KeypointDetector, KeypointDetectorServer};
 use super::register::{self, RegisterOptionsBody};
@@ -105,11 +106,7 @@ pub fn descriptors_to_proto(d: &crate::register::Descriptors) -> pb::Descriptors
 fn error_to_proto(id: String, e: &ServeError) -> pb::DetectResponse {
     pb::DetectResponse {
         id,
-        error: Some(pb::Error {
-            code: e.grpc_code() as i32,
-            message: e.to_string(),
-            reason: e.reason().to_string(),
-        }),
+        error: Some(error_message(e)),
         ..Default::default()
     }
 }
@@ -133,7 +130,81 @@ async fn stream_item(service: &DetectorService, request: pb::DetectRequest) -> p
     }
 }
 
+fn error_message(e: &ServeError) -> pb::Error {
+    pb::Error {
+        code: e.grpc_code() as i32,
+        message: e.to_string(),
+        reason: e.reason().to_string(),
+    }
+}
+
+/// One cloud of a `RegisterStream`: detected under its own permit and deadline, then registered
+/// onto the last good cloud and placed in the first cloud's frame.
+async fn odometry_item(
+    service: &DetectorService,
+    odometry: &mut Odometry,
+    request: pb::RegisterStreamRequest,
+) -> pb::RegisterStreamResponse {
+    let started = Instant::now();
+    let state = &service.state;
+    let deadline = state.deadline(started, None);
+    let pb::RegisterStreamRequest { id, cloud, options } = request;
+    let result = async {
+        let permit = state.admission.try_acquire(1, &deadline)?;
+        let (detect, settings) =
+            RegisterOptionsBody::from_proto(options).settings(&state.limits, true)?;
+        let job = job_from_proto_cloud(&state.limits, &state.model, cloud, detect)?;
+        let current = state.engine.detect(permit, job, deadline).await?.keypoints;
+        let detect_seconds = started.elapsed().as_secs_f64();
+        let Some(previous) = odometry.take_previous() else {
+            return Ok((None, odometry.start(current)));
+        };
+        let describe = current.timings.describe;
+        let counts = (current.points.len(), previous.points.len());
+        // a clone (the support cloud is shared) so a failed link can put the previous back
+        match register::register_blocking(state, current, previous.clone(), settings).await {
+            Ok((r, current, _)) => {
+                let placed = odometry.advance(current, &r);
+                let reply = register::to_proto(
+                    String::new(),
+                    &r,
+                    detect_seconds,
+                    describe,
+                    counts,
+                    &state.model.version,
+                );
+                Ok((Some(reply), placed))
+            }
+            Err(e) => {
+                odometry.restore(previous);
+                Err(e)
+            }
+        }
+    }
+    .await;
+    service.finish("RegisterStream", started, &result);
+    match result {
+        Ok((registration, placed)) => pb::RegisterStreamResponse {
+            id,
+            registration: registration.map(|r| pb::RegisterResponse {
+                id: String::new(),
+                ..r
+            }),
+            pose: placed.pose.iter().flatten().copied().collect(),
+            extrapolated: placed.extrapolated,
+            error: None,
+        },
+        Err(e) => pb::RegisterStreamResponse {
+            id,
+            error: Some(error_message(&e)),
+            ..Default::default()
+        },
+    }
+}
+
 type ResponseStream = Pin<Box<dyn Stream<Item = Result<pb::DetectResponse, Status>> + Send>>;
+type OdometryStream =
+    Pin<Box<dyn Stream<Item = Result<pb::RegisterStreamResponse, Status>> + Send>>;
 
 #[tonic::async_trait]
 impl KeypointDetector for DetectorService {
@@ -295,6 +366,106 @@ impl KeypointDetector for DetectorService {
         .await;
         self.finish("RegisterFeatures", started, &result);
         result.map(Response::new).map_err(Status::from)
+    }
+
+    async fn register_candidates(
+        &self,
+        request: Request<pb::RegisterCandidatesRequest>,
+    ) -> Result<Response<pb::RegisterCandidatesResponse>, Status> {
+        let started = arrival(&request);
+        let state = &self.state;
+        let result = async {
+            let gate = admitted(&request)?;
+            let (permit, deadline) = (gate.take_permit()?, gate.deadline);
+            let pb::RegisterCandidatesRequest {
+                id,
+                source,
+                candidates,
+                options,
+            } = request.into_inner();
+            // the source shares the pass, so it counts against the batch limit
+            let max = state.limits.max_batch.saturating_sub(1);
+            if candidates.is_empty() || candidates.len() > max {
+                return Err(ServeError::Malformed {
+                    field: "candidates".into(),
+                    detail: format!(
+                        "{} candidates, expected 1..={max} (--max-batch minus the source)",
+                        candidates.len()
+                    ),
+                });
+            }
+            let (detect, settings) =
+                RegisterOptionsBody::from_proto(options).settings(&state.limits, true)?;
+            let job = |cloud| job_from_proto_cloud(&state.limits, &state.model, cloud, detect);
+            let source = job(source).map_err(|e| e.within("source."))?;
+            let candidates = candidates.into_iter().map(|c| job(Some(c))).collect();
+            let found = register::register_candidates(
+                state, permit, source, candidates, deadline, settings,
+            )
+            .await?;
+            let best = register::best_candidate(
+                found
+                    .results
+                    .iter()
+                    .map(|r| r.as_ref().ok().map(|(r, _, _)| r)),
+            );
+            let source_describe = found.source.timings.describe;
+            let source_count = found.source.points.len();
+            let results = found
+                .results
+                .iter()
+                .map(|r| match r {
+                    Ok((r, count, describe)) => pb::CandidateResult {
+                        registration: Some(register::to_proto(
+                            String::new(),
+                            r,
+                            found.detect_seconds,
+                            source_describe + describe,
+                            (source_count, *count),
+                            &state.model.version,
+                        )),
+                        error: None,
+                        score: register::candidate_score(r),
+                    },
+                    Err(e) => pb::CandidateResult {
+                        registration: None,
+                        error: Some(error_message(e)),
+                        score: 0.0,
+                    },
+                })
+                .collect();
+            Ok(pb::RegisterCandidatesResponse {
+                id,
+                results,
+                best: best.map(|b| b as u32),
+            })
+        }
+        .await;
+        self.finish("RegisterCandidates", started, &result);
+        result.map(Response::new).map_err(Status::from)
+    }
+
+    type RegisterStreamStream = OdometryStream;
+
+    async fn register_stream(
+        &self,
+        request: Request<Streaming<pb::RegisterStreamRequest>>,
+    ) -> Result<Response<Self::RegisterStreamStream>, Status> {
+        self.state.admission.check_open().map_err(Status::from)?;
+        let inbound = request.into_inner().take_until(self.state.stop.wait());
+        let service = self.clone();
+        // One cloud at a time: each registers onto the one before it.
+        let out = futures::stream::unfold(
+            (Box::pin(inbound), Odometry::new(), service),
+            |(mut inbound, mut odometry, service)| async move {
+                let item = match inbound.next().await? {
+                    Ok(request) => Ok(odometry_item(&service, &mut odometry, request).await),
+                    Err(status) => Err(status),
+                };
+                Some((item, (inbound, odometry, service)))
+            },
+        );
+        Ok(Response::new(Box::pin(out)))
     }
 
     async fn get_model(

@@ -29,6 +29,7 @@ use super::error::{ErrorBody, FailureReason};
 use super::health::Phase;
 use super::json;
 use super::linger::linger;
+use super::multipart;
 use super::request::{self, BinaryParams, parse_json};
 use super::state::AppState;
 
@@ -265,7 +266,21 @@ async fn register_one(
     let deadline = state.deadline(arrived, requested_deadline(request.headers())?);
     let permit = state.admission.try_acquire(1, &deadline)?;
     let (parts, body) = request.into_parts();
-    body_kind(&parts.headers, true)?;
+    let content_type = parts
+        .headers
+        .get(header::CONTENT_TYPE)
+        .and_then(|v| v.to_str().ok())
+        .unwrap_or("");
+    let boundary = match multipart::boundary(content_type) {
+        Some(b) => Some(b?),
+        None => {
+            body_kind(&parts.headers, true).map_err(|_| ServeError::UnsupportedMediaType {
+                got: content_type.to_string(),
+                expected: "application/json or multipart/form-data",
+            })?;
+            None
+        }
+    };
     let limits = &state.limits;
     let bytes = read_body(
         &parts.headers,
@@ -274,35 +289,43 @@ async fn register_one(
         limits.body_timeout_ms,
     )
     .await?;
-    let r: super::register::RegisterRequestBody = parse_json(&bytes)?;
-    let (detect, settings) = r.options.settings(limits, true)?;
-    let job = |points: Vec<[f32; 3]>, side: &str| {
-        if points.len() > limits.max_points {
-            return Err(ServeError::Cloud {
-                field: format!("{side}.points"),
+    let input = match boundary {
+        Some(boundary) => multipart::register_input(bytes, boundary, limits.max_points).await?,
+        None => {
+            let r: super::register::RegisterRequestBody = parse_json(&bytes)?;
+            let too_many = |n: usize, field: &str| ServeError::Cloud {
+                field: field.into(),
                 source: crate::cloud::CloudError::TooManyPoints {
-                    got: points.len(),
+                    got: n,
                     max: limits.max_points,
                 },
-            });
+            };
+            for (n, field) in [
+                (r.source.points.len(), "source.points"),
+                (r.target.points.len(), "target.points"),
+            ] {
+                if n > limits.max_points {
+                    return Err(too_many(n, field));
+                }
+            }
+            multipart::RegisterInput {
+                id: r.id,
+                source: crate::cloud::PointCloud::new(r.source.points),
+                target: crate::cloud::PointCloud::new(r.target.points),
+                options: r.options,
+                fields: ["source.points".into(), "target.points".into()],
+            }
         }
-        request::checked_job(
-            limits,
-            &state.model,
-            crate::cloud::PointCloud::new(points),
-            detect,
-            &format!("{side}.points"),
-        )
     };
-    let (source, target) = (
-        job(r.source.points, "source")?,
-        job(r.target.points, "target")?,
-    );
+    let (detect, settings) = input.options.settings(limits, true)?;
+    let [source_field, target_field] = &input.fields;
+    let source = request::checked_job(limits, &state.model, input.source, detect, source_field)?;
+    let target = request::checked_job(limits, &state.model, input.target, detect, target_field)?;
     let (registration, s, tg, detect_seconds) =
         super::register::register_clouds(state, permit, source, target, deadline, settings).await?;
     let counts = (s.points.len(), tg.points.len());
     Ok(super::register::RegisterResponseBody {
-        id: r.id,
+        id: input.id,
         registration,
         source_keypoints: counts.0,
         target_keypoints: counts.1,

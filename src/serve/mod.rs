@@ -19,6 +19,8 @@ pub mod limits;
 pub mod linger;
 pub mod metrics;
 pub mod model_info;
+pub mod multipart;
+pub mod odometry;
 pub mod pace;
 pub mod proto;
 pub mod register;

@@ -403,3 +403,87 @@ pub struct RegisterRequestBody {
     #[serde(default)]
     pub options: RegisterOptionsBody,
 }
+
+/// How candidates rank: RANSAC inliers of a converged registration, 0 otherwise.
+pub fn candidate_score(r: &Registration) -> f64 {
+    if r.converged { r.inliers as f64 } else { 0.0 }
+}
+
+/// The converged candidate with the highest score (the first among equals).
+pub fn best_candidate<'a>(
+    results: impl IntoIterator<Item = Option<&'a Registration>>,
+) -> Option<usize> {
+    let mut best: Option<(usize, f64)> = None;
+    for (i, r) in results.into_iter().enumerate() {
+        if let Some(r) = r.filter(|r| r.converged) {
+            let score = candidate_score(r);
+            if best.is_none_or(|(_, b)| score > b) {
+                best = Some((i, score));
+            }
+        }
+    }
+    best.map(|(i, _)| i)
+}
+
+/// What [`register_candidates`] found: the source's detection, and for each candidate its
+/// registration (or why it has none) with its keypoint count.
+pub struct CandidateOutcomes {
+    pub source: Keypoints,
+    pub results: Vec<Result<(Registration, usize, f64), ServeError>>,
+    pub detect_seconds: f64,
+}
+
+/// The source and every candidate detected in one pass, then the source registered onto each
+/// candidate in parallel on the blocking pool; a refused or failed candidate fails alone.
+pub async fn register_candidates(
+    state: &super::state::AppState,
+    permit: super::admission::Permit,
+    source: super::engine::Job,
+    candidates: Vec<Result<super::engine::Job, ServeError>>,
+    deadline: super::deadline::Deadline,
+    settings: PairSettings,
+) -> Result<CandidateOutcomes, ServeError> {
+    use rayon::prelude::*;
+    let t = std::time::Instant::now();
+    let mut inputs = Vec::with_capacity(candidates.len() + 1);
+    inputs.push(Ok(source));
+    inputs.extend(candidates);
+    let mut found = state
+        .detect_batch(permit, inputs, deadline)
+        .await?
+        .into_iter();
+    let source = found
+        .next()
+        .ok_or_else(|| ServeError::Internal("the source's detection is missing".into()))?
+        .map_err(|e| e.within("source."))?
+        .keypoints;
+    let targets: Vec<Result<Keypoints, ServeError>> = found
+        .enumerate()
+        .map(|(i, d)| {
+            d.map(|d| d.keypoints)
+                .map_err(|e| e.within(&format!("candidates[{i}].")))
+        })
+        .collect();
+    let detect_seconds = t.elapsed().as_secs_f64();
+    let (source, results) = tokio::task::spawn_blocking(move || {
+        let results: Vec<_> = targets
+            .into_par_iter()
+            .map(|t| {
+                let t = t?;
+                let r = register_detections(&source, &t, &settings)?;
+                Ok((r, t.points.len(), t.timings.describe))
+            })
+            .collect();
+        (source, results)
+    })
+    .await
+    .map_err(|e| ServeError::Internal(format!("registration task: {e}")))?;
+    for (r, _, _) in results.iter().flatten() {
+        state.metrics.observe_registration(&r.timings);
+    }
+    Ok(CandidateOutcomes {
+        source,
+        results,
+        detect_seconds,
+    })
+}

@@ -240,7 +240,9 @@ async fn a_reflection_only_client_like_grpcurl_discovers_and_calls_detect() {
             "DetectStream",
             "GetModel",
             "Register",
-            "RegisterFeatures"
+            "RegisterFeatures",
+            "RegisterCandidates",
+            "RegisterStream"
         ])
     );
     let mut client = server.client().await;
