@@ -11,14 +11,14 @@
 //! (query, neighbour) with its own normal, and the neighbours' SPFHs are those computed on the
 //! cloud. A query placed on a cloud point therefore gets exactly that point's descriptor.
 
-use std::collections::HashMap;
 use std::f64::consts::PI;
 
 use nalgebra::Vector3;
 use rayon::prelude::*;
 
 use super::error::{RegisterError, at_least, positive, same_len};
-use super::neighbours::CloudTree;
+use super::neighbours::{CloudTree, drop_farthest, nearer, take_nearest};
+use super::pair_bins::{LANES, Lanes, pair_bins};
 
 pub const FPFH_BINS: usize = 33;
 const SUB_BINS: usize = 11;
@@ -27,18 +27,19 @@ fn v3(p: &[f32; 3]) -> Vector3<f64> {
     Vector3::new(p[0] as f64, p[1] as f64, p[2] as f64)
 }
 
-/// Open3D's `ComputePairFeatures`: (theta, alpha, phi) of the Darboux frame from the point
-/// whose normal is closer to the connecting line; zeros when the pair is degenerate.
-fn pair_features(
+/// Open3D's `ComputePairFeatures` up to theta's atan2: (w·b, a·b, alpha, phi) of the Darboux
+/// frame from the point whose normal is closer to the connecting line; `None` when the pair is
+/// degenerate (Open3D's zeros).
+fn darboux(
     p1: &Vector3<f64>,
     n1: &Vector3<f64>,
     p2: &Vector3<f64>,
     n2: &Vector3<f64>,
-) -> [f64; 3] {
+) -> Option<[f64; 4]> {
     let mut dp = p2 - p1;
     let d = dp.norm();
     if d == 0.0 {
-        return [0.0; 3];
+        return None;
     }
     let (mut a, mut b) = (n1, n2);
     let angle1 = n1.dot(&dp) / d;
@@ -54,21 +55,35 @@ fn pair_features(
     let v = dp.cross(a);
     let vn = v.norm();
     if vn == 0.0 {
-        return [0.0; 3];
+        return None;
     }
     let v = v / vn;
     let w = a.cross(&v);
-    let alpha = v.dot(b);
-    let theta = w.dot(b).atan2(a.dot(b));
-    [theta, alpha, phi]
+    Some([w.dot(b), a.dot(b), v.dot(b), phi])
 }
 
-/// Bin index clamped to 0..11, as Open3D's `floor` then clamp.
+/// (theta, alpha, phi) as Open3D's `ComputePairFeatures`; zeros when the pair is degenerate.
+#[cfg(test)]
+fn pair_features(
+    p1: &Vector3<f64>,
+    n1: &Vector3<f64>,
+    p2: &Vector3<f64>,
+    n2: &Vector3<f64>,
+) -> [f64; 3] {
+    match darboux(p1, n1, p2, n2) {
+        Some([y, x, alpha, phi]) => [y.atan2(x), alpha, phi],
+        None => [0.0; 3],
+    }
+}
+
+/// Bin index clamped to 0..11, as Open3D's `floor` then clamp: truncation gives the same
+/// index after the clamp (below 0 either way is bin 0; NaN casts to 0), without libm's floor.
 fn bin(x: f64) -> usize {
-    (x.floor() as i64).clamp(0, SUB_BINS as i64 - 1) as usize
+    (x as i64).clamp(0, SUB_BINS as i64 - 1) as usize
 }
 
-/// SPFH of point `p` (normal `n`) over `neighbours` (its own index excluded by the caller).
+/// SPFH of point `p` (normal `n`) over `neighbours` (its own index excluded by the caller),
+/// the pairs binned [`LANES`] at a time.
 fn spfh_of(
     p: &Vector3<f64>,
     n: &Vector3<f64>,
@@ -81,21 +96,38 @@ fn spfh_of(
         return h;
     }
     let incr = 100.0 / neighbours.len() as f64;
-    for &(j, _) in neighbours {
-        let f = pair_features(p, n, &v3(&points[j]), &v3(&normals[j]));
-        h[bin(11.0 * (f[0] + PI) / (2.0 * PI))] += incr;
-        h[SUB_BINS + bin(11.0 * (f[1] + 1.0) * 0.5)] += incr;
-        h[2 * SUB_BINS + bin(11.0 * (f[2] + 1.0) * 0.5)] += incr;
+    let mut lanes = Lanes::default();
+    let mut bins = [[0.0; LANES]; 3];
+    for chunk in neighbours.chunks(LANES) {
+        for (l, &(j, _)) in chunk.iter().enumerate() {
+            for k in 0..3 {
+                lanes.p[k][l] = points[j][k] as f64;
+                lanes.n[k][l] = normals[j][k] as f64;
+            }
+        }
+        pair_bins([p.x, p.y, p.z], [n.x, n.y, n.z], &lanes, &mut bins);
+        for (l, &(j, _)) in chunk.iter().enumerate() {
+            let theta = if bins[0][l] < 0.0 {
+                // atan2's signed zeros decide the side
+                let [y, x, _, _] = darboux(p, n, &v3(&points[j]), &v3(&normals[j]))
+                    .unwrap_or([0.0, 1.0, 0.0, 0.0]);
+                bin(11.0 * (y.atan2(x) + PI) / (2.0 * PI))
+            } else {
+                bins[0][l] as usize
+            };
+            h[theta] += incr;
+            h[SUB_BINS + bins[1][l] as usize] += incr;
+            h[2 * SUB_BINS + bins[2][l] as usize] += incr;
+        }
     }
     h
 }
 
-/// Open3D's neighbour list of cloud point `i` minus neighbour 0 (the point itself).
+/// Open3D's neighbour list of cloud point `i` minus neighbour 0 (the point itself), unordered:
+/// a histogram only counts its neighbours.
 fn cloud_neighbours(tree: &CloudTree, i: usize, radius: f64, max_nn: usize) -> Vec<(usize, f64)> {
-    let mut nb = tree.hybrid(&tree.points()[i], radius, max_nn);
-    if !nb.is_empty() {
-        nb.remove(0);
-    }
+    let mut nb = tree.ball(&tree.points()[i], radius, max_nn);
+    take_nearest(&mut nb);
     nb
 }
 
@@ -209,32 +241,132 @@ pub fn fpfh_at_queries(
     let neighbours: Vec<Vec<(usize, f64)>> = queries
         .par_iter()
         .map(|q| {
-            let mut nb = tree.hybrid(q, radius, max_nn);
-            if nb.first().is_some_and(|&(_, d2)| d2 == 0.0) {
-                nb.remove(0);
-            } else {
-                nb.truncate(max_nn - 1);
+            let mut nb = tree.ball(q, radius, max_nn);
+            match take_nearest(&mut nb) {
+                // the query sits on a cloud point: that point is neighbour 0
+                Some((_, 0.0)) => {}
+                Some(nearest) => {
+                    nb.push(nearest);
+                    if nb.len() == max_nn {
+                        drop_farthest(&mut nb);
+                    }
+                }
+                None => {}
             }
             nb
         })
         .collect();
-    // SPFH only on the cloud points some query touches: 256 keypoints need a few thousand
-    let mut needed: Vec<usize> = neighbours.iter().flatten().map(|&(j, _)| j).collect();
-    needed.sort_unstable();
-    needed.dedup();
-    let spfh: HashMap<usize, [f64; FPFH_BINS]> = needed
-        .par_iter()
-        .map(|&j| (j, cloud_spfh(&tree, cloud_normals, j, radius, max_nn)))
-        .collect();
+    let spfh = needed_spfh(&tree, cloud_normals, queries, &neighbours, radius, max_nn);
     Ok(queries
         .par_iter()
         .zip(query_normals.par_iter())
         .zip(neighbours.par_iter())
         .map(|((q, n), nb)| {
             let own = spfh_of(&v3(q), &v3(n), cloud_points, cloud_normals, nb);
-            combine(&own, nb, |j| spfh[&j])
+            combine(&own, nb, |j| spfh.of(j))
         })
         .collect())
+}
+
+/// Squared distances from `p` to the points with coordinates `xyz`, as [`super::neighbours::dist2`].
+#[multiversion::multiversion(targets("x86_64+avx512f+avx512vl+avx2+fma", "x86_64+avx2+fma"))]
+fn squared_distances(p: [f64; 3], xyz: [&[f64]; 3], out: &mut [f64]) {
+    let [xs, ys, zs] = xyz;
+    for (k, o) in out.iter_mut().enumerate() {
+        // the point minus the candidate, as dist2(point, candidate) orders the subtraction
+        let (dx, dy, dz) = (p[0] - xs[k], p[1] - ys[k], p[2] - zs[k]);
+        *o = dx * dx + dy * dy + dz * dz;
+    }
+}
+
+/// SPFHs of the cloud points some query touches (256 keypoints need about 10,000), found by
+/// slot; each point's own neighbours come from a brute-force scan of the ball of twice the
+/// radius around the first query that touched it, which holds them all (6x cheaper than a
+/// tree search a point, and the same neighbour set).
+struct NeededSpfh {
+    slot: Vec<u32>,
+    histograms: Vec<[f64; FPFH_BINS]>,
+}
+
+impl NeededSpfh {
+    fn of(&self, j: usize) -> [f64; FPFH_BINS] {
+        self.histograms[self.slot[j] as usize]
+    }
+}
+
+fn needed_spfh(
+    tree: &CloudTree,
+    normals: &[[f32; 3]],
+    queries: &[[f32; 3]],
+    neighbours: &[Vec<(usize, f64)>],
+    radius: f64,
+    max_nn: usize,
+) -> NeededSpfh {
+    let points = tree.points();
+    // each needed point joins the group of the first query that touched it
+    let mut slot = vec![u32::MAX; points.len()];
+    let mut groups: Vec<Vec<usize>> = vec![Vec::new(); queries.len()];
+    let mut count = 0u32;
+    for (g, nb) in neighbours.iter().enumerate() {
+        for &(j, _) in nb {
+            if slot[j] == u32::MAX {
+                slot[j] = count;
+                count += 1;
+                groups[g].push(j);
+            }
+        }
+    }
+    let r2 = radius * radius;
+    let per_group: Vec<Vec<[f64; FPFH_BINS]>> = groups
+        .par_iter()
+        .enumerate()
+        .map(|(g, members)| {
+            if members.is_empty() {
+                return Vec::new();
+            }
+            // |c - j| < r and |j - q| < r give |c - q| < 2r; the margin covers rounding
+            let ball = tree.ball(&queries[g], 2.0 * radius * (1.0 + 1e-9), usize::MAX);
+            let (xs, ys, zs): (Vec<f64>, Vec<f64>, Vec<f64>) = ball
+                .iter()
+                .map(|&(c, _)| {
+                    let p = points[c];
+                    (p[0] as f64, p[1] as f64, p[2] as f64)
+                })
+                .collect();
+            let mut nb = Vec::with_capacity(ball.len());
+            let mut d2 = vec![0.0; ball.len()];
+            members
+                .iter()
+                .map(|&j| {
+                    let p = points[j];
+                    // distances in one pass that vectorises, then the few within the radius
+                    squared_distances(
+                        [p[0] as f64, p[1] as f64, p[2] as f64],
+                        [&xs, &ys, &zs],
+                        &mut d2,
+                    );
+                    // branch-free compaction: write every candidate, keep those within
+                    nb.resize(ball.len() + 1, (0, 0.0));
+                    let mut kept = 0;
+                    for (&(c, _), &d) in ball.iter().zip(&d2) {
+                        nb[kept] = (c, d);
+                        kept += (d < r2) as usize;
+                    }
+                    nb.truncate(kept);
+                    if nb.len() > max_nn {
+                        nb.select_nth_unstable_by(max_nn - 1, nearer);
+                        nb.truncate(max_nn);
+                    }
+                    // neighbour 0, the point itself, is not its own pair
+                    take_nearest(&mut nb);
+                    spfh_of(&v3(&p), &v3(&normals[j]), points, normals, &nb)
+                })
+                .collect()
+        })
+        .collect();
+    // slots were handed out group by group, in member order
+    let histograms = per_group.into_iter().flatten().collect();
+    NeededSpfh { slot, histograms }
 }
 
 #[cfg(test)]

@@ -14,6 +14,9 @@ pub struct IcpOptions {
     pub max_iterations: usize,
     /// Stop when the update's rotation (rad) and translation (m) norms both fall below this.
     pub min_update: f64,
+    /// Or when fitness and inlier RMSE both change by less than this fraction in an iteration
+    /// (Open3D's `relative_fitness` and `relative_rmse`, 1e-6 there too).
+    pub relative_change: f64,
 }
 
 impl Default for IcpOptions {
@@ -22,6 +25,7 @@ impl Default for IcpOptions {
             max_correspondence_distance: 1.0,
             max_iterations: 30,
             min_update: 1e-6,
+            relative_change: 1e-6,
         }
     }
 }
@@ -35,6 +39,9 @@ pub struct IcpResult {
     /// RMS point-to-point distance over those correspondences.
     pub inlier_rmse: f64,
     pub iterations: usize,
+    /// Open3D's information matrix at the final pose, from the final correspondences (as
+    /// [`information_matrix`] gives it, without a second search).
+    pub information: Matrix6<f64>,
 }
 
 fn transformed(t: &Matrix4<f64>, p: &[f32; 3]) -> Vector3<f64> {
@@ -127,9 +134,10 @@ pub fn icp_point_to_plane(
     let tree = CloudTree::new(target);
     let mut t = *init;
     let mut iterations = 0;
+    let mut corr = correspondences(source, &tree, &t, options.max_correspondence_distance);
+    let mut last = fitness_rmse(source.len(), &corr);
     while iterations < options.max_iterations {
         iterations += 1;
-        let corr = correspondences(source, &tree, &t, options.max_correspondence_distance);
         // residual r = (T s - q)·n; Jacobian [(T s) × n, n], rotation first as Open3D
         let mut jtj = Matrix6::<f64>::zeros();
         let mut jtr = Vector6::<f64>::zeros();
@@ -147,19 +155,24 @@ pub fn icp_point_to_plane(
             break;
         };
         t = twist_to_matrix(&x) * t;
+        corr = correspondences(source, &tree, &t, options.max_correspondence_distance);
+        let now = fitness_rmse(source.len(), &corr);
         let small = x.fixed_rows::<3>(0).norm() < options.min_update
             && x.fixed_rows::<3>(3).norm() < options.min_update;
-        if small {
+        let relative = |a: f64, b: f64| (a - b).abs() <= options.relative_change * b.abs();
+        let settled = relative(now.0, last.0) && relative(now.1, last.1);
+        last = now;
+        if small || settled {
             break;
         }
     }
-    let corr = correspondences(source, &tree, &t, options.max_correspondence_distance);
-    let (fitness, inlier_rmse) = fitness_rmse(source.len(), &corr);
+    let (fitness, inlier_rmse) = last;
     Ok(IcpResult {
         transform: t,
         fitness,
         inlier_rmse,
         iterations,
+        information: information_at(corr.iter().map(|c| &target[c.1])),
     })
 }
 

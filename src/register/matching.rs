@@ -25,8 +25,21 @@ pub struct Correspondence {
     pub distance: f32,
 }
 
+/// Squared distance in 16 partial sums, which vectorise (one running sum is a chain of D
+/// dependent adds: SHOT's 352 took 12 ms for 256 x 256 pairs).
 fn sq_dist<const D: usize>(a: &[f32; D], b: &[f32; D]) -> f32 {
-    a.iter().zip(b).map(|(x, y)| (x - y) * (x - y)).sum()
+    const L: usize = 16;
+    let mut acc = [0.0f32; L];
+    let (ca, ra) = a.as_chunks::<L>();
+    let (cb, rb) = b.as_chunks::<L>();
+    for (x, y) in ca.iter().zip(cb) {
+        for l in 0..L {
+            let d = x[l] - y[l];
+            acc[l] += d * d;
+        }
+    }
+    let tail: f32 = ra.iter().zip(rb).map(|(x, y)| (x - y) * (x - y)).sum();
+    acc.iter().sum::<f32>() + tail
 }
 
 /// Index and squared distance of the nearest and second nearest of `pool` to `q`.

@@ -10,6 +10,7 @@ pub mod matching;
 pub mod neighbours;
 pub mod normals;
 pub mod pair;
+pub mod pair_bins;
 pub mod ransac;
 pub mod shot;
 pub mod umeyama;
@@ -134,17 +135,11 @@ pub fn register_features<const D: usize>(
                 &found.transform,
                 &r.icp,
             )?;
-            let info = icp::information_matrix(
-                r.source,
-                r.target,
-                &icp.transform,
-                r.icp.max_correspondence_distance,
-            );
             (
                 icp.transform,
                 Some(icp.fitness),
                 Some(icp.inlier_rmse),
-                info,
+                icp.information,
             )
         }
         // without clouds the inlier keypoints' target positions stand in for the cloud

@@ -19,6 +19,24 @@ pub fn dist2(a: &[f32; 3], b: &[f32; 3]) -> f64 {
     dx * dx + dy * dy + dz * dz
 }
 
+/// Nearest first, ties by index: the order Open3D's searches give.
+pub fn nearer(a: &(usize, f64), b: &(usize, f64)) -> std::cmp::Ordering {
+    a.1.total_cmp(&b.1).then(a.0.cmp(&b.0))
+}
+
+/// Removes the nearest of `found` (the first of [`nearer`]) and returns it.
+pub fn take_nearest(found: &mut Vec<(usize, f64)>) -> Option<(usize, f64)> {
+    let (i, _) = found.iter().enumerate().min_by(|a, b| nearer(a.1, b.1))?;
+    Some(found.swap_remove(i))
+}
+
+/// Removes the farthest of `found` (the last of [`nearer`]).
+pub fn drop_farthest(found: &mut Vec<(usize, f64)>) {
+    if let Some((i, _)) = found.iter().enumerate().max_by(|a, b| nearer(a.1, b.1)) {
+        found.swap_remove(i);
+    }
+}
+
 impl<'a> CloudTree<'a> {
     pub fn new(points: &'a [[f32; 3]]) -> Self {
         let tree = if points.is_empty() {
@@ -68,8 +86,39 @@ impl<'a> CloudTree<'a> {
             .map(|i| (i, dist2(at, &self.points[i])))
             .filter(|&(_, d)| d < r2)
             .collect();
-        found.sort_unstable_by(|a, b| a.1.total_cmp(&b.1).then(a.0.cmp(&b.0)));
+        found.sort_unstable_by(nearer);
         found.truncate(max_nn);
+        found
+    }
+
+    /// The same points as [`Self::hybrid`] in no particular order (but the same order for the
+    /// same query): the ball's points unsorted, cut to the `max_nn` nearest by selection, for
+    /// histograms that only count their neighbours (3x cheaper than the ordered search).
+    pub fn ball(&self, at: &[f32; 3], radius: f64, max_nn: usize) -> Vec<(usize, f64)> {
+        let Some(tree) = &self.tree else {
+            return Vec::new();
+        };
+        if max_nn == 0 {
+            return Vec::new();
+        }
+        let loose = (radius * (1.0 + 1e-5) + 1e-6) as f32;
+        let r2 = radius * radius;
+        let mut found: Vec<(usize, f64)> = tree
+            .query(at)
+            .within::<SquaredEuclidean<f32>>(loose * loose)
+            .unsorted()
+            .execute()
+            .iter()
+            .map(|r| {
+                let i = r.item as usize;
+                (i, dist2(at, &self.points[i]))
+            })
+            .filter(|&(_, d)| d < r2)
+            .collect();
+        if found.len() > max_nn {
+            found.select_nth_unstable_by(max_nn - 1, nearer);
+            found.truncate(max_nn);
+        }
         found
     }
 

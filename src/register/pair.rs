@@ -43,7 +43,7 @@ impl Default for PairSettings {
             refine: true,
             icp: IcpOptions::default(),
             rule: ConvergenceRule::default(),
-            icp_source_points: 8192,
+            icp_source_points: 4096,
         }
     }
 }
