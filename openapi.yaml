@@ -291,8 +291,10 @@ components:
     Overloaded:
       description: >-
         Shed at once, before the body is read: more than --max-concurrent clouds in flight
-        (error_type overloaded), or the clouds already admitted would, at the measured seconds a
-        cloud, outlast the request's deadline (error_type deadline_unreachable)
+        (error_type overloaded), or the clouds already admitted ahead of this one (the queue)
+        would, at the measured seconds a cloud, outlast the request's deadline (error_type
+        deadline_unreachable). Retry after Retry-After, here or on another replica. A deadline
+        the work itself cannot meet with nothing queued is a 504 deadline_too_short instead.
       headers:
         Retry-After: { $ref: "#/components/headers/RetryAfter" }
         x-usip-error-type: { $ref: "#/components/headers/ErrorType" }
@@ -313,7 +315,11 @@ components:
         application/json:
           schema: { $ref: "#/components/schemas/Error" }
     DeadlineExceeded:
-      description: The deadline passed before the answer was ready
+      description: >-
+        The deadline passed before the answer was ready (error_type deadline_exceeded), or, at
+        once and before the body is read, the deadline is shorter than the work itself takes
+        at the fastest pace this server has measured, with nothing queued (error_type
+        deadline_too_short): a retry fails the same way, a longer deadline does not.
       headers:
         x-usip-error-type: { $ref: "#/components/headers/ErrorType" }
       content:
@@ -552,5 +558,5 @@ components:
           enum: [empty_cloud, record_length, non_finite, too_few_points, too_many_points, invalid_cloud,
                  keypoint_count, sigma_threshold, nms_radius, unknown_layout, malformed, body_too_large,
                  body_timeout, batch_too_large, unsupported_media_type, unauthenticated, overloaded,
-                 deadline_unreachable, unavailable, deadline_exceeded, internal]
+                 deadline_unreachable, unavailable, deadline_exceeded, deadline_too_short, internal]
         status: { type: integer, description: The HTTP status }

@@ -10,6 +10,8 @@ mod external_clients;
 mod harness;
 #[path = "integration/load.rs"]
 mod load;
+#[path = "integration/python_client.rs"]
+mod python_client;
 #[path = "integration/register_api.rs"]
 mod register_api;
 #[path = "integration/registration.rs"]

@@ -2,12 +2,15 @@
 
 use serde::{Deserialize, Serialize};
 
-/// The limits a registration must meet; the defaults are placeholders until measured.
+/// The limits a registration must meet, measured on held-out simulated pairs
+/// (docs/registration.md).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct ConvergenceRule {
     pub min_inliers: usize,
     pub min_inlier_ratio: f64,
-    /// Checked only when ICP ran.
+    /// Checked only when ICP ran. 0.8: on 250 simulated pairs 9-10 m apart every pose that ICP
+    /// settled into a wrong place (7 m and more off) had at most 0.792, every right one but one
+    /// at least 0.796; on the other 250 it left no wrong pose and cost 1 right one of 395.
     pub min_fitness: f64,
     /// The weakest direction's share of the target's surface normals ([`constraint`]), checked
     /// only when ICP ran: a plane or a corridor leaves a translation free, so any pose along it
@@ -46,7 +49,7 @@ impl Default for ConvergenceRule {
         Self {
             min_inliers: 10,
             min_inlier_ratio: 0.05,
-            min_fitness: 0.3,
+            min_fitness: 0.8,
             min_constraint: 0.01,
         }
     }
@@ -140,7 +143,7 @@ mod tests {
 
     #[test]
     fn passes_at_the_limits() {
-        let v = judge(&ConvergenceRule::default(), 10, 0.05, Some(0.3));
+        let v = judge(&ConvergenceRule::default(), 10, 0.05, Some(0.8));
         assert!(v.converged, "{}", v.reason);
     }
 
@@ -150,7 +153,7 @@ mod tests {
         assert!(!v.converged);
         assert_eq!(
             v.reason,
-            "below limit: inliers 9 (limit 10), fitness 0.1000 (limit 0.3)"
+            "below limit: inliers 9 (limit 10), fitness 0.1000 (limit 0.8)"
         );
         let v = judge(&ConvergenceRule::default(), 50, 0.01, None);
         assert_eq!(v.reason, "below limit: inlier_ratio 0.0100 (limit 0.05)");

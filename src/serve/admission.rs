@@ -20,7 +20,13 @@ pub struct Admission {
     readiness: Arc<Readiness>,
     in_flight: IntGauge,
     pace: Arc<Pace>,
+    /// When an idle server last computed a request whose deadline looked too short anyway.
+    last_probe: Arc<std::sync::Mutex<Option<Instant>>>,
 }
+
+/// How often an idle server computes a request that looks too short anyway, so a fastest pace
+/// measured only across a stall (a SIGSTOP during the first passes) cannot refuse for good.
+const PROBE_EVERY: std::time::Duration = std::time::Duration::from_secs(1);
 
 /// The right to have some clouds in flight; freed when dropped. Only [`Admission`] makes one,
 /// and the engine's submit API takes it by value, so no request path can skip admission.
@@ -66,7 +72,19 @@ impl Admission {
             readiness,
             in_flight,
             pace,
+            last_probe: Arc::new(std::sync::Mutex::new(None)),
         }
+    }
+
+    /// True at most once a [`PROBE_EVERY`].
+    fn probe_due(&self) -> bool {
+        let mut last = self.last_probe.lock().unwrap_or_else(|e| e.into_inner());
+        let now = Instant::now();
+        let due = last.is_none_or(|t| now.duration_since(t) >= PROBE_EVERY);
+        if due {
+            *last = Some(now);
+        }
+        due
     }
 
     /// A permit for `clouds` clouds, or at once UNAVAILABLE (not serving), RESOURCE_EXHAUSTED
@@ -108,6 +126,17 @@ impl Admission {
     fn check_reachable(&self, permit: &Permit, deadline: &Deadline) -> Result<(), ServeError> {
         let own = permit.clouds();
         let ahead = self.in_flight().saturating_sub(own);
+        // The work alone, at the fastest pace seen, cannot fit: no queue is to blame and a
+        // retry fails the same way, so DEADLINE_EXCEEDED at once rather than overload.
+        if let Some(need) = self.pace.least_work(own)
+            && Instant::now() + need > deadline.reply_by()
+            && !(ahead == 0 && self.probe_due())
+        {
+            return Err(ServeError::DeadlineTooShort {
+                budget_ms: deadline.budget_ms(),
+                need_ms: need.as_millis().try_into().unwrap_or(u64::MAX),
+            });
+        }
         // Nothing ahead, so the queue is not why it would be late; and a pace measured across a
         // stall (SIGSTOP, a paused VM) would otherwise refuse every arrival, with no pass left
         // to measure a better one.
@@ -173,15 +202,21 @@ impl Admission {
 mod tests {
     use super::*;
 
-    #[tokio::test]
-    async fn a_stale_pace_never_refuses_an_arrival_with_nothing_ahead() {
+    async fn admission(pace: &Arc<Pace>) -> Admission {
         let readiness = Arc::new(Readiness::new().await);
         readiness.set_serving().await;
         let gauge = IntGauge::new("in_flight", "test").unwrap();
+        Admission::new(4, readiness, gauge, pace.clone())
+    }
+
+    #[tokio::test]
+    async fn a_stale_pace_never_refuses_an_arrival_with_nothing_ahead() {
         let pace = Arc::new(Pace::new(1));
-        // A pass that spanned a 5 s stall: at this pace no 1 s deadline is reachable.
+        pace.record(0.03);
+        // A pass that spanned a 5 s stall: by the last pace no 1 s deadline is reachable, but
+        // the work itself (30 ms at the fastest) fits.
         pace.record(5.0);
-        let admission = Admission::new(4, readiness, gauge, pace);
+        let admission = admission(&pace).await;
         let deadline = Deadline::after(Instant::now(), std::time::Duration::from_secs(1));
         let first = admission
             .try_acquire(1, &deadline)
@@ -191,5 +226,27 @@ mod tests {
         assert_eq!(e.reason(), "deadline_unreachable");
         drop(first);
         assert!(admission.try_acquire(1, &deadline).is_ok());
+    }
+
+    #[tokio::test]
+    async fn a_deadline_under_the_work_itself_is_too_short_with_a_probe_a_second() {
+        let pace = Arc::new(Pace::new(1));
+        let admission = admission(&pace).await;
+        let short = || Deadline::after(Instant::now(), std::time::Duration::from_millis(100));
+        assert!(admission.try_acquire(1, &short()).is_ok(), "nothing measured yet");
+        pace.record(0.4);
+        // The first too-short arrival at an idle server is computed anyway (it re-measures a
+        // pace that may be a stall's); the next within the second are refused at once.
+        let probe = admission.try_acquire(1, &short()).expect("the probe");
+        let e = admission.try_acquire(1, &short()).unwrap_err();
+        assert_eq!(e.reason(), "deadline_too_short");
+        assert_eq!(e.grpc_code(), tonic::Code::DeadlineExceeded);
+        assert!(e.to_string().contains("at least 400 ms"), "{e}");
+        drop(probe);
+        let e = admission.try_acquire(1, &short()).unwrap_err();
+        assert_eq!(e.reason(), "deadline_too_short");
+        // a deadline the work fits is admitted
+        let long = Deadline::after(Instant::now(), std::time::Duration::from_secs(2));
+        assert!(admission.try_acquire(1, &long).is_ok());
     }
 }

@@ -46,6 +46,10 @@ pub enum ServeError {
         "deadline: the queue ahead needs about {wait_ms} ms, more than the deadline of {budget_ms} ms allows; retry after {RETRY_AFTER_S} s or with a longer deadline"
     )]
     DeadlineUnreachable { budget_ms: u64, wait_ms: u64 },
+    #[error(
+        "deadline: {budget_ms} ms is less than the work itself takes here (at least {need_ms} ms with nothing queued); retrying will not help, a longer deadline will"
+    )]
+    DeadlineTooShort { budget_ms: u64, need_ms: u64 },
     #[error("server unavailable: {0}")]
     Unavailable(&'static str),
     #[error("deadline of {budget_ms} ms exceeded {stage}")]
@@ -92,6 +96,7 @@ impl ServeError {
             Self::DeadlineUnreachable { .. } => "deadline_unreachable",
             Self::Unavailable(_) => "unavailable",
             Self::DeadlineExceeded { .. } => "deadline_exceeded",
+            Self::DeadlineTooShort { .. } => "deadline_too_short",
             Self::Internal(_) => "internal",
         }
     }
@@ -120,7 +125,9 @@ impl ServeError {
                 StatusCode::TOO_MANY_REQUESTS
             }
             Self::Unavailable(_) => StatusCode::SERVICE_UNAVAILABLE,
-            Self::DeadlineExceeded { .. } => StatusCode::GATEWAY_TIMEOUT,
+            Self::DeadlineExceeded { .. } | Self::DeadlineTooShort { .. } => {
+                StatusCode::GATEWAY_TIMEOUT
+            }
             Self::Internal(_) => StatusCode::INTERNAL_SERVER_ERROR,
         }
     }
@@ -138,9 +145,9 @@ impl ServeError {
                 tonic::Code::ResourceExhausted
             }
             Self::Unavailable(_) => tonic::Code::Unavailable,
-            Self::DeadlineExceeded { .. } | Self::BodyTimeout { .. } => {
-                tonic::Code::DeadlineExceeded
-            }
+            Self::DeadlineExceeded { .. }
+            | Self::DeadlineTooShort { .. }
+            | Self::BodyTimeout { .. } => tonic::Code::DeadlineExceeded,
             _ => tonic::Code::InvalidArgument,
         }
     }

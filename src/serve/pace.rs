@@ -14,6 +14,9 @@ pub const ADMISSION_MARGIN: f64 = 2.0;
 pub struct Pace {
     /// f64 bits of the seconds a cloud to reckon with; 0 until the engine has measured one.
     seconds_per_cloud: AtomicU64,
+    /// f64 bits of the fastest seconds a cloud measured (u64::MAX until one is): a stall can
+    /// slow the last pass but never this, so a deadline under it is too short for the work.
+    fastest: AtomicU64,
     /// Forward passes the engine runs at once, which share the work ahead.
     passes: usize,
 }
@@ -22,6 +25,7 @@ impl Pace {
     pub fn new(passes: usize) -> Self {
         Self {
             seconds_per_cloud: AtomicU64::new(0),
+            fastest: AtomicU64::new(u64::MAX),
             passes: passes.max(1),
         }
     }
@@ -30,7 +34,21 @@ impl Pace {
         if seconds_per_cloud.is_finite() && seconds_per_cloud > 0.0 {
             self.seconds_per_cloud
                 .store(seconds_per_cloud.to_bits(), Ordering::Relaxed);
+            // positive finite f64s order as their bits do
+            self.fastest
+                .fetch_min(seconds_per_cloud.to_bits(), Ordering::Relaxed);
         }
+    }
+
+    /// The least time `own` clouds can take with nothing ahead of them: the fastest pace
+    /// measured, a pass a cloud, the passes side by side; None before a measurement.
+    pub fn least_work(&self, own: usize) -> Option<Duration> {
+        let bits = self.fastest.load(Ordering::Relaxed);
+        if bits == u64::MAX {
+            return None;
+        }
+        let rounds = own.max(1).div_ceil(self.passes);
+        Duration::try_from_secs_f64(f64::from_bits(bits) * rounds as f64).ok()
     }
 
     pub fn seconds_per_cloud(&self) -> Option<f64> {
@@ -63,5 +81,19 @@ mod tests {
         pace.record(f64::NAN);
         pace.record(-1.0);
         assert_eq!(pace.seconds_per_cloud(), Some(0.2), "nonsense is ignored");
+    }
+
+    #[test]
+    fn the_least_work_is_the_fastest_pace_and_a_stall_does_not_raise_it() {
+        let pace = Pace::new(2);
+        assert_eq!(pace.least_work(1), None, "nothing measured yet");
+        pace.record(0.03);
+        pace.record(5.0); // a pass across a SIGSTOP
+        assert_eq!(pace.seconds_per_cloud(), Some(5.0));
+        let ms = |d: Duration| (d.as_secs_f64() * 1e3).round();
+        assert_eq!(ms(pace.least_work(1).unwrap()), 30.0);
+        // two clouds run side by side on two passes; three need a second round
+        assert_eq!(ms(pace.least_work(2).unwrap()), 30.0);
+        assert_eq!(ms(pace.least_work(3).unwrap()), 60.0);
     }
 }

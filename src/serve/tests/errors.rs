@@ -588,6 +588,45 @@ async fn engine_that_knows_a_cloud_takes_200_ms() -> (
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_deadline_under_the_work_itself_is_a_deadline_error_at_once_not_overload() {
+    let (f, c) = engine_that_knows_a_cloud_takes_200_ms().await;
+    // The first such arrival at an idle server is its once-a-second probe: computed anyway.
+    let mut probe = tonic::Request::new(request("probe", &cloud(30, 4), None));
+    probe.set_timeout(Duration::from_millis(100));
+    let _ = c.clone().detect(probe).await;
+    let mut d = tonic::Request::new(request("d", &cloud(30, 5), None));
+    d.set_timeout(Duration::from_millis(100));
+    let started = std::time::Instant::now();
+    let s = c.clone().detect(d).await.unwrap_err();
+    check_status(
+        &s,
+        Code::DeadlineExceeded,
+        "deadline_too_short",
+        &["100 ms", "at least 200 ms"],
+    );
+    assert!(
+        s.metadata().get("grpc-retry-pushback-ms").is_none(),
+        "a retry cannot help"
+    );
+    assert!(started.elapsed() < Duration::from_millis(80), "at once");
+    let r = f
+        .http
+        .post(f.url("/v1/detect"))
+        .header("content-type", "application/octet-stream")
+        .header("x-request-timeout-ms", "100")
+        .body(encode_cloud(&cloud(30, 6), Layout::Xyzi))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status(), StatusCode::GATEWAY_TIMEOUT);
+    assert!(r.headers().get("retry-after").is_none());
+    let body: ErrorBody = r.json().await.unwrap();
+    assert_eq!(body.error_type, "deadline_too_short");
+    // warm-up, first and the probe at most; never d or the HTTP cloud
+    assert!(f.detector.clouds.load(std::sync::atomic::Ordering::SeqCst) <= 3);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_deadline_the_queue_cannot_meet_is_shed_on_arrival_and_never_computed() {
     let (f, c) = engine_that_knows_a_cloud_takes_200_ms().await;
     // Three clouds with time to wait: about 600 ms of work ahead of the next arrival.

@@ -1,0 +1,294 @@
+"""`Client` (blocking) and `AsyncClient` (asyncio) for the usip keypoint detection service."""
+
+from __future__ import annotations
+
+import asyncio
+from typing import Any, Dict, Iterable, List, Literal, Optional, Sequence, Tuple, Union
+
+from . import _cloud, _grpc, _options
+from ._cloud import CloudLike
+from ._http import HttpTransport
+from .errors import UsipError
+from .types import DetectResult, Limits, ModelInfo, Registration
+
+Transport = Literal["grpc", "http"]
+Errors = Literal["raise", "return"]
+Outcome = Union[DetectResult, UsipError]
+
+#: Bytes kept free under the server's max_body_bytes when a batch is split.
+_BODY_MARGIN = 64 << 10
+
+
+def plan_chunks(sizes: Sequence[int], max_items: int, max_bytes: int) -> List[List[int]]:
+    """Consecutive runs of item indices, each at most `max_items` long and `max_bytes` big
+    (an item bigger than that alone goes alone, for the server to refuse)."""
+    chunks: List[List[int]] = []
+    current: List[int] = []
+    total = 0
+    for i, size in enumerate(sizes):
+        if current and (len(current) >= max_items or total + size > max_bytes):
+            chunks.append(current)
+            current, total = [], 0
+        current.append(i)
+        total += size
+    if current:
+        chunks.append(current)
+    return chunks
+
+
+def _settle(results: List[Outcome], errors: Errors) -> List[Any]:
+    if errors == "raise":
+        for r in results:
+            if isinstance(r, UsipError):
+                raise r
+    return results
+
+
+def _check_errors(errors: str) -> None:
+    if errors not in ("raise", "return"):
+        raise ValueError(f"errors must be 'raise' or 'return', got {errors!r}")
+
+
+class _Common:
+    _transport_kind: str
+
+    def __init__(self, target: str, *, transport: Transport = "grpc", api_key: Optional[str] = None,
+                 tls: bool = False, root_certificates: Any = None, private_key: Any = None,
+                 certificate_chain: Any = None, timeout: Optional[float] = None,
+                 max_retries: int = 4,
+                 channel_options: Optional[Sequence[Tuple[str, Any]]] = None) -> None:
+        if transport not in ("grpc", "http"):
+            raise ValueError(f"transport must be 'grpc' or 'http', got {transport!r}")
+        self.target = target
+        self.transport = transport
+        self.timeout = timeout
+        self._kw: Dict[str, Any] = dict(
+            api_key=api_key, tls=tls, root_certificates=root_certificates,
+            private_key=private_key, certificate_chain=certificate_chain,
+            max_retries=max_retries, channel_options_=channel_options)
+        self._limits: Optional[Limits] = None
+
+    def _timeout(self, timeout: Optional[float]) -> Optional[float]:
+        return self.timeout if timeout is None else timeout
+
+    def _prepare(self, clouds: Iterable[CloudLike], ids: Optional[Sequence[str]],
+                 opts: Dict[str, Any]) -> Tuple[List[Any], List[int]]:
+        items, sizes = [], []
+        clouds = list(clouds)
+        if ids is not None and len(ids) != len(clouds):
+            raise ValueError(f"{len(ids)} ids for {len(clouds)} clouds")
+        for i, c in enumerate(clouds):
+            layout, data = _cloud.encode(c)
+            id = str(ids[i]) if ids is not None else str(i)
+            if self.transport == "grpc":
+                item: Any = _grpc.detect_request(id, layout, data, opts)
+                sizes.append(_grpc._Base.size(item))
+            else:
+                item = HttpTransport.batch_item(id, layout, data, opts)
+                sizes.append(HttpTransport.size(item))
+            items.append(item)
+        return items, sizes
+
+    def _chunks(self, sizes: List[int], limits: Limits) -> List[List[int]]:
+        max_bytes = max(limits.max_body_bytes - _BODY_MARGIN, 1)
+        return plan_chunks(sizes, max(limits.max_batch, 1), max_bytes)
+
+    @staticmethod
+    def _merge(chunk: List[int], got: List[Outcome], out: List[Optional[Outcome]]) -> None:
+        if len(got) != len(chunk):
+            raise UsipError("INTERNAL", "internal",
+                            f"the server answered {len(got)} results for {len(chunk)} clouds")
+        for i, r in zip(chunk, got):
+            out[i] = r.at(i) if isinstance(r, UsipError) else r
+
+
+class Client(_Common):
+    """A blocking client of `usip serve`.
+
+    target:     "host:port" (gRPC) or "host:port" / "http(s)://host:port" (HTTP).
+    transport:  "grpc" (default) or "http" (the JSON API, standard library only).
+    api_key:    sent as `authorization: Bearer <key>` (the server's --api-key).
+    tls:        TLS on (implied by an https:// target, root_certificates or certificate_chain);
+                root_certificates, private_key, certificate_chain: PEM bytes or file paths
+                (the latter two for mutual TLS); without root_certificates the system's CAs.
+    timeout:    default deadline of each call in seconds (None: the server's default deadline);
+                every method also takes `timeout=`.
+    max_retries: retries of a call: UNAVAILABLE (gRPC, via grpcio's retry policy; at most 4
+                because gRPC caps attempts at 5), RESOURCE_EXHAUSTED with server pushback;
+                HTTP 502/503/504, 429 with Retry-After, refused connections.
+    channel_options: extra grpcio channel options, e.g. [("grpc.ssl_target_name_override", "usip")].
+
+    Errors the server answers raise `UsipError(code, reason, message)`; bad arguments raise
+    TypeError / ValueError before anything is sent.
+    """
+
+    def __init__(self, target: str, **kw: Any) -> None:
+        super().__init__(target, **kw)
+        if self.transport == "grpc":
+            self._t: Any = _grpc.GrpcTransport(target, **self._kw)
+        else:
+            self._t = HttpTransport(target, **self._kw)
+
+    @property
+    def stub(self) -> Any:
+        """The generated `KeypointDetectorStub` (gRPC only), for the RPCs this client does not wrap."""
+        if self.transport != "grpc":
+            raise AttributeError("stub: only the gRPC transport has one")
+        return self._t.stub
+
+    def close(self) -> None:
+        self._t.close()
+
+    def __enter__(self) -> "Client":
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.close()
+
+    def model(self, *, timeout: Optional[float] = None) -> ModelInfo:
+        """The served model and the server's limits."""
+        info = self._t.model(self._timeout(timeout))
+        self._limits = info.limits
+        return info
+
+    def detect(self, cloud: CloudLike, keypoints: Optional[int] = None,
+               sigma_threshold: Optional[float] = None, nms_radius: Optional[float] = None,
+               seed: Optional[int] = None, descriptor: Optional[str] = None, *,
+               descriptor_radius: Optional[float] = None, id: str = "",
+               timeout: Optional[float] = None) -> DetectResult:
+        """Keypoints of one cloud: an (N, 3) / (N, 4) float array, or a KITTI `.bin` path/bytes.
+
+        keypoints: 1..=max_keypoints (server default 128); sigma_threshold: keep sigma below it;
+        nms_radius: metres (0 off); seed: equal inputs and seeds give equal keypoints;
+        descriptor: None, "fpfh" or "shot" (descriptor_radius in metres, default 1.5).
+        """
+        opts = _options.detect_options(keypoints, sigma_threshold, nms_radius, seed, descriptor,
+                                       descriptor_radius)
+        layout, data = _cloud.encode(cloud)
+        t = self._timeout(timeout)
+        if self.transport == "grpc":
+            return self._t.detect(_grpc.detect_request(id, layout, data, opts), t)
+        return self._t.detect(layout, data, opts, id, t)
+
+    def detect_many(self, clouds: Iterable[CloudLike], keypoints: Optional[int] = None,
+                    sigma_threshold: Optional[float] = None, nms_radius: Optional[float] = None,
+                    seed: Optional[int] = None, descriptor: Optional[str] = None, *,
+                    descriptor_radius: Optional[float] = None, ids: Optional[Sequence[str]] = None,
+                    errors: Errors = "raise", timeout: Optional[float] = None) -> List[Any]:
+        """Keypoints of several clouds with the same options, in input order, by DetectBatch
+        (HTTP: POST /v1/detect/batch, which takes x, y, z: intensities are not sent), split into
+        as many requests as the server's max_batch and max_body_bytes need (`timeout` is each
+        request's).
+
+        One bad cloud does not fail the others: with errors="raise" (default) the first failed
+        item raises its UsipError (`.index` is its position); with errors="return" the list
+        holds a UsipError in that item's place. Request-level failures always raise.
+        """
+        _check_errors(errors)
+        opts = _options.detect_options(keypoints, sigma_threshold, nms_radius, seed, descriptor,
+                                       descriptor_radius)
+        items, sizes = self._prepare(clouds, ids, opts)
+        if not items:
+            return []
+        t = self._timeout(timeout)
+        limits = self._limits or self.model(timeout=t).limits
+        out: List[Optional[Outcome]] = [None] * len(items)
+        for chunk in self._chunks(sizes, limits):
+            self._merge(chunk, self._t.detect_batch([items[i] for i in chunk], t), out)
+        return _settle([r for r in out if r is not None], errors)
+
+    def register(self, source: CloudLike, target: CloudLike, *, id: str = "",
+                 timeout: Optional[float] = None, **options: Any) -> Registration:
+        """The pose of `source` in `target`'s frame (both detected in one pass, descriptors
+        matched, RANSAC, point-to-plane ICP). Options (all optional): keypoints (default 256),
+        sigma_threshold, nms_radius, seed, descriptor ("fpfh" default, "shot"),
+        descriptor_radius, inlier_threshold, max_iterations, confidence, mutual, ratio,
+        refine ("icp" / "none"), yaw_only, prior (4x4), prior_max_translation,
+        prior_max_rotation_deg.
+        """
+        opts = _options.register_options(options)
+        s, tg = _cloud.encode(source), _cloud.encode(target)
+        return self._t.register(s, tg, opts, id, self._timeout(timeout))
+
+
+class AsyncClient(_Common):
+    """The asyncio client: the methods of `Client` as coroutines.
+
+    gRPC runs on a grpc.aio channel (create the client inside the running event loop); the HTTP
+    transport runs the blocking client in a worker thread (asyncio.to_thread).
+    """
+
+    def __init__(self, target: str, **kw: Any) -> None:
+        super().__init__(target, **kw)
+        if self.transport == "grpc":
+            self._t: Any = _grpc.AsyncGrpcTransport(target, **self._kw)
+        else:
+            self._t = HttpTransport(target, **self._kw)
+
+    @property
+    def stub(self) -> Any:
+        """The generated stub on the grpc.aio channel (gRPC only)."""
+        if self.transport != "grpc":
+            raise AttributeError("stub: only the gRPC transport has one")
+        return self._t.stub
+
+    async def _run(self, name: str, *args: Any) -> Any:
+        fn = getattr(self._t, name)
+        if self.transport == "grpc":
+            return await fn(*args)
+        return await asyncio.to_thread(fn, *args)
+
+    async def close(self) -> None:
+        if self.transport == "grpc":
+            await self._t.close()
+
+    async def __aenter__(self) -> "AsyncClient":
+        return self
+
+    async def __aexit__(self, *exc: Any) -> None:
+        await self.close()
+
+    async def model(self, *, timeout: Optional[float] = None) -> ModelInfo:
+        info = await self._run("model", self._timeout(timeout))
+        self._limits = info.limits
+        return info
+
+    async def detect(self, cloud: CloudLike, keypoints: Optional[int] = None,
+                     sigma_threshold: Optional[float] = None, nms_radius: Optional[float] = None,
+                     seed: Optional[int] = None, descriptor: Optional[str] = None, *,
+                     descriptor_radius: Optional[float] = None, id: str = "",
+                     timeout: Optional[float] = None) -> DetectResult:
+        opts = _options.detect_options(keypoints, sigma_threshold, nms_radius, seed, descriptor,
+                                       descriptor_radius)
+        layout, data = _cloud.encode(cloud)
+        t = self._timeout(timeout)
+        if self.transport == "grpc":
+            return await self._t.detect(_grpc.detect_request(id, layout, data, opts), t)
+        return await self._run("detect", layout, data, opts, id, t)
+
+    async def detect_many(self, clouds: Iterable[CloudLike], keypoints: Optional[int] = None,
+                          sigma_threshold: Optional[float] = None,
+                          nms_radius: Optional[float] = None, seed: Optional[int] = None,
+                          descriptor: Optional[str] = None, *,
+                          descriptor_radius: Optional[float] = None,
+                          ids: Optional[Sequence[str]] = None, errors: Errors = "raise",
+                          timeout: Optional[float] = None) -> List[Any]:
+        _check_errors(errors)
+        opts = _options.detect_options(keypoints, sigma_threshold, nms_radius, seed, descriptor,
+                                       descriptor_radius)
+        items, sizes = self._prepare(clouds, ids, opts)
+        if not items:
+            return []
+        t = self._timeout(timeout)
+        limits = self._limits or (await self.model(timeout=t)).limits
+        out: List[Optional[Outcome]] = [None] * len(items)
+        for chunk in self._chunks(sizes, limits):
+            got = await self._run("detect_batch", [items[i] for i in chunk], t)
+            self._merge(chunk, got, out)
+        return _settle([r for r in out if r is not None], errors)
+
+    async def register(self, source: CloudLike, target: CloudLike, *, id: str = "",
+                       timeout: Optional[float] = None, **options: Any) -> Registration:
+        opts = _options.register_options(options)
+        s, tg = _cloud.encode(source), _cloud.encode(target)
+        return await self._run("register", s, tg, opts, id, self._timeout(timeout))
