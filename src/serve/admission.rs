@@ -233,7 +233,10 @@ mod tests {
         let pace = Arc::new(Pace::new(1));
         let admission = admission(&pace).await;
         let short = || Deadline::after(Instant::now(), std::time::Duration::from_millis(100));
-        assert!(admission.try_acquire(1, &short()).is_ok(), "nothing measured yet");
+        assert!(
+            admission.try_acquire(1, &short()).is_ok(),
+            "nothing measured yet"
+        );
         pace.record(0.4);
         // The first too-short arrival at an idle server is computed anyway (it re-measures a
         // pace that may be a stall's); the next within the second are refused at once.
