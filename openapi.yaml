@@ -18,8 +18,15 @@ paths:
     post:
       summary: Detect keypoints in one cloud
       description: |
-        Either the raw cloud as packed little-endian float32 records (`application/octet-stream`,
-        e.g. a KITTI Velodyne `.bin` as is, with options as query parameters) or JSON.
+        The cloud in the format its Content-Type names (never guessed from the bytes):
+        packed little-endian float32 records (`application/octet-stream`, e.g. a KITTI Velodyne
+        `.bin` as is), a PCD file (`application/x-pcd`: DATA ascii, binary or
+        binary_compressed), a PLY file (`application/x-ply`: ascii, binary little- or
+        big-endian), all three with options as query parameters; or JSON with the options
+        inside: points (`application/json`) or a ROS sensor_msgs/PointCloud2
+        (`application/vnd.ros.pointcloud2+json`). A query on a JSON body is refused, not
+        ignored; a PCD or PLY file sent as octet-stream is refused (error_type wrong_format),
+        naming the Content-Type to use.
       security:
         - {}
         - bearer: []
@@ -43,7 +50,7 @@ paths:
           schema: { type: integer, minimum: 0, default: 0 }
         - name: layout
           in: query
-          description: "Record layout: xyz (12 bytes a point) or xyzi (16 bytes, KITTI .bin). Octet-stream only."
+          description: "Record layout: xyz (12 bytes a point) or xyzi (16 bytes, KITTI .bin). Octet-stream only (PCD and PLY name their own fields)."
           schema: { type: string, enum: [xyz, xyzi], default: xyzi }
         - name: descriptor
           in: query
@@ -58,8 +65,14 @@ paths:
         content:
           application/octet-stream:
             schema: { type: string, format: binary }
+          application/x-pcd:
+            schema: { type: string, format: binary }
+          application/x-ply:
+            schema: { type: string, format: binary }
           application/json:
             schema: { $ref: "#/components/schemas/DetectRequest" }
+          application/vnd.ros.pointcloud2+json:
+            schema: { $ref: "#/components/schemas/PointCloud2Request" }
       responses:
         "200":
           description: Keypoints, most stable first
@@ -326,6 +339,46 @@ components:
         application/json:
           schema: { $ref: "#/components/schemas/Error" }
   schemas:
+    PointCloud2Request:
+      type: object
+      additionalProperties: false
+      required: [cloud]
+      properties:
+        id: { type: string, description: Echoed in the response }
+        cloud: { $ref: "#/components/schemas/PointCloud2" }
+        options: { $ref: "#/components/schemas/DetectOptions" }
+    PointCloud2:
+      type: object
+      description: |
+        ROS's sensor_msgs/PointCloud2 without its header. x, y, z (FLOAT32 or FLOAT64) are
+        required, intensity (or i, reflectance) optional, any other field is skipped; rows may
+        be padded (row_step >= point_step * width). A cloud that is not dense may hold NaN
+        points, which are skipped.
+      additionalProperties: false
+      required: [height, width, fields, point_step, row_step, data]
+      properties:
+        height: { type: integer, minimum: 0 }
+        width: { type: integer, minimum: 0 }
+        fields:
+          type: array
+          items:
+            type: object
+            additionalProperties: false
+            required: [name, offset, datatype, count]
+            properties:
+              name: { type: string }
+              offset: { type: integer, minimum: 0 }
+              datatype:
+                type: integer
+                minimum: 1
+                maximum: 8
+                description: "ROS's codes: 1 INT8, 2 UINT8, 3 INT16, 4 UINT16, 5 INT32, 6 UINT32, 7 FLOAT32, 8 FLOAT64"
+              count: { type: integer, minimum: 0 }
+        is_bigendian: { type: boolean, default: false }
+        point_step: { type: integer, minimum: 1 }
+        row_step: { type: integer, minimum: 0 }
+        data: { type: string, format: byte, description: The records, standard base64 }
+        is_dense: { type: boolean, default: false }
     DetectOptions:
       type: object
       additionalProperties: false
@@ -558,5 +611,5 @@ components:
           enum: [empty_cloud, record_length, non_finite, too_few_points, too_many_points, invalid_cloud,
                  keypoint_count, sigma_threshold, nms_radius, unknown_layout, malformed, body_too_large,
                  body_timeout, batch_too_large, unsupported_media_type, unauthenticated, overloaded,
-                 deadline_unreachable, unavailable, deadline_exceeded, deadline_too_short, internal]
+                 deadline_unreachable, unavailable, deadline_exceeded, deadline_too_short, wrong_format, internal]
         status: { type: integer, description: The HTTP status }

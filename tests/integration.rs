@@ -6,6 +6,8 @@
 mod checks;
 #[path = "integration/external_clients.rs"]
 mod external_clients;
+#[path = "integration/formats.rs"]
+mod formats;
 #[path = "integration/harness.rs"]
 mod harness;
 #[path = "integration/load.rs"]

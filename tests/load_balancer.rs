@@ -612,6 +612,7 @@ fn message(load: &Load, r: &Req) -> DetectRequest {
         cloud: Some(Cloud {
             layout: Layout::Xyzi as i32,
             data: load.scans[r.scan].clone(),
+            ..Default::default()
         }),
         options: Some(DetectOptions {
             keypoint_count: Some(KEYPOINTS),

@@ -152,6 +152,7 @@ impl Wire {
             cloud: Some(pb::Cloud {
                 layout: pb::Layout::Xyzi as i32,
                 data: scan.bytes.clone(),
+                ..Default::default()
             }),
             options: Some(pb::DetectOptions {
                 keypoint_count: Some(self.options.keypoint_count as u32),

@@ -101,6 +101,7 @@ pub fn load_cloud(path: &Path) -> Result<Cloud, ClientError> {
     Ok(Cloud {
         layout: layout as i32,
         data,
+        ..Default::default()
     })
 }
 

@@ -1,9 +1,23 @@
-//! What the PCD and PLY codecs share: scalar types, fixed-size binary records, header lines
-//! and the x y z [intensity] data section both writers emit.
+//! What the PCD, PLY and PointCloud2 codecs share: scalar types, byte orders, fixed-size binary
+//! records, header lines and the x y z [intensity] data section the writers emit.
 
 use super::{CloudError, PointCloud};
 
-/// A numeric type a PCD field or a PLY property is stored as.
+/// The byte order of binary data.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) enum Endian {
+    Little,
+    Big,
+}
+
+/// How a data section is stored: text lines, or fixed-size binary records.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) enum Body {
+    Ascii,
+    Binary(Endian),
+}
+
+/// A numeric type a PCD field, a PLY property or a PointCloud2 field is stored as.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub(crate) enum Scalar {
     I8,
@@ -60,25 +74,31 @@ impl Scalar {
         })
     }
 
-    /// Decodes the little-endian value at the start of `b`; callers have checked `b` holds `size()` bytes.
-    fn read_le(self, b: &[u8]) -> f32 {
-        fn arr<const N: usize>(b: &[u8]) -> [u8; N] {
-            b[..N]
+    /// Decodes the value at the start of `b` in byte order `endian`; callers have checked `b`
+    /// holds `size()` bytes.
+    pub(crate) fn read(self, b: &[u8], endian: Endian) -> f32 {
+        // Big-endian bytes are reversed here so one set of decoders serves both orders.
+        fn arr<const N: usize>(b: &[u8], endian: Endian) -> [u8; N] {
+            let mut a: [u8; N] = b[..N]
                 .try_into()
-                .expect("record length checked before decoding")
+                .expect("record length checked before decoding");
+            if endian == Endian::Big {
+                a.reverse();
+            }
+            a
         }
         match self {
             Self::I8 => b[0] as i8 as f32,
             Self::U8 => b[0] as f32,
-            Self::I16 => i16::from_le_bytes(arr(b)) as f32,
-            Self::U16 => u16::from_le_bytes(arr(b)) as f32,
-            Self::I32 => i32::from_le_bytes(arr(b)) as f32,
-            Self::U32 => u32::from_le_bytes(arr(b)) as f32,
-            Self::I64 => i64::from_le_bytes(arr(b)) as f32,
-            Self::U64 => u64::from_le_bytes(arr(b)) as f32,
+            Self::I16 => i16::from_le_bytes(arr(b, endian)) as f32,
+            Self::U16 => u16::from_le_bytes(arr(b, endian)) as f32,
+            Self::I32 => i32::from_le_bytes(arr(b, endian)) as f32,
+            Self::U32 => u32::from_le_bytes(arr(b, endian)) as f32,
+            Self::I64 => i64::from_le_bytes(arr(b, endian)) as f32,
+            Self::U64 => u64::from_le_bytes(arr(b, endian)) as f32,
             // Read f32 directly so values (NaN payloads included) survive bit for bit.
-            Self::F32 => f32::from_le_bytes(arr(b)),
-            Self::F64 => f64::from_le_bytes(arr(b)) as f32,
+            Self::F32 => f32::from_le_bytes(arr(b, endian)),
+            Self::F64 => f64::from_le_bytes(arr(b, endian)) as f32,
         }
     }
 }
@@ -150,8 +170,14 @@ pub(crate) struct Slots {
 }
 
 /// Decodes `n` records from `data`, which `check_records` has shown holds them.
-pub(crate) fn decode_records(data: &[u8], record: usize, n: usize, slots: &Slots) -> PointCloud {
-    let get = |rec: &[u8], (off, s): (usize, Scalar)| s.read_le(&rec[off..]);
+pub(crate) fn decode_records(
+    data: &[u8],
+    record: usize,
+    n: usize,
+    slots: &Slots,
+    endian: Endian,
+) -> PointCloud {
+    let get = |rec: &[u8], (off, s): (usize, Scalar)| s.read(&rec[off..], endian);
     let records = data.chunks_exact(record).take(n);
     let points = records
         .clone()
@@ -175,22 +201,40 @@ pub(crate) fn parse_value(
     })
 }
 
-/// Appends x y z [intensity] per point as f32, one text line or one little-endian record each.
-pub(crate) fn encode_points(out: &mut Vec<u8>, cloud: &PointCloud, ascii: bool) {
+/// Decodes a column of little-endian values of one type, as many as `column` holds whole.
+pub(crate) fn decode_column(column: &[u8], s: Scalar) -> Vec<f32> {
+    column
+        .chunks_exact(s.size())
+        .map(|b| s.read(b, Endian::Little))
+        .collect()
+}
+
+/// Point `i`'s intensity as written: None without intensity, 0 where the values run short (as
+/// kitti_bin writes).
+pub(crate) fn intensity_at(cloud: &PointCloud, i: usize) -> Option<f32> {
+    cloud
+        .intensity
+        .as_ref()
+        .map(|v| v.get(i).copied().unwrap_or(0.0))
+}
+
+/// Appends x y z [intensity] per point as f32, one text line or one binary record each.
+pub(crate) fn encode_points(out: &mut Vec<u8>, cloud: &PointCloud, body: Body) {
     use std::io::Write;
     for (i, p) in cloud.points.iter().enumerate() {
-        // A cloud whose intensity is shorter than its points gets 0, as kitti_bin writes.
-        let r = cloud
-            .intensity
-            .as_ref()
-            .map(|v| v.get(i).copied().unwrap_or(0.0));
-        let values = p.iter().copied().chain(r);
-        if ascii {
-            let line: Vec<String> = values.map(|v| v.to_string()).collect();
-            // Writing into a Vec cannot fail.
-            let _ = writeln!(out, "{}", line.join(" "));
-        } else {
-            values.for_each(|v| out.extend_from_slice(&v.to_le_bytes()));
+        let values = p.iter().copied().chain(intensity_at(cloud, i));
+        match body {
+            Body::Ascii => {
+                let line: Vec<String> = values.map(|v| v.to_string()).collect();
+                // Writing into a Vec cannot fail.
+                let _ = writeln!(out, "{}", line.join(" "));
+            }
+            Body::Binary(Endian::Little) => {
+                values.for_each(|v| out.extend_from_slice(&v.to_le_bytes()))
+            }
+            Body::Binary(Endian::Big) => {
+                values.for_each(|v| out.extend_from_slice(&v.to_be_bytes()))
+            }
         }
     }
 }

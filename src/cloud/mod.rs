@@ -1,16 +1,25 @@
-//! Point clouds and the file formats they travel in: KITTI `.bin`, PCD and PLY.
+//! Point clouds and the forms they travel in: KITTI `.bin`, PCD (ascii, binary and PCL's LZF
+//! binary_compressed; [`pcd::viewpoint`] reads the sensor origin), PLY (ascii and binary in
+//! either byte order) and ROS `sensor_msgs/PointCloud2` ([`pointcloud2`], a struct rather than a
+//! file format, so not a [`CloudFormat`]).
+//!
+//! Every parser bounds its allocations by the bytes it was given, never by a header's counts,
+//! and refuses malformed input with a [`CloudError`] rather than a panic.
 
 mod error;
 pub mod kitti_bin;
 mod layout;
+mod lzf;
 pub mod pcd;
 pub mod ply;
 mod point_cloud;
+pub mod pointcloud2;
 #[cfg(test)]
 mod test_clouds;
 
 pub use error::CloudError;
 pub use point_cloud::PointCloud;
+pub use pointcloud2::{PointCloud2, PointField};
 
 use std::path::Path;
 
@@ -127,14 +136,24 @@ mod tests {
             write(&cloud, &path).unwrap();
             assert_eq!(read(&path).unwrap(), cloud, "{name} (binary)");
         }
-        let ascii = [
+        let others = [
             ("ascii.pcd", pcd::to_bytes(&cloud, pcd::PcdEncoding::Ascii)),
+            (
+                "compressed.pcd",
+                pcd::to_bytes(&cloud, pcd::PcdEncoding::BinaryCompressed),
+            ),
             ("ascii.ply", ply::to_bytes(&cloud, ply::PlyEncoding::Ascii)),
+            (
+                "big_endian.ply",
+                ply::to_bytes(&cloud, ply::PlyEncoding::BinaryBigEndian),
+            ),
         ];
-        for (name, bytes) in ascii {
+        for (name, bytes) in others {
             let path = dir.path().join(name);
             std::fs::write(&path, bytes).unwrap();
             assert_eq!(read(&path).unwrap(), cloud, "{name}");
         }
+        let msg = pointcloud2::from_cloud(&cloud);
+        assert_eq!(pointcloud2::to_cloud(&msg, cloud.len()).unwrap(), cloud);
     }
 }

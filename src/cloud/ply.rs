@@ -1,4 +1,5 @@
-//! PLY (Stanford polygon) files: format ascii 1.0 and binary_little_endian 1.0.
+//! PLY (Stanford polygon) files: format ascii 1.0, binary_little_endian 1.0 and
+//! binary_big_endian 1.0.
 //!
 //! Reads `element vertex` with x, y, z and optional intensity (or `reflectance`, `i`) in any order
 //! and of any scalar type; other properties are skipped, and elements after the vertices ignored.
@@ -8,7 +9,7 @@
 //! input with an error rather than a panic; the fuzz targets (`fuzz/fuzz_targets/cloud_parsers.rs`)
 //! hold this parser to both, and a crate would have to pass them too.
 
-use super::layout::{self, Scalar, Slots};
+use super::layout::{self, Body, Endian, Scalar, Slots};
 use super::{CloudError, PointCloud};
 
 const FORMAT: &str = "PLY";
@@ -18,6 +19,7 @@ const FORMAT: &str = "PLY";
 pub enum PlyEncoding {
     Ascii,
     BinaryLittleEndian,
+    BinaryBigEndian,
 }
 
 enum Kind {
@@ -44,9 +46,9 @@ fn malformed(detail: impl Into<String>) -> CloudError {
     }
 }
 
-/// Parses the header; returns whether the data is binary, the elements, and where the data starts.
-fn parse_header(bytes: &[u8]) -> Result<(bool, Vec<Element>, usize), CloudError> {
-    let mut binary = None;
+/// Parses the header; returns how the data is stored, the elements, and where the data starts.
+fn parse_header(bytes: &[u8]) -> Result<(Body, Vec<Element>, usize), CloudError> {
+    let mut body = None;
     let mut elements: Vec<Element> = Vec::new();
     let (mut pos, mut line_no) = (0, 0);
     while let Some((line, next)) = layout::split_line(bytes, pos) {
@@ -73,15 +75,10 @@ fn parse_header(bytes: &[u8]) -> Result<(bool, Vec<Element>, usize), CloudError>
                         detail: format!("format version {version}"),
                     });
                 }
-                binary = Some(match *kind {
-                    "ascii" => false,
-                    "binary_little_endian" => true,
-                    "binary_big_endian" => {
-                        return Err(CloudError::Unsupported {
-                            format: FORMAT,
-                            detail: "format binary_big_endian".into(),
-                        });
-                    }
+                body = Some(match *kind {
+                    "ascii" => Body::Ascii,
+                    "binary_little_endian" => Body::Binary(Endian::Little),
+                    "binary_big_endian" => Body::Binary(Endian::Big),
                     _ => return Err(bad("unknown format")),
                 });
             }
@@ -119,8 +116,8 @@ fn parse_header(bytes: &[u8]) -> Result<(bool, Vec<Element>, usize), CloudError>
                     .push(prop);
             }
             ["end_header"] => {
-                let binary = binary.ok_or_else(|| malformed("header has no format line"))?;
-                return Ok((binary, elements, pos));
+                let body = body.ok_or_else(|| malformed("header has no format line"))?;
+                return Ok((body, elements, pos));
             }
             _ => return Err(bad("not a PLY header line")),
         }
@@ -130,7 +127,7 @@ fn parse_header(bytes: &[u8]) -> Result<(bool, Vec<Element>, usize), CloudError>
 
 /// Parses a PLY file; coordinates are not checked for finiteness here (see `cloud::from_bytes`).
 pub fn from_bytes(bytes: &[u8]) -> Result<PointCloud, CloudError> {
-    let (binary, elements, start) = parse_header(bytes)?;
+    let (body, elements, start) = parse_header(bytes)?;
     let data = &bytes[start..];
     let v = elements
         .iter()
@@ -163,17 +160,19 @@ pub fn from_bytes(bytes: &[u8]) -> Result<PointCloud, CloudError> {
         .map(scalar_at)
         .transpose()?;
     let last = v + 1 == elements.len();
-    if binary {
-        decode_binary(data, &elements[..v], vertex, last, xyz, intensity)
-    } else {
-        decode_ascii(
+    match body {
+        Body::Binary(endian) => {
+            let slots = (xyz, intensity);
+            decode_binary(data, &elements[..v], vertex, last, slots, endian)
+        }
+        Body::Ascii => decode_ascii(
             data,
             &elements[..v],
             vertex,
             last,
             xyz.map(|p| p.0),
             intensity.map(|p| p.0),
-        )
+        ),
     }
 }
 
@@ -194,13 +193,16 @@ fn record_size(e: &Element) -> Result<usize, CloudError> {
         .sum()
 }
 
+/// Property indices and types of x, y, z and intensity.
+type Columns = ([(usize, Scalar); 3], Option<(usize, Scalar)>);
+
 fn decode_binary(
     mut data: &[u8],
     before: &[Element],
     vertex: &Element,
     last: bool,
-    xyz: [(usize, Scalar); 3],
-    intensity: Option<(usize, Scalar)>,
+    (xyz, intensity): Columns,
+    endian: Endian,
 ) -> Result<PointCloud, CloudError> {
     for e in before {
         let record = record_size(e)?;
@@ -228,7 +230,13 @@ fn decode_binary(
         xyz: xyz.map(slot),
         intensity: intensity.map(slot),
     };
-    Ok(layout::decode_records(data, record, vertex.count, &slots))
+    Ok(layout::decode_records(
+        data,
+        record,
+        vertex.count,
+        &slots,
+        endian,
+    ))
 }
 
 fn decode_ascii(
@@ -296,9 +304,10 @@ fn decode_ascii(
 
 /// Encodes the cloud as one `vertex` element of float x y z [intensity].
 pub fn to_bytes(cloud: &PointCloud, encoding: PlyEncoding) -> Vec<u8> {
-    let format = match encoding {
-        PlyEncoding::Ascii => "ascii",
-        PlyEncoding::BinaryLittleEndian => "binary_little_endian",
+    let (format, body) = match encoding {
+        PlyEncoding::Ascii => ("ascii", Body::Ascii),
+        PlyEncoding::BinaryLittleEndian => ("binary_little_endian", Body::Binary(Endian::Little)),
+        PlyEncoding::BinaryBigEndian => ("binary_big_endian", Body::Binary(Endian::Big)),
     };
     let intensity = if cloud.intensity.is_some() {
         "property float intensity\n"
@@ -312,7 +321,7 @@ pub fn to_bytes(cloud: &PointCloud, encoding: PlyEncoding) -> Vec<u8> {
     );
     let mut out = Vec::with_capacity(header.len() + cloud.len() * layout::written_record(cloud));
     out.extend_from_slice(header.as_bytes());
-    layout::encode_points(&mut out, cloud, encoding == PlyEncoding::Ascii);
+    layout::encode_points(&mut out, cloud, body);
     out
 }
 
@@ -321,10 +330,16 @@ mod tests {
     use super::*;
     use crate::cloud::test_clouds::{assert_same_bits, clouds};
 
+    const ENCODINGS: [PlyEncoding; 3] = [
+        PlyEncoding::Ascii,
+        PlyEncoding::BinaryLittleEndian,
+        PlyEncoding::BinaryBigEndian,
+    ];
+
     #[test]
     fn round_trips_every_encoding_bit_for_bit() {
         for cloud in clouds() {
-            for enc in [PlyEncoding::Ascii, PlyEncoding::BinaryLittleEndian] {
+            for enc in ENCODINGS {
                 let back = from_bytes(&to_bytes(&cloud, enc)).unwrap();
                 assert_same_bits(&cloud, &back);
             }
@@ -353,22 +368,135 @@ mod tests {
 
     #[test]
     fn reads_shuffled_properties_with_unknown_ones_in_binary() {
-        let header = SHUFFLED.replace("FORMAT", "binary_little_endian").replace(
+        for big in [false, true] {
+            let format = if big {
+                "binary_big_endian"
+            } else {
+                "binary_little_endian"
+            };
+            let header = SHUFFLED.replace("FORMAT", format).replace(
+                "property list uchar int tags\r\n",
+                "property float32 tag\r\n",
+            );
+            let mut file = header.into_bytes();
+            file.push(9); // the camera
+            macro_rules! put {
+                ($v:expr) => {
+                    file.extend_from_slice(&if big {
+                        $v.to_be_bytes()
+                    } else {
+                        $v.to_le_bytes()
+                    })
+                };
+            }
+            for (z, r, x, y) in [(3.5f64, 7u16, -2i32, 5i8), (-0.25, 65535, 40, -128)] {
+                file.push(255);
+                put!(z);
+                put!(1.5f32);
+                put!(r);
+                put!(x);
+                put!(y);
+            }
+            file.extend_from_slice(&[3, 0, 0, 0, 0, 1, 0, 0, 0, 1, 0, 0, 0]); // the face, not read
+            assert_eq!(from_bytes(&file).unwrap(), expected(), "{format}");
+        }
+    }
+
+    #[test]
+    fn reads_a_big_endian_file_written_byte_by_byte() {
+        let mut file = b"ply\nformat binary_big_endian 1.0\nelement vertex 2\nproperty float x\n\
+            property short y\nproperty double z\nproperty uchar intensity\nend_header\n"
+            .to_vec();
+        file.extend_from_slice(&[
+            0x3f, 0xc0, 0x00, 0x00, // x = 1.5: sign 0, exponent 127, mantissa .5
+            0xff, 0xfe, // y = -2
+            0x3f, 0xd0, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00, // z = 0.25: exponent 1021
+            0xc8, // intensity = 200
+            0xc0, 0x40, 0x00, 0x00, // x = -3.0: sign 1, exponent 128, mantissa .5
+            0x01, 0x02, // y = 258
+            0xbf, 0xf0, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00, // z = -1.0: sign 1, exponent 1023
+            0x07, // intensity = 7
+        ]);
+        let cloud = from_bytes(&file).unwrap();
+        assert_eq!(cloud.points, vec![[1.5, -2.0, 0.25], [-3.0, 258.0, -1.0]]);
+        assert_eq!(cloud.intensity, Some(vec![200.0, 7.0]));
+    }
+
+    #[test]
+    fn reads_every_scalar_type_in_both_byte_orders() {
+        let cases: [(&str, Vec<u8>, f32); 8] = [
+            ("char", vec![0xfe], -2.0),
+            ("uint8", vec![0xfe], 254.0),
+            ("short", vec![0x80, 0x00], -32768.0),
+            ("ushort", vec![0x12, 0x34], 4660.0),
+            ("int32", vec![0xff, 0xff, 0xff, 0xf6], -10.0),
+            ("uint", vec![0x01, 0x00, 0x00, 0x00], 16_777_216.0),
+            ("float", vec![0xc1, 0x20, 0x00, 0x00], -10.0),
+            (
+                "float64",
+                vec![0x40, 0x59, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00],
+                100.0,
+            ),
+        ];
+        for (kind, be, want) in cases {
+            for big in [false, true] {
+                let format = if big { "big" } else { "little" };
+                let mut file = format!(
+                    "ply\nformat binary_{format}_endian 1.0\nelement vertex 1\nproperty {kind} x\n\
+                     property {kind} y\nproperty {kind} z\nproperty {kind} i\nend_header\n"
+                )
+                .into_bytes();
+                let mut value = be.clone();
+                if !big {
+                    value.reverse();
+                }
+                for _ in 0..4 {
+                    file.extend_from_slice(&value);
+                }
+                let cloud = from_bytes(&file).unwrap();
+                assert_eq!(cloud.points, vec![[want; 3]], "{kind} {format}");
+                assert_eq!(cloud.intensity, Some(vec![want]), "{kind} {format}");
+            }
+        }
+    }
+
+    #[test]
+    fn writes_big_endian_floats() {
+        let cloud = PointCloud::new(vec![[1.0, -2.0, 0.5]]);
+        let file = to_bytes(&cloud, PlyEncoding::BinaryBigEndian);
+        let text = String::from_utf8_lossy(&file);
+        assert!(text.contains("format binary_big_endian 1.0\n"), "{text}");
+        assert!(file.ends_with(&[0x3f, 0x80, 0, 0, 0xc0, 0, 0, 0, 0x3f, 0, 0, 0]));
+    }
+
+    #[test]
+    fn truncated_or_mangled_files_never_panic() {
+        let cloud = &clouds()[4];
+        let small = PointCloud::with_intensity(
+            cloud.points[..20].to_vec(),
+            cloud.intensity.as_ref().unwrap()[..20].to_vec(),
+        )
+        .unwrap();
+        for enc in ENCODINGS {
+            let file = to_bytes(&small, enc);
+            for cut in 0..file.len() {
+                let result = from_bytes(&file[..cut]);
+                // An ascii file cut inside its last number can still parse.
+                assert!(
+                    enc == PlyEncoding::Ascii || result.is_err(),
+                    "{enc:?} cut at {cut}"
+                );
+            }
+        }
+        let header = SHUFFLED.replace("FORMAT", "binary_big_endian").replace(
             "property list uchar int tags\r\n",
             "property float32 tag\r\n",
         );
         let mut file = header.into_bytes();
-        file.push(9); // the camera
-        for (z, r, x, y) in [(3.5f64, 7u16, -2i32, 5i8), (-0.25, 65535, 40, -128)] {
-            file.push(255);
-            file.extend_from_slice(&z.to_le_bytes());
-            file.extend_from_slice(&1.5f32.to_le_bytes());
-            file.extend_from_slice(&r.to_le_bytes());
-            file.extend_from_slice(&x.to_le_bytes());
-            file.extend_from_slice(&y.to_le_bytes());
+        file.extend_from_slice(&[7; 64]);
+        for cut in 0..file.len() {
+            let _ = from_bytes(&file[..cut]);
         }
-        file.extend_from_slice(&[3, 0, 0, 0, 0, 1, 0, 0, 0, 1, 0, 0, 0]); // the face, not read
-        assert_eq!(from_bytes(&file).unwrap(), expected());
     }
 
     fn binary_cloud() -> Vec<u8> {
@@ -456,19 +584,14 @@ mod tests {
 
     #[test]
     fn unsupported_variants_are_named() {
-        let big = b"ply\nformat binary_big_endian 1.0\nelement vertex 0\nend_header\n";
-        match from_bytes(big).unwrap_err() {
+        let v2 = b"ply\nformat ascii 2.0\nelement vertex 0\nend_header\n";
+        match from_bytes(v2).unwrap_err() {
             CloudError::Unsupported { format, detail } => {
                 assert_eq!(format, "PLY");
-                assert!(detail.contains("binary_big_endian"), "{detail}");
+                assert!(detail.contains("version 2.0"), "{detail}");
             }
             other => panic!("expected Unsupported, got {other}"),
         }
-        let v2 = b"ply\nformat ascii 2.0\nelement vertex 0\nend_header\n";
-        assert!(matches!(
-            from_bytes(v2),
-            Err(CloudError::Unsupported { .. })
-        ));
     }
 
     #[test]

@@ -26,6 +26,15 @@ pub enum ServeError {
     Options { field: String, source: DetectError },
     #[error("{field}: unknown layout {got:?}; expected xyz or xyzi")]
     UnknownLayout { field: String, got: String },
+    #[error(
+        "{field}: the bytes start with a {found} header, but were sent as packed float32 records; name the format: gRPC Cloud.format {grpc}, HTTP Content-Type {mime}"
+    )]
+    WrongFormat {
+        field: String,
+        found: &'static str,
+        grpc: &'static str,
+        mime: &'static str,
+    },
     #[error("{field}: {detail}")]
     Malformed { field: String, detail: String },
     #[error("body: the request body exceeds the limit of {max} bytes (--max-body-bytes)")]
@@ -86,6 +95,7 @@ impl ServeError {
             },
             Self::Register { .. } => "registration",
             Self::UnknownLayout { .. } => "unknown_layout",
+            Self::WrongFormat { .. } => "wrong_format",
             Self::Malformed { .. } => "malformed",
             Self::BodyTooLarge { .. } => "body_too_large",
             Self::BodyTimeout { .. } => "body_timeout",
@@ -116,7 +126,9 @@ impl ServeError {
                 _ => StatusCode::UNPROCESSABLE_ENTITY,
             },
             Self::EmptyCloud { .. } | Self::Register { .. } => StatusCode::UNPROCESSABLE_ENTITY,
-            Self::UnknownLayout { .. } | Self::Malformed { .. } => StatusCode::BAD_REQUEST,
+            Self::UnknownLayout { .. } | Self::Malformed { .. } | Self::WrongFormat { .. } => {
+                StatusCode::BAD_REQUEST
+            }
             Self::BodyTooLarge { .. } | Self::BatchTooLarge { .. } => StatusCode::PAYLOAD_TOO_LARGE,
             Self::BodyTimeout { .. } => StatusCode::REQUEST_TIMEOUT,
             Self::UnsupportedMediaType { .. } => StatusCode::UNSUPPORTED_MEDIA_TYPE,
@@ -141,9 +153,9 @@ impl ServeError {
             }
             | Self::Internal(_) => tonic::Code::Internal,
             Self::Unauthenticated(_) => tonic::Code::Unauthenticated,
-            Self::Overloaded { .. } | Self::DeadlineUnreachable { .. } => {
-                tonic::Code::ResourceExhausted
-            }
+            Self::Overloaded { .. }
+            | Self::DeadlineUnreachable { .. }
+            | Self::BodyTooLarge { .. } => tonic::Code::ResourceExhausted,
             Self::Unavailable(_) => tonic::Code::Unavailable,
             Self::DeadlineExceeded { .. }
             | Self::DeadlineTooShort { .. }
@@ -171,6 +183,17 @@ impl ServeError {
             Self::UnknownLayout { field, got } => Self::UnknownLayout {
                 field: join(field),
                 got,
+            },
+            Self::WrongFormat {
+                field,
+                found,
+                grpc,
+                mime,
+            } => Self::WrongFormat {
+                field: join(field),
+                found,
+                grpc,
+                mime,
             },
             Self::Malformed { field, detail } => Self::Malformed {
                 field: join(field),

@@ -153,6 +153,45 @@ impl<S> Gate<S> {
     }
 }
 
+/// What tonic's codec answers before a handler runs, in the service's own taxonomy: prost's
+/// decode failure is INTERNAL there and an oversized message OUT_OF_RANGE, both without a reason
+/// and uncounted; the caller sent a bad or too large message, so INVALID_ARGUMENT `malformed`
+/// and RESOURCE_EXHAUSTED `body_too_large` (no pushback: a retry would fail the same way).
+pub fn codec_refusal(status: &Status, max_body_bytes: usize) -> Option<ServeError> {
+    let message = status.message();
+    match status.code() {
+        tonic::Code::Internal if message.starts_with("failed to decode Protobuf message") => {
+            Some(ServeError::Malformed {
+                field: "message".into(),
+                detail: format!("not a valid protobuf message of this method ({message})"),
+            })
+        }
+        tonic::Code::OutOfRange if message.contains("decoded message length too large") => {
+            Some(ServeError::BodyTooLarge {
+                max: max_body_bytes,
+            })
+        }
+        _ => None,
+    }
+}
+
+impl<S> Gate<S> {
+    /// A trailers-only answer of the codec's, re-expressed by [`codec_refusal`] and counted.
+    fn remap_codec_refusal(
+        &self,
+        method: &str,
+        started: Instant,
+        response: Response<Body>,
+    ) -> Response<Body> {
+        match Status::from_header_map(response.headers())
+            .and_then(|s| codec_refusal(&s, self.state.limits.max_body_bytes))
+        {
+            Some(e) => self.refuse(method, started, &e),
+            None => response,
+        }
+    }
+}
+
 impl<S, B> Service<Request<B>> for Gate<S>
 where
     S: Service<Request<B>, Response = Response<Body>> + Clone + Send + 'static,
@@ -183,15 +222,17 @@ where
         }
         let deadline = request.extensions().get::<Admitted>().map(|a| a.deadline);
         let call = self.inner.call(request);
-        let Some(deadline) = deadline else {
-            return call.boxed();
-        };
-        // The handler answers by its deadline once it runs; this bounds reading the message
-        // too, so a client trickling its cloud cannot hold a permit past the deadline.
         let gate = self.clone();
         async move {
+            let Some(deadline) = deadline else {
+                return call
+                    .await
+                    .map(|r| gate.remap_codec_refusal(&method, started, r));
+            };
+            // The handler answers by its deadline once it runs; this bounds reading the message
+            // too, so a client trickling its cloud cannot hold a permit past the deadline.
             match tokio::time::timeout_at(deadline.cut_off(), call).await {
-                Ok(response) => response,
+                Ok(response) => response.map(|r| gate.remap_codec_refusal(&method, started, r)),
                 Err(_) => {
                     let e = ServeError::DeadlineExceeded {
                         budget_ms: deadline.budget_ms(),

@@ -51,6 +51,20 @@ impl DetectorService {
     }
 }
 
+impl DetectorService {
+    /// A stream's message the codec refused, in the service's taxonomy and counted
+    /// ([`super::gate::codec_refusal`]); other statuses (a cancelled stream) pass as they are.
+    fn stream_refusal(&self, status: Status) -> Status {
+        match super::gate::codec_refusal(&status, self.state.limits.max_body_bytes) {
+            Some(e) => {
+                self.state.metrics.fail("grpc", e.reason());
+                Status::from(e)
+            }
+            None => status,
+        }
+    }
+}
+
 fn arrival<T>(request: &Request<T>) -> Instant {
     request
         .extensions()
@@ -286,7 +300,7 @@ impl KeypointDetector for DetectorService {
             .map(move |item| {
                 let service = service.clone();
                 async move {
-                    let request = item?;
+                    let request = item.map_err(|s| service.stream_refusal(s))?;
                     Ok(stream_item(&service, request).await)
                 }
             })
@@ -460,7 +474,7 @@ impl KeypointDetector for DetectorService {
             |(mut inbound, mut odometry, service)| async move {
                 let item = match inbound.next().await? {
                     Ok(request) => Ok(odometry_item(&service, &mut odometry, request).await),
-                    Err(status) => Err(status),
+                    Err(status) => Err(service.stream_refusal(status)),
                 };
                 Some((item, (inbound, odometry, service)))
             },

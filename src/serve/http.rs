@@ -39,10 +39,15 @@ pub const DEADLINE_HEADER: &str = "x-request-timeout-ms";
 /// The OpenAPI document at the repository root, served as is.
 pub const OPENAPI_YAML: &str = include_str!("../../openapi.yaml");
 
+/// The Content-Type of a ROS PointCloud2 as JSON (`json::PointCloud2Request`).
+pub const POINTCLOUD2_JSON: &str = "application/vnd.ros.pointcloud2+json";
+
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 enum BodyKind {
     Binary,
     Json,
+    File(super::wire::FileFormat),
+    PointCloud2,
 }
 
 fn body_kind(headers: &HeaderMap, json_only: bool) -> Result<BodyKind, ServeError> {
@@ -59,12 +64,15 @@ fn body_kind(headers: &HeaderMap, json_only: bool) -> Result<BodyKind, ServeErro
     match essence.as_str() {
         "application/json" => Ok(BodyKind::Json),
         "application/octet-stream" if !json_only => Ok(BodyKind::Binary),
+        "application/x-pcd" if !json_only => Ok(BodyKind::File(super::wire::FileFormat::Pcd)),
+        "application/x-ply" if !json_only => Ok(BodyKind::File(super::wire::FileFormat::Ply)),
+        POINTCLOUD2_JSON if !json_only => Ok(BodyKind::PointCloud2),
         _ => Err(ServeError::UnsupportedMediaType {
             got: raw.to_string(),
             expected: if json_only {
                 "application/json"
             } else {
-                "application/octet-stream or application/json"
+                "application/octet-stream, application/x-pcd, application/x-ply, application/vnd.ros.pointcloud2+json or application/json"
             },
         }),
     }
@@ -152,14 +160,59 @@ async fn detect_one(
         BodyKind::Binary => {
             let params = BinaryParams::from_query(parts.uri.query().unwrap_or(""))?;
             // Refuse an oversized cloud from its declared length, before reading a byte of it.
-            if let Some(len) = parts
+            let declared = parts
                 .headers
                 .get(header::CONTENT_LENGTH)
                 .and_then(|v| v.to_str().ok())
                 .and_then(|s| s.parse::<usize>().ok())
-                .filter(|len| *len <= limits.max_body_bytes)
-            {
-                params.layout()?.check_len(len, limits.max_points, "body")?;
+                .filter(|len| *len <= limits.max_body_bytes);
+            let early = match declared {
+                Some(len) => match params.layout()?.check_len(len, limits.max_points, "body") {
+                    Err(
+                        e @ ServeError::Cloud {
+                            source: crate::cloud::CloudError::TooManyPoints { .. },
+                            ..
+                        },
+                    ) => return Err(e),
+                    other => other.err(),
+                },
+                None => None,
+            };
+            let bytes = read_body(
+                &parts.headers,
+                body,
+                limits.max_body_bytes,
+                limits.body_timeout_ms,
+            )
+            .await?;
+            // A length that is no whole number of records is often a file: name its format if
+            // the bytes (within the body limit, so cheap to read) open with its header.
+            if let Some(e) = early {
+                return Err(match super::wire::FileFormat::sniff(&bytes) {
+                    Some(found) => ServeError::WrongFormat {
+                        field: "body".into(),
+                        found: found.name(),
+                        grpc: found.grpc(),
+                        mime: found.mime(),
+                    },
+                    None => e,
+                });
+            }
+            (
+                None,
+                request::job_from_binary(limits, &state.model, &params, &bytes)?,
+            )
+        }
+        BodyKind::File(format) => {
+            let params = BinaryParams::from_query(parts.uri.query().unwrap_or(""))?;
+            if params.layout.is_some() {
+                return Err(ServeError::Malformed {
+                    field: "layout".into(),
+                    detail: format!(
+                        "{} names its own fields; layout is for application/octet-stream",
+                        format.name()
+                    ),
+                });
             }
             let bytes = read_body(
                 &parts.headers,
@@ -168,12 +221,21 @@ async fn detect_one(
                 limits.body_timeout_ms,
             )
             .await?;
+            let cloud = super::wire::decode_file(&bytes, format, limits.max_points, "body")?;
             (
                 None,
-                request::job_from_binary(limits, &state.model, &params, &bytes)?,
+                request::checked_job(limits, &state.model, cloud, params.options(), "body")?,
             )
         }
-        BodyKind::Json => {
+        BodyKind::Json | BodyKind::PointCloud2 => {
+            let kind = body_kind(&parts.headers, false)?;
+            // options of a JSON body live in it: a query would be ignored, so it is refused
+            if parts.uri.query().is_some_and(|q| !q.is_empty()) {
+                return Err(ServeError::Malformed {
+                    field: "query".into(),
+                    detail: "a JSON body carries its options in its \"options\" object; query options are for binary bodies".into(),
+                });
+            }
             let bytes = read_body(
                 &parts.headers,
                 body,
@@ -181,9 +243,19 @@ async fn detect_one(
                 limits.body_timeout_ms,
             )
             .await?;
-            let request: json::DetectRequest = parse_json(&bytes)?;
-            let id = request.id.clone();
-            (id, request::job_from_json(limits, &state.model, request)?)
+            if kind == BodyKind::PointCloud2 {
+                let request: json::PointCloud2Request = parse_json(&bytes)?;
+                let message = request.cloud.decode()?;
+                let cloud = super::wire::decode_pointcloud2(&message, limits.max_points, "cloud")?;
+                (
+                    request.id,
+                    request::checked_job(limits, &state.model, cloud, request.options, "cloud")?,
+                )
+            } else {
+                let request: json::DetectRequest = parse_json(&bytes)?;
+                let id = request.id.clone();
+                (id, request::job_from_json(limits, &state.model, request)?)
+            }
         }
     };
     let d: Detection = state.engine.detect(permit, job, deadline).await?;

@@ -196,3 +196,69 @@ impl ModelBody {
 pub struct HealthBody {
     pub status: String,
 }
+
+/// `POST /v1/detect` with `application/vnd.ros.pointcloud2+json`: a ROS PointCloud2 (its
+/// fields as ROS names them, `data` in base64) and the options.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PointCloud2Request {
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub id: Option<String>,
+    pub cloud: PointCloud2Body,
+    #[serde(default)]
+    pub options: DetectOptions,
+}
+
+/// ROS's sensor_msgs/PointCloud2 without its header, `data` as standard base64.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PointCloud2Body {
+    pub height: u32,
+    pub width: u32,
+    pub fields: Vec<crate::cloud::PointField>,
+    #[serde(default)]
+    pub is_bigendian: bool,
+    pub point_step: u32,
+    pub row_step: u32,
+    pub data: String,
+    #[serde(default)]
+    pub is_dense: bool,
+}
+
+impl PointCloud2Body {
+    /// The message with its data decoded; bad base64 names `cloud.data`.
+    pub fn decode(self) -> Result<crate::cloud::PointCloud2, super::ServeError> {
+        use base64::Engine;
+        let data = base64::engine::general_purpose::STANDARD
+            .decode(self.data.as_bytes())
+            .map_err(|e| super::ServeError::Malformed {
+                field: "cloud.data".into(),
+                detail: format!("not standard base64: {e}"),
+            })?;
+        Ok(crate::cloud::PointCloud2 {
+            height: self.height,
+            width: self.width,
+            fields: self.fields,
+            is_bigendian: self.is_bigendian,
+            point_step: self.point_step,
+            row_step: self.row_step,
+            data,
+            is_dense: self.is_dense,
+        })
+    }
+
+    /// The body of a message (for clients and tests).
+    pub fn encode(m: &crate::cloud::PointCloud2) -> Self {
+        use base64::Engine;
+        Self {
+            height: m.height,
+            width: m.width,
+            fields: m.fields.clone(),
+            is_bigendian: m.is_bigendian,
+            point_step: m.point_step,
+            row_step: m.row_step,
+            data: base64::engine::general_purpose::STANDARD.encode(&m.data),
+            is_dense: m.is_dense,
+        }
+    }
+}

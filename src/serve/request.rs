@@ -75,18 +75,88 @@ pub fn job_from_proto_cloud(
             min: model.min_points,
         });
     };
-    let layout = match pb::Layout::try_from(cloud.layout) {
-        Ok(pb::Layout::Xyz) => Layout::Xyz,
-        Ok(pb::Layout::Xyzi) => Layout::Xyzi,
-        _ => {
-            return Err(ServeError::UnknownLayout {
-                field: "cloud.layout".into(),
-                got: cloud.layout.to_string(),
-            });
-        }
+    let (decoded, field) = decode_proto_cloud(limits, cloud)?;
+    checked_job(limits, model, decoded, options, field)
+}
+
+/// A protobuf cloud in its named format, and the field its points came from.
+fn decode_proto_cloud(
+    limits: &Limits,
+    cloud: pb::Cloud,
+) -> Result<(PointCloud, &'static str), ServeError> {
+    let max = limits.max_points;
+    let file = |format| {
+        wire::decode_file(&cloud.data, format, max, "cloud.data").map(|c| (c, "cloud.data"))
     };
-    let decoded = wire::decode_cloud(&cloud.data, layout, limits.max_points, "cloud.data")?;
-    checked_job(limits, model, decoded, options, "cloud.data")
+    match pb::CloudFormat::try_from(cloud.format) {
+        Ok(pb::CloudFormat::Records) => {
+            let layout = match pb::Layout::try_from(cloud.layout) {
+                Ok(pb::Layout::Xyz) => Layout::Xyz,
+                Ok(pb::Layout::Xyzi) => Layout::Xyzi,
+                _ => {
+                    return Err(ServeError::UnknownLayout {
+                        field: "cloud.layout".into(),
+                        got: cloud.layout.to_string(),
+                    });
+                }
+            };
+            let decoded = wire::decode_cloud(&cloud.data, layout, max, "cloud.data")?;
+            Ok((decoded, "cloud.data"))
+        }
+        Ok(pb::CloudFormat::KittiBin) => {
+            let decoded = wire::decode_cloud(&cloud.data, Layout::Xyzi, max, "cloud.data")?;
+            Ok((decoded, "cloud.data"))
+        }
+        Ok(pb::CloudFormat::Pcd) => file(wire::FileFormat::Pcd),
+        Ok(pb::CloudFormat::Ply) => file(wire::FileFormat::Ply),
+        Ok(pb::CloudFormat::Pointcloud2) => {
+            let message = cloud.pointcloud2.ok_or_else(|| ServeError::Malformed {
+                field: "cloud.pointcloud2".into(),
+                detail: "missing, but the format is CLOUD_FORMAT_POINTCLOUD2".into(),
+            })?;
+            let message = pointcloud2_from_proto(message)?;
+            let decoded = wire::decode_pointcloud2(&message, max, "cloud.pointcloud2")?;
+            Ok((decoded, "cloud.pointcloud2"))
+        }
+        Err(_) => Err(ServeError::Malformed {
+            field: "cloud.format".into(),
+            detail: format!(
+                "{} is not a format (RECORDS, KITTI_BIN, PCD, PLY, POINTCLOUD2)",
+                cloud.format
+            ),
+        }),
+    }
+}
+
+/// The protobuf PointCloud2 as the cloud module's, each datatype code checked to fit a byte.
+fn pointcloud2_from_proto(m: pb::PointCloud2) -> Result<crate::cloud::PointCloud2, ServeError> {
+    let fields = m
+        .fields
+        .into_iter()
+        .enumerate()
+        .map(|(i, f)| {
+            let datatype = u8::try_from(f.datatype).map_err(|_| ServeError::Malformed {
+                field: format!("cloud.pointcloud2.fields[{i}].datatype"),
+                detail: format!("{} is not a ROS datatype code (1..=8)", f.datatype),
+            })?;
+            Ok(crate::cloud::PointField {
+                name: f.name,
+                offset: f.offset,
+                datatype,
+                count: f.count,
+            })
+        })
+        .collect::<Result<Vec<_>, ServeError>>()?;
+    Ok(crate::cloud::PointCloud2 {
+        height: m.height,
+        width: m.width,
+        fields,
+        is_bigendian: m.is_bigendian,
+        point_step: m.point_step,
+        row_step: m.row_step,
+        data: m.data,
+        is_dense: m.is_dense,
+    })
 }
 
 /// A JSON body's bytes as a value of `T`, or 400 naming the body.

@@ -78,13 +78,115 @@ impl FromStr for Layout {
     }
 }
 
+/// Cloud files the transports take besides packed records, each named explicitly by the caller
+/// (gRPC `Cloud.format`, HTTP Content-Type): bytes are never guessed into a format.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum FileFormat {
+    Pcd,
+    Ply,
+}
+
+impl FileFormat {
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Pcd => "PCD",
+            Self::Ply => "PLY",
+        }
+    }
+
+    pub fn grpc(self) -> &'static str {
+        match self {
+            Self::Pcd => "CLOUD_FORMAT_PCD",
+            Self::Ply => "CLOUD_FORMAT_PLY",
+        }
+    }
+
+    pub fn mime(self) -> &'static str {
+        match self {
+            Self::Pcd => "application/x-pcd",
+            Self::Ply => "application/x-ply",
+        }
+    }
+
+    /// The format whose header `bytes` open with. The signatures are 6 to 11 ASCII bytes,
+    /// which packed lidar floats do not spell (`# .P` alone is x = 832.7 m, and `CD v`
+    /// would have to follow).
+    pub fn sniff(bytes: &[u8]) -> Option<Self> {
+        let starts = |sig: &[u8]| bytes.starts_with(sig);
+        if starts(b"ply\nformat ") || starts(b"ply\r\nformat ") {
+            Some(Self::Ply)
+        } else if starts(b"# .PCD") || starts(b"VERSION ") || starts(b"FIELDS ") {
+            Some(Self::Pcd)
+        } else {
+            None
+        }
+    }
+}
+
+fn checked(cloud: PointCloud, max_points: usize, field: &str) -> Result<PointCloud, ServeError> {
+    let at = |source| ServeError::Cloud {
+        field: field.to_string(),
+        source,
+    };
+    if cloud.len() > max_points {
+        return Err(at(CloudError::TooManyPoints {
+            got: cloud.len(),
+            max: max_points,
+        }));
+    }
+    cloud.check_finite().map_err(at)?;
+    Ok(cloud)
+}
+
+/// Decodes a PCD or PLY file (its parsers bound every allocation by the bytes received).
+pub fn decode_file(
+    bytes: &[u8],
+    format: FileFormat,
+    max_points: usize,
+    field: &str,
+) -> Result<PointCloud, ServeError> {
+    let parsed = match format {
+        FileFormat::Pcd => crate::cloud::pcd::from_bytes(bytes),
+        FileFormat::Ply => crate::cloud::ply::from_bytes(bytes),
+    };
+    let cloud = parsed.map_err(|source| ServeError::Cloud {
+        field: field.to_string(),
+        source,
+    })?;
+    checked(cloud, max_points, field)
+}
+
+/// Decodes a ROS `sensor_msgs/PointCloud2` as the API mirrors it.
+pub fn decode_pointcloud2(
+    message: &crate::cloud::PointCloud2,
+    max_points: usize,
+    field: &str,
+) -> Result<PointCloud, ServeError> {
+    let cloud = crate::cloud::pointcloud2::to_cloud(message, max_points).map_err(|source| {
+        ServeError::Cloud {
+            field: field.to_string(),
+            source,
+        }
+    })?;
+    checked(cloud, max_points, field)
+}
+
 /// Decodes packed records into a cloud; sizes are checked before any allocation, coordinates after.
+/// A PCD or PLY file sent as records is refused, naming the format to send it as.
 pub fn decode_cloud(
     bytes: &[u8],
     layout: Layout,
     max_points: usize,
     field: &str,
 ) -> Result<PointCloud, ServeError> {
+    if let Some(found) = FileFormat::sniff(bytes) {
+        return Err(ServeError::WrongFormat {
+            field: field.to_string(),
+            found: found.name(),
+            grpc: found.grpc(),
+            mime: found.mime(),
+        });
+    }
     let n = layout.check_len(bytes.len(), max_points, field)?;
     let cloud = match layout {
         Layout::Xyzi => kitti_bin::from_bytes(bytes).map_err(|source| ServeError::Cloud {

@@ -101,6 +101,7 @@ fn xyzi(file: &Path) -> Option<pb::Cloud> {
     Some(pb::Cloud {
         layout: pb::Layout::Xyzi as i32,
         data: std::fs::read(file).expect("readable scan").into(),
+        ..Default::default()
     })
 }
 

@@ -16,6 +16,7 @@ fn cloud(bytes: &[u8]) -> pb::Cloud {
     pb::Cloud {
         layout: pb::Layout::Xyzi as i32,
         data: bytes.to_vec().into(),
+        ..Default::default()
     }
 }
 
@@ -133,6 +134,7 @@ async fn a_register_stream_chains_consecutive_scans_onto_their_true_poses() {
             cloud: Some(pb::Cloud {
                 layout: pb::Layout::Xyzi as i32,
                 data: vec![0u8; 10].into(),
+                ..Default::default()
             }),
             options: None,
         },

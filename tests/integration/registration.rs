@@ -68,6 +68,7 @@ async fn register_over_grpc_and_http_gives_the_library_pose_and_the_true_motion(
     let cloud = |scan: &scans::Scan| pb::Cloud {
         layout: pb::Layout::Xyzi as i32,
         data: scan.bytes.clone(),
+        ..Default::default()
     };
     let reply = client
         .register(pb::RegisterRequest {
@@ -154,6 +155,7 @@ async fn registration_refusals_name_the_field_and_the_limit() {
     let cloud = pb::Cloud {
         layout: pb::Layout::Xyzi as i32,
         data: seq.scans[0].bytes.clone(),
+        ..Default::default()
     };
     let ask = |options: pb::RegisterOptions, target: Option<pb::Cloud>| pb::RegisterRequest {
         id: String::new(),

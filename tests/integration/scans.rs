@@ -151,6 +151,7 @@ pub fn request(id: &str, scan: &Scan, o: &DetectOptions) -> pb::DetectRequest {
         cloud: Some(pb::Cloud {
             layout: pb::Layout::Xyzi as i32,
             data: scan.bytes.clone(),
+            ..Default::default()
         }),
         options: Some(pb_options(o)),
     }

@@ -45,6 +45,7 @@ fn raw(layout: pb::Layout, data: Vec<u8>) -> pb::DetectRequest {
         cloud: Some(pb::Cloud {
             layout: layout as i32,
             data: data.into(),
+            ..Default::default()
         }),
         options: None,
     }
@@ -127,6 +128,7 @@ async fn grpc_error_table() {
                 cloud: Some(pb::Cloud {
                     layout: 9,
                     data: xyz(20).into(),
+                    ..Default::default()
                 }),
                 ..Default::default()
             },
@@ -196,10 +198,17 @@ async fn grpc_error_table() {
         let s = c.detect(req).await.expect_err(name);
         check_status(&s, code, reason, &needles);
     }
-    // A message over --max-body-bytes is refused by the decoder, naming both sizes.
+    // A message over --max-body-bytes is refused by the decoder, naming the limit; no
+    // pushback, so a client's retry policy leaves it alone.
     let big = raw(pb::Layout::Xyz, vec![0; 70_000]);
     let s = c.detect(big).await.unwrap_err();
-    check_status(&s, Code::OutOfRange, "", &["65536"]);
+    check_status(
+        &s,
+        Code::ResourceExhausted,
+        "body_too_large",
+        &["65536", "--max-body-bytes"],
+    );
+    assert!(s.metadata().get("grpc-retry-pushback-ms").is_none());
     // Batch over --max-batch.
     let five = pb::DetectBatchRequest {
         requests: (0..5)
@@ -742,4 +751,85 @@ async fn unknown_paths_and_methods_answer_with_the_error_body() {
     let body: ErrorBody = r.json().await.unwrap();
     assert_eq!(body.error_type, "method_not_allowed");
     assert!(body.error.contains("GET"), "{}", body.error);
+}
+
+/// One raw gRPC call over HTTP/2: a frame header claiming `claimed` bytes, then `payload`.
+/// Returns the grpc-status, the decoded grpc-message and the error type of the answer.
+async fn raw_grpc(
+    f: &Fixture,
+    method: &str,
+    claimed: u32,
+    payload: &[u8],
+) -> (i32, String, String) {
+    use http_body_util::{BodyExt, Full};
+    use hyper::body::Bytes;
+    let client = hyper_util::client::legacy::Client::builder(hyper_util::rt::TokioExecutor::new())
+        .http2_only(true)
+        .build_http::<Full<Bytes>>();
+    let mut frame = vec![0u8];
+    frame.extend_from_slice(&claimed.to_be_bytes());
+    frame.extend_from_slice(payload);
+    let request = http::Request::post(format!(
+        "http://{}/usip.v1.KeypointDetector/{method}",
+        f.server.grpc_addr
+    ))
+    .header("content-type", "application/grpc")
+    .header("te", "trailers")
+    .body(Full::new(Bytes::from(frame)))
+    .unwrap();
+    let response = client.request(request).await.expect("HTTP/2 answers");
+    let (parts, body) = response.into_parts();
+    // trailers-only, or trailers after the body
+    let trailers = body
+        .collect()
+        .await
+        .ok()
+        .and_then(|b| b.trailers().cloned());
+    let headers = match parts.headers.get("grpc-status") {
+        Some(_) => parts.headers,
+        None => trailers.expect("grpc trailers"),
+    };
+    let status = tonic::Status::from_header_map(&headers).expect("a grpc-status");
+    let reason = headers
+        .get(ERROR_TYPE_HEADER)
+        .and_then(|v| v.to_str().ok())
+        .unwrap_or("")
+        .to_string();
+    (status.code() as i32, status.message().to_string(), reason)
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn malformed_and_oversized_protobuf_name_the_problem_and_are_counted() {
+    let f = Fixture::start(config(), super::fixture::EchoDetector::new(Duration::ZERO)).await;
+    // field 1 (id) as a length-delimited string claiming 100 bytes, with 2 present
+    let garbage = [0x0a, 100, b'x', b'y'];
+    let (code, message, reason) = raw_grpc(&f, "Detect", garbage.len() as u32, &garbage).await;
+    assert_eq!(code, Code::InvalidArgument as i32, "{message}");
+    assert_eq!(reason, "malformed");
+    assert!(
+        message.starts_with("message: not a valid protobuf"),
+        "{message}"
+    );
+    // a frame claiming more than --max-body-bytes (64 KiB here): refused before it is read
+    let (code, message, reason) = raw_grpc(&f, "Detect", 64 * 1024 + 1, &[0u8; 16]).await;
+    assert_eq!(code, Code::ResourceExhausted as i32, "{message}");
+    assert_eq!(reason, "body_too_large");
+    assert!(
+        message.contains("65536 bytes (--max-body-bytes)"),
+        "{message}"
+    );
+    let counted = |reason: &str| {
+        f.server
+            .metrics()
+            .failures
+            .with_label_values(&["grpc", reason])
+            .get()
+    };
+    assert_eq!(counted("malformed"), 1);
+    assert_eq!(counted("body_too_large"), 1);
+    // the same in the middle of a stream: the stream ends with the named error
+    let (code, message, reason) =
+        raw_grpc(&f, "DetectStream", garbage.len() as u32, &garbage).await;
+    assert_eq!(code, Code::InvalidArgument as i32, "{message}");
+    assert_eq!(reason, "malformed");
 }

@@ -212,6 +212,7 @@ pub fn request(
         cloud: Some(pb::Cloud {
             layout: pb::Layout::Xyzi as i32,
             data: encode_cloud(cloud, Layout::Xyzi).into(),
+            ..Default::default()
         }),
         options,
     }

@@ -69,6 +69,7 @@ async fn usip_network_batched_equals_single_and_in_process() {
         cloud: Some(pb::Cloud {
             layout: pb::Layout::Xyzi as i32,
             data: encode_cloud(c, Layout::Xyzi).into(),
+            ..Default::default()
         }),
         options: Some(pb::DetectOptions {
             keypoint_count: Some(options(i).keypoint_count as u32),

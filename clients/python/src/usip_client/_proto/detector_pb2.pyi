@@ -13,6 +13,14 @@ class Layout(int, metaclass=_enum_type_wrapper.EnumTypeWrapper):
     LAYOUT_XYZ: _ClassVar[Layout]
     LAYOUT_XYZI: _ClassVar[Layout]
 
+class CloudFormat(int, metaclass=_enum_type_wrapper.EnumTypeWrapper):
+    __slots__ = ()
+    CLOUD_FORMAT_RECORDS: _ClassVar[CloudFormat]
+    CLOUD_FORMAT_KITTI_BIN: _ClassVar[CloudFormat]
+    CLOUD_FORMAT_PCD: _ClassVar[CloudFormat]
+    CLOUD_FORMAT_PLY: _ClassVar[CloudFormat]
+    CLOUD_FORMAT_POINTCLOUD2: _ClassVar[CloudFormat]
+
 class Descriptor(int, metaclass=_enum_type_wrapper.EnumTypeWrapper):
     __slots__ = ()
     DESCRIPTOR_NONE: _ClassVar[Descriptor]
@@ -27,6 +35,11 @@ class Refine(int, metaclass=_enum_type_wrapper.EnumTypeWrapper):
 LAYOUT_UNSPECIFIED: Layout
 LAYOUT_XYZ: Layout
 LAYOUT_XYZI: Layout
+CLOUD_FORMAT_RECORDS: CloudFormat
+CLOUD_FORMAT_KITTI_BIN: CloudFormat
+CLOUD_FORMAT_PCD: CloudFormat
+CLOUD_FORMAT_PLY: CloudFormat
+CLOUD_FORMAT_POINTCLOUD2: CloudFormat
 DESCRIPTOR_NONE: Descriptor
 DESCRIPTOR_FPFH: Descriptor
 DESCRIPTOR_SHOT: Descriptor
@@ -35,12 +48,48 @@ REFINE_NONE: Refine
 REFINE_ICP: Refine
 
 class Cloud(_message.Message):
-    __slots__ = ("layout", "data")
+    __slots__ = ("layout", "data", "format", "pointcloud2")
     LAYOUT_FIELD_NUMBER: _ClassVar[int]
     DATA_FIELD_NUMBER: _ClassVar[int]
+    FORMAT_FIELD_NUMBER: _ClassVar[int]
+    POINTCLOUD2_FIELD_NUMBER: _ClassVar[int]
     layout: Layout
     data: bytes
-    def __init__(self, layout: _Optional[_Union[Layout, str]] = ..., data: _Optional[bytes] = ...) -> None: ...
+    format: CloudFormat
+    pointcloud2: PointCloud2
+    def __init__(self, layout: _Optional[_Union[Layout, str]] = ..., data: _Optional[bytes] = ..., format: _Optional[_Union[CloudFormat, str]] = ..., pointcloud2: _Optional[_Union[PointCloud2, _Mapping]] = ...) -> None: ...
+
+class PointField(_message.Message):
+    __slots__ = ("name", "offset", "datatype", "count")
+    NAME_FIELD_NUMBER: _ClassVar[int]
+    OFFSET_FIELD_NUMBER: _ClassVar[int]
+    DATATYPE_FIELD_NUMBER: _ClassVar[int]
+    COUNT_FIELD_NUMBER: _ClassVar[int]
+    name: str
+    offset: int
+    datatype: int
+    count: int
+    def __init__(self, name: _Optional[str] = ..., offset: _Optional[int] = ..., datatype: _Optional[int] = ..., count: _Optional[int] = ...) -> None: ...
+
+class PointCloud2(_message.Message):
+    __slots__ = ("height", "width", "fields", "is_bigendian", "point_step", "row_step", "data", "is_dense")
+    HEIGHT_FIELD_NUMBER: _ClassVar[int]
+    WIDTH_FIELD_NUMBER: _ClassVar[int]
+    FIELDS_FIELD_NUMBER: _ClassVar[int]
+    IS_BIGENDIAN_FIELD_NUMBER: _ClassVar[int]
+    POINT_STEP_FIELD_NUMBER: _ClassVar[int]
+    ROW_STEP_FIELD_NUMBER: _ClassVar[int]
+    DATA_FIELD_NUMBER: _ClassVar[int]
+    IS_DENSE_FIELD_NUMBER: _ClassVar[int]
+    height: int
+    width: int
+    fields: _containers.RepeatedCompositeFieldContainer[PointField]
+    is_bigendian: bool
+    point_step: int
+    row_step: int
+    data: bytes
+    is_dense: bool
+    def __init__(self, height: _Optional[int] = ..., width: _Optional[int] = ..., fields: _Optional[_Iterable[_Union[PointField, _Mapping]]] = ..., is_bigendian: _Optional[bool] = ..., point_step: _Optional[int] = ..., row_step: _Optional[int] = ..., data: _Optional[bytes] = ..., is_dense: _Optional[bool] = ...) -> None: ...
 
 class DetectOptions(_message.Message):
     __slots__ = ("keypoint_count", "sigma_threshold", "nms_radius", "seed", "descriptor", "descriptor_radius")
