@@ -189,12 +189,7 @@ async fn detect_one(
             // the bytes (within the body limit, so cheap to read) open with its header.
             if let Some(e) = early {
                 return Err(match super::wire::FileFormat::sniff(&bytes) {
-                    Some(found) => ServeError::WrongFormat {
-                        field: "body".into(),
-                        found: found.name(),
-                        grpc: found.grpc(),
-                        mime: found.mime(),
-                    },
+                    Some(found) => found.sent_as_records("body"),
                     None => e,
                 });
             }

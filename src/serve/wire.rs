@@ -108,6 +108,16 @@ impl FileFormat {
         }
     }
 
+    /// The refusal of this format's bytes sent as packed records in `field`.
+    pub fn sent_as_records(self, field: &str) -> ServeError {
+        ServeError::WrongFormat {
+            field: field.to_string(),
+            found: self.name(),
+            grpc: self.grpc(),
+            mime: self.mime(),
+        }
+    }
+
     /// The format whose header `bytes` open with. The signatures are 6 to 11 ASCII bytes,
     /// which packed lidar floats do not spell (`# .P` alone is x = 832.7 m, and `CD v`
     /// would have to follow).
@@ -180,12 +190,7 @@ pub fn decode_cloud(
     field: &str,
 ) -> Result<PointCloud, ServeError> {
     if let Some(found) = FileFormat::sniff(bytes) {
-        return Err(ServeError::WrongFormat {
-            field: field.to_string(),
-            found: found.name(),
-            grpc: found.grpc(),
-            mime: found.mime(),
-        });
+        return Err(found.sent_as_records(field));
     }
     let n = layout.check_len(bytes.len(), max_points, field)?;
     let cloud = match layout {
