@@ -34,11 +34,17 @@ const PROBE_EVERY: std::time::Duration = std::time::Duration::from_secs(1);
 pub struct Permit {
     inner: OwnedSemaphorePermit,
     in_flight: IntGauge,
+    /// The server's own work (the warm-up), which the request metrics leave out.
+    internal: bool,
 }
 
 impl Permit {
     pub fn clouds(&self) -> usize {
         self.inner.num_permits()
+    }
+
+    pub fn is_internal(&self) -> bool {
+        self.internal
     }
 
     /// Splits off a permit for one cloud; None when this one holds a single cloud or none.
@@ -49,6 +55,7 @@ impl Permit {
         self.inner.split(1).map(|inner| Permit {
             inner,
             in_flight: self.in_flight.clone(),
+            internal: self.internal,
         })
     }
 }
@@ -156,7 +163,9 @@ impl Admission {
 
     /// For the server's own warm-up, which runs before the server is ready.
     pub(crate) fn acquire_internal(&self) -> Result<Permit, ServeError> {
-        self.acquire_now(1)
+        let mut permit = self.acquire_now(1)?;
+        permit.internal = true;
+        Ok(permit)
     }
 
     fn acquire_now(&self, clouds: usize) -> Result<Permit, ServeError> {
@@ -165,6 +174,7 @@ impl Admission {
         Ok(Permit {
             inner,
             in_flight: self.in_flight.clone(),
+            internal: false,
         })
     }
 

@@ -362,8 +362,12 @@ impl Batcher {
         }
         let batch: Vec<Entry> = queue.drain(..take).collect();
         self.metrics.queue_depth.sub(take as i64);
-        self.metrics.batch_clouds.observe(take as f64);
-        for e in &batch {
+        // the warm-up is the server's own cloud: no request's latency, size or batch
+        let requested = batch.iter().any(|e| !e.permit.is_internal());
+        if requested {
+            self.metrics.batch_clouds.observe(take as f64);
+        }
+        for e in batch.iter().filter(|e| !e.permit.is_internal()) {
             self.metrics
                 .queue_duration
                 .observe((now - e.enqueued).as_secs_f64());
@@ -420,10 +424,12 @@ fn run_pass(detector: &dyn Detector, batch: Vec<Entry>, dispatched: Instant, met
     let results = catch_unwind(AssertUnwindSafe(|| {
         detector.detect_batch(&clouds, &options)
     }));
-    metrics
-        .inference_duration
-        .with_label_values(&["batch"])
-        .observe(started.elapsed().as_secs_f64());
+    if batch.iter().any(|e| !e.permit.is_internal()) {
+        metrics
+            .inference_duration
+            .with_label_values(&["batch"])
+            .observe(started.elapsed().as_secs_f64());
+    }
     let n = batch.len();
     let results: Vec<Result<Keypoints, ServeError>> = match results {
         Ok(r) if r.len() == n => r
@@ -440,8 +446,11 @@ fn run_pass(detector: &dyn Detector, batch: Vec<Entry>, dispatched: Instant, met
         Err(_) => vec![Err(ServeError::Internal("the detector panicked".into())); n],
     };
     for (entry, result) in batch.into_iter().zip(results) {
+        let internal = entry.permit.is_internal();
         let result = result.map(|keypoints| {
-            metrics.observe_stages(&keypoints.timings);
+            if !internal {
+                metrics.observe_stages(&keypoints.timings);
+            }
             Detection {
                 keypoints,
                 queue_seconds: (dispatched - entry.enqueued).as_secs_f64(),

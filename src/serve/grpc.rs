@@ -49,9 +49,7 @@ impl DetectorService {
             started.elapsed().as_secs_f64(),
         );
     }
-}
 
-impl DetectorService {
     /// A stream's message the codec refused, in the service's taxonomy and counted
     /// ([`super::gate::codec_refusal`]); other statuses (a cancelled stream) pass as they are.
     fn stream_refusal(&self, status: Status) -> Status {
@@ -200,10 +198,7 @@ async fn odometry_item(
     match result {
         Ok((registration, placed)) => pb::RegisterStreamResponse {
             id,
-            registration: registration.map(|r| pb::RegisterResponse {
-                id: String::new(),
-                ..r
-            }),
+            registration,
             pose: placed.pose.iter().flatten().copied().collect(),
             extrapolated: placed.extrapolated,
             error: None,

@@ -92,7 +92,8 @@ async fn concurrent_requests_share_passes_and_match_single_results() {
     }
     assert!(!f.detector.ran_on_runtime_thread.load(Ordering::SeqCst));
     let m = f.server.metrics();
-    assert_eq!(m.batch_clouds.get_sample_count(), stats.passes + n);
+    // every pass but the warm-up's (the server's own cloud, not a request)
+    assert_eq!(m.batch_clouds.get_sample_count(), stats.passes - 1 + n);
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

@@ -315,3 +315,30 @@ async fn model_info_request_ids_reflection_and_metrics() {
     );
     assert!(doc.text().await.unwrap().contains("/v1/detect/batch"));
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_warm_up_cloud_stays_out_of_the_request_metrics() {
+    let f = Fixture::start(config(), EchoDetector::new(Duration::ZERO)).await;
+    assert!(
+        f.detector.clouds.load(std::sync::atomic::Ordering::SeqCst) >= 1,
+        "warmed up"
+    );
+    let m = f.server.metrics();
+    let counts = || {
+        (
+            m.batch_clouds.get_sample_count(),
+            m.cloud_points.get_sample_count(),
+            m.queue_duration.get_sample_count(),
+            m.inference_duration
+                .with_label_values(&["batch"])
+                .get_sample_count(),
+        )
+    };
+    assert_eq!(counts(), (0, 0, 0, 0), "the warm-up is not a request");
+    f.grpc()
+        .await
+        .detect(request("one", &cloud(30, 1), None))
+        .await
+        .unwrap();
+    assert_eq!(counts(), (1, 1, 1, 1), "one request, one of each");
+}
