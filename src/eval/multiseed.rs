@@ -9,7 +9,7 @@ use serde::{Deserialize, Serialize};
 use super::EvalError;
 use super::distance::{DistanceBins, pair_distance};
 use super::protocol::{EvalConfig, PairSamples, evaluate_detailed};
-use super::report::{Curve, EvalReport, PAPER_SECONDS, Timing};
+use super::report::{Curve, EvalReport, Timing};
 use super::spread::Spread;
 use crate::detect::Detector;
 use crate::kitti::ScanPair;
@@ -291,27 +291,7 @@ impl SeedsReport {
                  included), timed once with seed {}.\n",
                 self.sweep_keypoints, self.seeds[0]
             );
-            let _ = writeln!(
-                md,
-                "| detector | clouds | all cores (s) | one thread (s) | paper (s) |"
-            );
-            let _ = writeln!(md, "|---|---:|---:|---:|---:|");
-            let s = |v: Option<f64>| v.map_or("-".to_string(), |v| format!("{v:.4}"));
-            for t in &self.timing {
-                let paper = PAPER_SECONDS
-                    .iter()
-                    .find(|(n, _)| *n == t.detector)
-                    .map(|(_, v)| *v);
-                let _ = writeln!(
-                    md,
-                    "| {} | {} | {} | {} | {} |",
-                    t.detector,
-                    t.clouds,
-                    s(t.median_seconds),
-                    s(t.median_seconds_one_thread),
-                    s(paper)
-                );
-            }
+            super::report::timing_table(&mut md, &self.timing);
         }
         md
     }

@@ -50,6 +50,31 @@ pub struct EvalReport {
 }
 
 /// Seconds to extract 128 keypoints from a 16,384-point KITTI cloud, paper Table 4.
+/// Table 4's rows: each detector's median seconds on all cores and on one, beside the paper's.
+pub fn timing_table(md: &mut String, timing: &[Timing]) {
+    let _ = writeln!(
+        md,
+        "| detector | clouds | all cores (s) | one thread (s) | paper (s) |"
+    );
+    let _ = writeln!(md, "|---|---:|---:|---:|---:|");
+    let s = |v: Option<f64>| v.map_or("-".to_string(), |v| format!("{v:.4}"));
+    for t in timing {
+        let paper = PAPER_SECONDS
+            .iter()
+            .find(|(n, _)| *n == t.detector)
+            .map(|(_, v)| *v);
+        let _ = writeln!(
+            md,
+            "| {} | {} | {} | {} | {} |",
+            t.detector,
+            t.clouds,
+            s(t.median_seconds),
+            s(t.median_seconds_one_thread),
+            s(paper)
+        );
+    }
+}
+
 pub const PAPER_SECONDS: &[(&str, f64)] = &[
     ("usip", 0.011),
     ("iss", 0.388),
@@ -133,27 +158,7 @@ impl EvalReport {
                 "Median seconds for one detection of {} keypoints from a raw scan (reduction included).\n",
                 self.sweep_keypoints
             );
-            let _ = writeln!(
-                md,
-                "| detector | clouds | all cores (s) | one thread (s) | paper (s) |"
-            );
-            let _ = writeln!(md, "|---|---:|---:|---:|---:|");
-            let s = |v: Option<f64>| v.map_or("-".to_string(), |v| format!("{v:.4}"));
-            for t in &self.timing {
-                let paper = PAPER_SECONDS
-                    .iter()
-                    .find(|(n, _)| *n == t.detector)
-                    .map(|(_, v)| *v);
-                let _ = writeln!(
-                    md,
-                    "| {} | {} | {} | {} | {} |",
-                    t.detector,
-                    t.clouds,
-                    s(t.median_seconds),
-                    s(t.median_seconds_one_thread),
-                    s(paper)
-                );
-            }
+            timing_table(&mut md, &self.timing);
         }
         md
     }

@@ -129,9 +129,11 @@ pub fn describe(
     check_radius(radius)?;
     let data = match kind {
         DescriptorKind::Fpfh => {
-            let normals = normals::normals_at(&support.points, keypoints, radius as f64, [0.0; 3])?;
-            fpfh::fpfh_at_queries(
-                &support.points,
+            // one tree for the keypoint normals and the histograms
+            let tree = super::neighbours::CloudTree::new(&support.points);
+            let normals = normals::normals_at_tree(&tree, keypoints, radius as f64, [0.0; 3])?;
+            fpfh::fpfh_at_queries_tree(
+                &tree,
                 &support.normals,
                 keypoints,
                 &normals,

@@ -235,9 +235,28 @@ pub fn fpfh_at_queries(
     radius: f64,
     max_nn: usize,
 ) -> Result<Vec<[f32; FPFH_BINS]>, RegisterError> {
+    fpfh_at_queries_tree(
+        &CloudTree::new(cloud_points),
+        cloud_normals,
+        queries,
+        query_normals,
+        radius,
+        max_nn,
+    )
+}
+
+/// [`fpfh_at_queries`] on a tree the caller already built over the cloud.
+pub fn fpfh_at_queries_tree(
+    tree: &CloudTree,
+    cloud_normals: &[[f32; 3]],
+    queries: &[[f32; 3]],
+    query_normals: &[[f32; 3]],
+    radius: f64,
+    max_nn: usize,
+) -> Result<Vec<[f32; FPFH_BINS]>, RegisterError> {
+    let cloud_points = tree.points();
     check(cloud_points, cloud_normals, radius, max_nn)?;
     same_len("query_normals", query_normals.len(), queries.len(), "query")?;
-    let tree = CloudTree::new(cloud_points);
     let neighbours: Vec<Vec<(usize, f64)>> = queries
         .par_iter()
         .map(|q| {
@@ -256,7 +275,7 @@ pub fn fpfh_at_queries(
             nb
         })
         .collect();
-    let spfh = needed_spfh(&tree, cloud_normals, queries, &neighbours, radius, max_nn);
+    let spfh = needed_spfh(tree, cloud_normals, queries, &neighbours, radius, max_nn);
     Ok(queries
         .par_iter()
         .zip(query_normals.par_iter())

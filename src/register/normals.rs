@@ -65,8 +65,18 @@ pub fn normals_at(
     radius: f64,
     viewpoint: [f64; 3],
 ) -> Result<Vec<[f32; 3]>, RegisterError> {
+    normals_at_tree(&CloudTree::new(cloud), queries, radius, viewpoint)
+}
+
+/// [`normals_at`] on a tree the caller already built over the cloud.
+pub fn normals_at_tree(
+    tree: &CloudTree,
+    queries: &[[f32; 3]],
+    radius: f64,
+    viewpoint: [f64; 3],
+) -> Result<Vec<[f32; 3]>, RegisterError> {
     positive("radius", radius)?;
-    let tree = CloudTree::new(cloud);
+    let cloud = tree.points();
     Ok(queries
         .par_iter()
         .map(|q| {

@@ -104,13 +104,14 @@ fn is_body_timeout(e: &(dyn std::error::Error + 'static)) -> bool {
     false
 }
 
-/// Reads at most `limit` bytes: a declared length past it is refused unread, a longer stream is cut off.
+/// Reads at most `--max-body-bytes`: a declared length past it is refused unread, a longer
+/// stream is cut off; `--body-timeout-ms` names the limit of a body that stalls.
 async fn read_body(
     headers: &HeaderMap,
     body: Body,
-    limit: usize,
-    timeout_ms: u64,
+    limits: &super::limits::Limits,
 ) -> Result<Vec<u8>, ServeError> {
+    let (limit, timeout_ms) = (limits.max_body_bytes, limits.body_timeout_ms);
     let declared = headers
         .get(header::CONTENT_LENGTH)
         .and_then(|v| v.to_str().ok())
@@ -178,13 +179,7 @@ async fn detect_one(
                 },
                 None => None,
             };
-            let bytes = read_body(
-                &parts.headers,
-                body,
-                limits.max_body_bytes,
-                limits.body_timeout_ms,
-            )
-            .await?;
+            let bytes = read_body(&parts.headers, body, limits).await?;
             // A length that is no whole number of records is often a file: name its format if
             // the bytes (within the body limit, so cheap to read) open with its header.
             if let Some(e) = early {
@@ -209,13 +204,7 @@ async fn detect_one(
                     ),
                 });
             }
-            let bytes = read_body(
-                &parts.headers,
-                body,
-                limits.max_body_bytes,
-                limits.body_timeout_ms,
-            )
-            .await?;
+            let bytes = read_body(&parts.headers, body, limits).await?;
             let cloud = super::wire::decode_file(&bytes, format, limits.max_points, "body")?;
             (
                 None,
@@ -231,13 +220,7 @@ async fn detect_one(
                     detail: "a JSON body carries its options in its \"options\" object; query options are for binary bodies".into(),
                 });
             }
-            let bytes = read_body(
-                &parts.headers,
-                body,
-                limits.max_body_bytes,
-                limits.body_timeout_ms,
-            )
-            .await?;
+            let bytes = read_body(&parts.headers, body, limits).await?;
             if kind == BodyKind::PointCloud2 {
                 let request: json::PointCloud2Request = parse_json(&bytes)?;
                 let message = request.cloud.decode()?;
@@ -274,13 +257,7 @@ async fn detect_many(
     let (parts, body) = request.into_parts();
     body_kind(&parts.headers, true)?;
     let limits = &state.limits;
-    let bytes = read_body(
-        &parts.headers,
-        body,
-        limits.max_body_bytes,
-        limits.body_timeout_ms,
-    )
-    .await?;
+    let bytes = read_body(&parts.headers, body, limits).await?;
     let batch: json::DetectBatchRequest = parse_json(&bytes)?;
     if batch.requests.len() > limits.max_batch {
         return Err(ServeError::BatchTooLarge {
@@ -349,13 +326,7 @@ async fn register_one(
         }
     };
     let limits = &state.limits;
-    let bytes = read_body(
-        &parts.headers,
-        body,
-        limits.max_body_bytes,
-        limits.body_timeout_ms,
-    )
-    .await?;
+    let bytes = read_body(&parts.headers, body, limits).await?;
     let input = match boundary {
         Some(boundary) => multipart::register_input(bytes, boundary, limits.max_points).await?,
         None => {

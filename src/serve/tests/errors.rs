@@ -611,8 +611,15 @@ async fn a_deadline_under_the_work_itself_is_a_deadline_error_at_once_not_overlo
         &s,
         Code::DeadlineExceeded,
         "deadline_too_short",
-        &["100 ms", "at least 200 ms"],
+        &["100 ms", "with nothing queued"],
     );
+    // the need is the measured pace of a 200 ms cloud, which a loaded machine only lengthens
+    let need: u64 = s.message()["at least ".len() + s.message().find("at least ").unwrap()..]
+        .split(' ')
+        .next()
+        .and_then(|n| n.parse().ok())
+        .expect("the need in ms");
+    assert!(need >= 200, "{}", s.message());
     assert!(
         s.metadata().get("grpc-retry-pushback-ms").is_none(),
         "a retry cannot help"
