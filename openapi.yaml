@@ -11,6 +11,11 @@ info:
     When an API key is configured, `/v1/*` requires `Authorization: Bearer <key>`;
     health, metrics and this document stay open.
     Every response carries `x-request-id` (the request's own, or a generated UUID).
+
+    The limits stated here (maxItems, maxLength, maximum, ...) are the defaults of `usip serve`'s
+    options, each named (`--max-points`, `--max-body-bytes`, `--max-batch`, ...; also `USIP_...`
+    environment variables), and of the shipped model (min_points and max_keypoints 256);
+    `GET /v1/model` reports the running server's.
 servers:
   - url: http://localhost:8080
 paths:
@@ -34,41 +39,72 @@ paths:
         - $ref: "#/components/parameters/RequestTimeout"
         - name: keypoints
           in: query
-          description: Keypoints to return, 1..=max_keypoints (GET /v1/model). Octet-stream only.
-          schema: { type: integer, minimum: 1, default: 128 }
+          description: >-
+            Keypoints to return, 1..=max_keypoints: the model's M, 256 for the shipped model
+            (GET /v1/model limits.max_keypoints); over it 422 keypoint_count. Binary bodies only.
+          schema: { type: integer, minimum: 1, maximum: 256, default: 128 }
         - name: sigma_threshold
           in: query
-          description: Keep only keypoints with sigma strictly below this (> 0). Octet-stream only.
-          schema: { type: number, exclusiveMinimum: true, minimum: 0 }
+          description: >-
+            Keep only keypoints with sigma strictly below this: a finite float32 > 0, else 422
+            sigma_threshold. Binary bodies only.
+          schema: { type: number, exclusiveMinimum: true, minimum: 0, maximum: 3.4028234663852886e+38 }
         - name: nms_radius
           in: query
-          description: Greedy NMS radius in metres; 0 turns NMS off. Octet-stream only.
-          schema: { type: number, minimum: 0, default: 0 }
+          description: >-
+            Greedy NMS radius in metres, a finite float32 >= 0 (else 422 nms_radius); 0 turns NMS
+            off. Binary bodies only.
+          schema: { type: number, minimum: 0, maximum: 3.4028234663852886e+38, default: 0 }
         - name: seed
           in: query
-          description: Seeds the model's subsampling; equal inputs and seeds give equal keypoints. Octet-stream only.
-          schema: { type: integer, minimum: 0, default: 0 }
+          description: Seeds the model's subsampling (an unsigned 64-bit integer); equal inputs and seeds give equal keypoints. Binary bodies only.
+          schema: { type: integer, minimum: 0, maximum: 18446744073709551615, default: 0 }
         - name: layout
           in: query
-          description: "Record layout: xyz (12 bytes a point) or xyzi (16 bytes, KITTI .bin). Octet-stream only (PCD and PLY name their own fields)."
+          description: "Record layout: xyz (12 bytes a point) or xyzi (16 bytes, KITTI .bin). Octet-stream only (PCD and PLY name their own fields: a layout with them is 400 malformed)."
           schema: { type: string, enum: [xyz, xyzi], default: xyzi }
         - name: descriptor
           in: query
-          description: A descriptor at every keypoint, on the 0.2 m voxel cloud (fpfh 33 floats, shot 352). Octet-stream only.
+          description: A descriptor at every keypoint, on the 0.2 m voxel cloud (fpfh 33 floats, shot 352). Binary bodies only.
           schema: { type: string, enum: [fpfh, shot] }
         - name: descriptor_radius
           in: query
-          description: The descriptor's support radius in metres, (0, 5]; default 1.5. Octet-stream only.
+          description: The descriptor's support radius in metres, (0, 5] (else 422 descriptor_radius); default 1.5. Binary bodies only.
           schema: { type: number, exclusiveMinimum: true, minimum: 0, maximum: 5 }
+        - name: viewpoint
+          in: query
+          description: >-
+            The sensor's position `x,y,z` in metres in the cloud's frame (three finite numbers, else
+            400 malformed naming query.viewpoint), which the surface normals turn towards; default a
+            PCD body's VIEWPOINT translation, else the origin (a scan in its sensor's frame). This
+            option wins over the PCD header. Binary bodies only.
+          schema: { type: string, pattern: '^\s*-?[0-9.eE+-]+\s*,\s*-?[0-9.eE+-]+\s*,\s*-?[0-9.eE+-]+\s*$', example: "0,0,1.73" }
+        - name: detector
+          in: query
+          description: >-
+            Who finds the keypoints: usip (the served model, the default) or a classical baseline
+            as `usip eval` runs it, with the paper's settings on the 0.2 m voxel cloud of 16384
+            points (iss, harris3d, sift3d; sigma 1 / (1 + response), padded to the count with
+            random points of sigma 1); the answer names it in `detector`. Under the same
+            limits, admission and deadline; not with descriptor (400 malformed). Binary bodies only.
+          schema: { type: string, enum: [usip, iss, harris3d, sift3d], default: usip }
       requestBody:
         required: true
+        description: >-
+          At most --max-body-bytes (33554432 by default) bytes, else 413 body_too_large (a
+          declared Content-Length over it is refused unread), received within --body-timeout-ms
+          (10000 by default), else 408 body_timeout. The cloud holds min_points..=--max-points
+          points (256..=200000 by default; GET /v1/model limits), else 422 empty_cloud or
+          too_few_points, or 413 too_many_points; every coordinate finite (else 422 non_finite).
+          Octet-stream records are whole 12-byte (xyz) or 16-byte (xyzi) records, else 400
+          record_length.
         content:
           application/octet-stream:
-            schema: { type: string, format: binary }
+            schema: { type: string, format: binary, maxLength: 33554432 }
           application/x-pcd:
-            schema: { type: string, format: binary }
+            schema: { type: string, format: binary, maxLength: 33554432 }
           application/x-ply:
-            schema: { type: string, format: binary }
+            schema: { type: string, format: binary, maxLength: 33554432 }
           application/json:
             schema: { $ref: "#/components/schemas/DetectRequest" }
           application/vnd.ros.pointcloud2+json:
@@ -230,15 +266,57 @@ paths:
           content:
             text/plain:
               schema: { type: string }
+  /:
+    get:
+      summary: The web viewer
+      description: |
+        One HTML page that opens or takes a dropped .bin, .pcd or .ply scan, sends it as it is
+        to POST /v1/detect and draws the cloud (orbit, pan, zoom, bird's-eye) with its keypoints
+        as spheres sized and coloured by sigma, the stage timings and the model version; a
+        classical detector (detector=) beside USIP; and a second scan registered onto the
+        first (POST /v1/register) with its inlier matches. Its script, style and three.js are
+        compiled into the binary and its Content-Security-Policy allows only this origin. Open,
+        like its files: its own API calls carry the key typed into it.
+      responses:
+        "200":
+          description: The page
+          content:
+            text/html:
+              schema: { type: string }
+  /viewer/{file}:
+    get:
+      summary: A file of the web viewer
+      parameters:
+        - name: file
+          in: path
+          required: true
+          schema:
+            type: string
+            enum: [viewer.js, viewer.css, three.module.min.js, OrbitControls.js, PCDLoader.js, PLYLoader.js, three-LICENSE.txt]
+      responses:
+        "200":
+          description: The file (three.js 0.170.0, MIT, with its licence)
+          content:
+            text/javascript:
+              schema: { type: string }
+            text/css:
+              schema: { type: string }
+            text/plain:
+              schema: { type: string }
+        "404":
+          description: No such file
+          content:
+            application/json:
+              schema: { $ref: "#/components/schemas/Error" }
   /openapi.yaml:
     get:
       summary: This document
       responses:
         "200":
-          description: OpenAPI 3 document
+          description: This OpenAPI 3 document, as committed (openapi.yaml)
           content:
             application/yaml:
-              schema: { type: string }
+              schema: { type: object, required: [openapi, info, paths] }
 components:
   securitySchemes:
     bearer:
@@ -249,8 +327,11 @@ components:
     RequestTimeout:
       name: x-request-timeout-ms
       in: header
-      description: Deadline in milliseconds; past it the server answers 504 and skips the work. Default --default-deadline-ms.
-      schema: { type: integer, minimum: 1 }
+      description: >-
+        Deadline in milliseconds, a whole number from 1 (else 400 malformed); past it the server
+        answers 504 and skips the work. Unset: --default-deadline-ms (30000 by default). One
+        shorter than the work itself takes here is refused at once (504 deadline_too_short).
+      schema: { type: integer, minimum: 1, maximum: 18446744073709551615 }
   headers:
     RetryAfter:
       description: Seconds to wait before retrying
@@ -281,21 +362,31 @@ components:
         application/json:
           schema: { $ref: "#/components/schemas/Error" }
     TooLarge:
-      description: Body over --max-body-bytes, a cloud over --max-points, or a batch over --max-batch
+      description: >-
+        Body over --max-body-bytes (33554432 by default; body_too_large), a cloud over
+        --max-points (200000 by default; too_many_points), or a batch over --max-batch (16 by
+        default; batch_too_large)
       headers:
         x-usip-error-type: { $ref: "#/components/headers/ErrorType" }
       content:
         application/json:
           schema: { $ref: "#/components/schemas/Error" }
     UnsupportedMediaType:
-      description: Content-Type other than application/octet-stream or application/json (batch - JSON only)
+      description: >-
+        A Content-Type the operation does not list: /v1/detect takes the five of its request
+        body, /v1/detect/batch application/json, /v1/register application/json or
+        multipart/form-data
       headers:
         x-usip-error-type: { $ref: "#/components/headers/ErrorType" }
       content:
         application/json:
           schema: { $ref: "#/components/schemas/Error" }
     Unprocessable:
-      description: "Well-formed but invalid: empty cloud, fewer points than the model needs, NaN/Inf coordinate, keypoint count 0 or over max_keypoints, sigma_threshold not positive, negative nms_radius"
+      description: >-
+        Well-formed but invalid: an empty cloud, fewer points than the model needs (min_points,
+        before or after the 0.2 m voxel grid), a NaN/Inf coordinate, a keypoint count 0 or over
+        max_keypoints, a sigma_threshold not positive, a negative nms_radius, a descriptor_radius
+        outside (0, 5], or (register) clouds the registration cannot use
       headers:
         x-usip-error-type: { $ref: "#/components/headers/ErrorType" }
       content:
@@ -344,7 +435,7 @@ components:
       additionalProperties: false
       required: [cloud]
       properties:
-        id: { type: string, description: Echoed in the response }
+        id: { type: string, nullable: true, description: Echoed in the response }
         cloud: { $ref: "#/components/schemas/PointCloud2" }
         options: { $ref: "#/components/schemas/DetectOptions" }
     PointCloud2:
@@ -353,12 +444,13 @@ components:
         ROS's sensor_msgs/PointCloud2 without its header. x, y, z (FLOAT32 or FLOAT64) are
         required, intensity (or i, reflectance) optional, any other field is skipped; rows may
         be padded (row_step >= point_step * width). A cloud that is not dense may hold NaN
-        points, which are skipped.
+        points, which are skipped. At most --max-points (200000 by default) points, height x
+        width, else 413 too_many_points; the counts are unsigned 32-bit.
       additionalProperties: false
       required: [height, width, fields, point_step, row_step, data]
       properties:
-        height: { type: integer, minimum: 0 }
-        width: { type: integer, minimum: 0 }
+        height: { type: integer, minimum: 0, maximum: 4294967295 }
+        width: { type: integer, minimum: 0, maximum: 4294967295 }
         fields:
           type: array
           items:
@@ -367,29 +459,43 @@ components:
             required: [name, offset, datatype, count]
             properties:
               name: { type: string }
-              offset: { type: integer, minimum: 0 }
+              offset: { type: integer, minimum: 0, maximum: 4294967295 }
               datatype:
                 type: integer
                 minimum: 1
                 maximum: 8
                 description: "ROS's codes: 1 INT8, 2 UINT8, 3 INT16, 4 UINT16, 5 INT32, 6 UINT32, 7 FLOAT32, 8 FLOAT64"
-              count: { type: integer, minimum: 0 }
+              count: { type: integer, minimum: 0, maximum: 4294967295 }
         is_bigendian: { type: boolean, default: false }
-        point_step: { type: integer, minimum: 1 }
-        row_step: { type: integer, minimum: 0 }
+        point_step: { type: integer, minimum: 1, maximum: 4294967295 }
+        row_step: { type: integer, minimum: 0, maximum: 4294967295 }
         data: { type: string, format: byte, description: The records, standard base64 }
         is_dense: { type: boolean, default: false }
     DetectOptions:
       type: object
       additionalProperties: false
+      description: Each option out of its range is 422, its error_type naming it.
       properties:
-        keypoint_count: { type: integer, minimum: 1, default: 128, description: "1..=max_keypoints" }
+        keypoint_count:
+          type: integer
+          minimum: 1
+          maximum: 256
+          default: 128
+          description: "1..=max_keypoints: the model's M, 256 for the shipped model (GET /v1/model limits.max_keypoints)"
         sigma_threshold:
           type: number
           nullable: true
-          description: Keep only keypoints with sigma strictly below this (> 0); null keeps all
-        nms_radius: { type: number, minimum: 0, default: 0, description: Greedy NMS radius in metres; 0 = off }
-        seed: { type: integer, minimum: 0, default: 0 }
+          exclusiveMinimum: true
+          minimum: 0
+          maximum: 3.4028234663852886e+38
+          description: Keep only keypoints with sigma strictly below this (a finite float32 > 0); null keeps all
+        nms_radius:
+          type: number
+          minimum: 0
+          maximum: 3.4028234663852886e+38
+          default: 0
+          description: Greedy NMS radius in metres (a finite float32 >= 0); 0 = off
+        seed: { type: integer, minimum: 0, maximum: 18446744073709551615, default: 0 }
         descriptor:
           type: string
           nullable: true
@@ -401,22 +507,38 @@ components:
           exclusiveMinimum: true
           minimum: 0
           maximum: 5
-          description: Support radius in metres; null takes 1.5
+          description: Support radius in metres, (0, 5]; null takes 1.5
+        viewpoint:
+          type: array
+          nullable: true
+          items: { type: number }
+          minItems: 3
+          maxItems: 3
+          description: >-
+            The sensor's position [x, y, z] in metres in the cloud's frame, which the normals
+            turn towards (finite, else 422 viewpoint); null is the origin, or a PCD's VIEWPOINT
     DetectRequest:
       type: object
       additionalProperties: false
       required: [points]
       properties:
-        id: { type: string, description: Echoed in the response }
-        points:
-          type: array
-          description: x, y, z in metres; at most max_points
-          items:
-            type: array
-            items: { type: number }
-            minItems: 3
-            maxItems: 3
+        id: { type: string, nullable: true, description: Echoed in the response }
+        points: { $ref: "#/components/schemas/Points" }
         options: { $ref: "#/components/schemas/DetectOptions" }
+    Points:
+      type: array
+      description: >-
+        x, y, z in metres, min_points..=--max-points points (256..=200000 by default; GET
+        /v1/model limits): fewer are 422 empty_cloud or too_few_points, more 413
+        too_many_points. Coordinates are read as float32: one past its range is 422 non_finite.
+      minItems: 256
+      maxItems: 200000
+      items: { $ref: "#/components/schemas/Point" }
+    Point:
+      type: array
+      items: { type: number, minimum: -3.4028234663852886e+38, maximum: 3.4028234663852886e+38 }
+      minItems: 3
+      maxItems: 3
     DetectBatchRequest:
       type: object
       additionalProperties: false
@@ -424,8 +546,36 @@ components:
       properties:
         requests:
           type: array
-          description: At most max_batch clouds
-          items: { $ref: "#/components/schemas/DetectRequest" }
+          description: At most --max-batch clouds (16 by default; GET /v1/model limits.max_batch), else 413 batch_too_large.
+          maxItems: 16
+          items: { $ref: "#/components/schemas/DetectBatchItem" }
+    DetectBatchItem:
+      type: object
+      description: >-
+        A DetectRequest whose values are checked item by item: a cloud or an option outside the
+        ranges of DetectRequest (Points, DetectOptions) fails this item alone, as its result's
+        `error` in a 200, and the other items are answered. Only a body not of this shape (not
+        JSON, a wrong type, an unknown field) fails the whole request, with 400 malformed.
+      additionalProperties: false
+      required: [points]
+      properties:
+        id: { type: string, nullable: true, description: Echoed in the item's result }
+        points:
+          type: array
+          description: x, y, z in metres (see Points for the counts and values this item needs)
+          items: { type: array, items: { type: number }, minItems: 3, maxItems: 3 }
+        options:
+          type: object
+          additionalProperties: false
+          description: As DetectOptions, whose ranges this item's result checks
+          properties:
+            keypoint_count: { type: integer, minimum: 0, maximum: 18446744073709551615 }
+            sigma_threshold: { type: number, nullable: true }
+            nms_radius: { type: number }
+            seed: { type: integer, minimum: 0, maximum: 18446744073709551615 }
+            descriptor: { type: string, nullable: true, enum: [fpfh, shot, null] }
+            descriptor_radius: { type: number, nullable: true }
+            viewpoint: { type: array, nullable: true, items: { type: number }, minItems: 3, maxItems: 3 }
     Keypoint:
       type: object
       required: [position, sigma]
@@ -465,6 +615,10 @@ components:
         proposals: { type: integer, description: Candidates before the sigma threshold, NMS and the count cut }
         timings: { $ref: "#/components/schemas/Timings" }
         model_version: { type: string }
+        detector:
+          type: string
+          enum: [iss, harris3d, sift3d]
+          description: The classical detector that answered, when the query named one; absent for USIP
         descriptor:
           type: object
           description: Present when the options asked for a descriptor; every keypoint then has one
@@ -478,24 +632,23 @@ components:
       additionalProperties: false
       required: [points]
       properties:
-        points:
-          type: array
-          description: x, y, z in metres; at most max_points
-          items:
-            type: array
-            items: { type: number }
-            minItems: 3
-            maxItems: 3
+        points: { $ref: "#/components/schemas/Points" }
     RegisterOptions:
       type: object
       additionalProperties: false
+      description: >-
+        A detection option out of its range is 422 naming it (as DetectOptions); a registration
+        option out of its range (inlier_threshold .. prior_max_rotation_deg) is 400 malformed,
+        naming the field and the range. Numbers are read as float32, so one that rounds to 0
+        there is 0.
       properties:
-        keypoints: { type: integer, minimum: 1, default: 256, description: "Keypoints a cloud, 1..=max_keypoints" }
-        sigma_threshold: { type: number, nullable: true, exclusiveMinimum: true, minimum: 0 }
-        nms_radius: { type: number, minimum: 0, default: 0 }
-        seed: { type: integer, minimum: 0, default: 0 }
-        descriptor: { type: string, enum: [fpfh, shot], default: fpfh }
-        descriptor_radius: { type: number, nullable: true, exclusiveMinimum: true, minimum: 0, maximum: 5, description: default 1.5 }
+        keypoints: { type: integer, nullable: true, minimum: 1, maximum: 256, default: 256, description: "Keypoints a cloud, 1..=max_keypoints (the model's M, 256 for the shipped model)" }
+        sigma_threshold: { type: number, nullable: true, exclusiveMinimum: true, minimum: 0, maximum: 3.4028234663852886e+38 }
+        nms_radius: { type: number, nullable: true, minimum: 0, maximum: 3.4028234663852886e+38, default: 0 }
+        seed: { type: integer, nullable: true, minimum: 0, maximum: 18446744073709551615, default: 0 }
+        descriptor: { type: string, nullable: true, enum: [fpfh, shot, null], default: fpfh }
+        descriptor_radius: { type: number, nullable: true, exclusiveMinimum: true, minimum: 0, maximum: 5, description: "(0, 5] metres; default 1.5" }
+        viewpoint: { type: array, nullable: true, items: { type: number }, minItems: 3, maxItems: 3, description: "The sensor's position [x, y, z] in each cloud's frame, for the normals; default the origin" }
         inlier_threshold: { type: number, nullable: true, exclusiveMinimum: true, minimum: 0, maximum: 10, description: RANSAC inlier distance in metres; default 1.0 }
         max_iterations: { type: integer, nullable: true, minimum: 1, maximum: 10000, description: "RANSAC trials at most, up to the server's --max-ransac-iterations (10000 by default)" }
         confidence: { type: number, nullable: true, exclusiveMinimum: true, minimum: 0, exclusiveMaximum: true, maximum: 1, description: default 0.99 }
@@ -514,14 +667,14 @@ components:
             maxItems: 4
           minItems: 4
           maxItems: 4
-        prior_max_translation: { type: number, nullable: true, exclusiveMinimum: true, minimum: 0, maximum: 1000, description: metres; default 5 }
-        prior_max_rotation_deg: { type: number, nullable: true, exclusiveMinimum: true, minimum: 0, maximum: 180, description: degrees; default 30 }
+        prior_max_translation: { type: number, nullable: true, exclusiveMinimum: true, minimum: 0, maximum: 1000, description: "metres, (0, 1000]; default 5; read only with a prior" }
+        prior_max_rotation_deg: { type: number, nullable: true, exclusiveMinimum: true, minimum: 0, maximum: 180, description: "degrees, (0, 180]; default 30; read only with a prior" }
     RegisterRequest:
       type: object
       additionalProperties: false
       required: [source, target]
       properties:
-        id: { type: string, description: Echoed in the response }
+        id: { type: string, nullable: true, description: Echoed in the response }
         source: { $ref: "#/components/schemas/PointsCloud" }
         target: { $ref: "#/components/schemas/PointsCloud" }
         options: { $ref: "#/components/schemas/RegisterOptions" }
@@ -539,6 +692,16 @@ components:
           type: array
           description: (source keypoint, target keypoint) of each inlier
           items: { type: array, items: { type: integer }, minItems: 2, maxItems: 2 }
+        inlier_points:
+          type: array
+          description: >-
+            Each of inlier_pairs as positions, (source keypoint in the source's frame, target
+            keypoint), for drawing the matches; absent with no inliers
+          items:
+            type: array
+            minItems: 2
+            maxItems: 2
+            items: { type: array, items: { type: number }, minItems: 3, maxItems: 3 }
         correspondences: { type: integer }
         inlier_ratio: { type: number }
         iterations: { type: integer }
@@ -609,7 +772,9 @@ components:
         error_type:
           type: string
           enum: [empty_cloud, record_length, non_finite, too_few_points, too_many_points, invalid_cloud,
-                 keypoint_count, sigma_threshold, nms_radius, unknown_layout, malformed, body_too_large,
-                 body_timeout, batch_too_large, unsupported_media_type, unauthenticated, overloaded,
-                 deadline_unreachable, unavailable, deadline_exceeded, deadline_too_short, wrong_format, internal]
+                 keypoint_count, sigma_threshold, nms_radius, descriptor_radius, registration,
+                 unknown_layout, malformed, body_too_large, body_timeout, batch_too_large,
+                 unsupported_media_type, unauthenticated, overloaded, deadline_unreachable, unavailable,
+                 deadline_exceeded, deadline_too_short, wrong_format, internal, not_found,
+                 method_not_allowed]
         status: { type: integer, description: The HTTP status }

@@ -67,8 +67,13 @@ fn detect_writes_every_format_and_reports_bad_files() {
     let json: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     let kps = json["keypoints"].as_array().unwrap();
     assert_eq!(kps.len(), 16);
-    let sigmas: Vec<f64> = kps.iter().map(|k| k[3].as_f64().unwrap()).collect();
+    let sigmas: Vec<f64> = kps.iter().map(|k| k["sigma"].as_f64().unwrap()).collect();
     assert!(sigmas.windows(2).all(|w| w[0] <= w[1]));
+    // the HTTP API's schema: parses as its response, the file as the id
+    let body: usip::serve::json::DetectResponse = serde_json::from_value(json.clone()).unwrap();
+    assert_eq!(body.keypoints.len(), 16);
+    assert_eq!(body.id.as_deref(), bin.to_str());
+    assert_eq!(body.keypoints[0].position.len(), 3);
 
     // the same cloud as PCD gives the same keypoints
     let out_dir = dir.path().join("out");

@@ -20,7 +20,11 @@ mod register_api;
 mod registration;
 #[path = "integration/scans.rs"]
 mod scans;
+#[path = "integration/schemathesis.rs"]
+mod schemathesis;
 #[path = "integration/streaming.rs"]
 mod streaming;
 #[path = "integration/transports.rs"]
 mod transports;
+#[path = "integration/viewer.rs"]
+mod viewer;

@@ -9,6 +9,7 @@ use usip::detect::{DetectOptions, Detector, Keypoints, UsipDetector};
 use usip::inference::Matmul;
 use usip::model::default_model_dir;
 use usip::register::DescriptorKind;
+use usip::serve::json;
 
 /// Detect keypoints in point cloud files (.bin, .pcd, .ply).
 #[derive(Debug, Args)]
@@ -41,6 +42,10 @@ pub struct DetectArgs {
     /// The descriptor's support radius in metres (default 1.5).
     #[arg(long)]
     pub descriptor_radius: Option<f32>,
+    /// The sensor's position x,y,z in the clouds' frame, which normals face; default a PCD's
+    /// VIEWPOINT, else the origin.
+    #[arg(long, value_parser = parse_viewpoint)]
+    pub viewpoint: Option<[f32; 3]>,
     /// Output format.
     #[arg(long, value_enum, default_value_t = OutputFormat::Json)]
     pub format: OutputFormat,
@@ -68,6 +73,7 @@ impl DetectArgs {
             seed: self.seed,
             descriptor: self.descriptor,
             descriptor_radius: self.descriptor_radius,
+            viewpoint: self.viewpoint,
         };
         options.validate(detector.max_keypoints())?;
         if let Some(out) = &self.out {
@@ -75,11 +81,16 @@ impl DetectArgs {
         }
         let mut failed = 0;
         for file in &self.files {
-            let result = cloud::read(file)
-                .map_err(anyhow::Error::from)
-                .and_then(|c| detector.detect(&c, &options).map_err(anyhow::Error::from));
+            let result = file_viewpoint(file).and_then(|viewpoint| {
+                let options = DetectOptions {
+                    viewpoint: options.viewpoint.or(viewpoint),
+                    ..options
+                };
+                let c = cloud::read(file)?;
+                Ok(detector.detect(&c, &options)?)
+            });
             match result {
-                Ok(kps) => self.emit(file, &kps)?,
+                Ok(kps) => self.emit(file, &kps, &detector.manifest().version)?,
                 Err(e) => {
                     failed += 1;
                     eprintln!("{}: {e:#}", file.display());
@@ -92,8 +103,8 @@ impl DetectArgs {
         Ok(())
     }
 
-    fn emit(&self, file: &Path, kps: &Keypoints) -> anyhow::Result<()> {
-        let bytes = encode(file, kps, self.format)?;
+    fn emit(&self, file: &Path, kps: &Keypoints, model_version: &str) -> anyhow::Result<()> {
+        let bytes = encode(file, kps, model_version, self.format)?;
         match &self.out {
             Some(dir) => {
                 let stem = file.file_stem().unwrap_or_default().to_string_lossy();
@@ -110,16 +121,43 @@ impl DetectArgs {
     }
 }
 
-fn encode(file: &Path, kps: &Keypoints, format: OutputFormat) -> anyhow::Result<Vec<u8>> {
+/// A PCD file's VIEWPOINT position; other formats name none.
+fn file_viewpoint(file: &Path) -> anyhow::Result<Option<[f32; 3]>> {
+    if !matches!(cloud::CloudFormat::from_path(file), Ok(cloud::CloudFormat::Pcd)) {
+        return Ok(None);
+    }
+    let bytes = std::fs::read(file).with_context(|| format!("reading {}", file.display()))?;
+    Ok(cloud::pcd::viewpoint(&bytes)?)
+}
+
+fn parse_viewpoint(text: &str) -> Result<[f32; 3], String> {
+    let v: Vec<f32> = text
+        .split(',')
+        .map(|p| p.trim().parse::<f32>())
+        .collect::<Result<_, _>>()
+        .map_err(|e| format!("{text:?}: {e}"))?;
+    match v.as_slice() {
+        [x, y, z] if v.iter().all(|c| c.is_finite()) => Ok([*x, *y, *z]),
+        _ => Err(format!("{text:?}: expected three finite numbers x,y,z")),
+    }
+}
+
+fn encode(
+    file: &Path,
+    kps: &Keypoints,
+    model_version: &str,
+    format: OutputFormat,
+) -> anyhow::Result<Vec<u8>> {
     Ok(match format {
         OutputFormat::Json => {
-            let mut v = serde_json::to_vec(&serde_json::json!({
-                "file": file.display().to_string(),
-                "proposals": kps.proposals,
-                "keypoints": kps.points.iter().map(|k| [k.position[0], k.position[1], k.position[2], k.sigma]).collect::<Vec<_>>(),
-                "timings": kps.timings,
-                "descriptors": kps.descriptors,
-            }))?;
+            // The HTTP API's schema, so one parser reads both; the file is the id.
+            let body = json::DetectResponse::from_keypoints(
+                Some(file.display().to_string()),
+                kps,
+                0.0,
+                model_version,
+            );
+            let mut v = serde_json::to_vec(&body)?;
             v.push(b'\n');
             v
         }

@@ -8,6 +8,7 @@ use serde::{Deserialize, Serialize};
 use super::ClientError;
 use crate::atomic_file::write_atomic;
 use crate::cloud::{self, CloudFormat, PointCloud};
+use crate::serve::json;
 use crate::serve::proto::DetectResponse;
 
 /// How a result is stored.
@@ -32,16 +33,7 @@ impl ResultFormat {
     }
 }
 
-/// One keypoint as stored in JSON.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-pub struct StoredKeypoint {
-    pub x: f32,
-    pub y: f32,
-    pub z: f32,
-    pub sigma: f32,
-}
-
-/// A JSON result file.
+/// A JSON result file: the HTTP API's keypoint and timing objects, plus where it came from.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct StoredResult {
     pub id: String,
@@ -49,9 +41,9 @@ pub struct StoredResult {
     pub server: String,
     pub model_version: String,
     pub proposals: u32,
-    /// Server-side seconds by stage (queue, preprocess, normals, sampling, grouping, network, select).
-    pub timings: Option<[f64; 7]>,
-    pub keypoints: Vec<StoredKeypoint>,
+    /// Server-side seconds by stage.
+    pub timings: Option<json::Timings>,
+    pub keypoints: Vec<json::KeypointBody>,
 }
 
 /// Where the result of scan `name` goes.
@@ -80,25 +72,23 @@ pub fn encode(
                 server: server.to_string(),
                 model_version: response.model_version.clone(),
                 proposals: response.proposals,
-                timings: response.timings.as_ref().map(|t| {
-                    [
-                        t.queue,
-                        t.preprocess,
-                        t.normals,
-                        t.sampling,
-                        t.grouping,
-                        t.network,
-                        t.select,
-                    ]
+                timings: response.timings.as_ref().map(|t| json::Timings {
+                    queue: t.queue,
+                    preprocess: t.preprocess,
+                    normals: t.normals,
+                    sampling: t.sampling,
+                    grouping: t.grouping,
+                    network: t.network,
+                    select: t.select,
+                    describe: t.describe,
                 }),
                 keypoints: response
                     .keypoints
                     .iter()
-                    .map(|k| StoredKeypoint {
-                        x: k.x,
-                        y: k.y,
-                        z: k.z,
+                    .map(|k| json::KeypointBody {
+                        position: [k.x, k.y, k.z],
                         sigma: k.sigma,
+                        descriptor: None,
                     })
                     .collect(),
             };

@@ -13,6 +13,8 @@ pub enum DetectError {
     SigmaThreshold { got: f32 },
     #[error("nms_radius must be a finite number >= 0, got {got}")]
     NmsRadius { got: f32 },
+    #[error("viewpoint must be three finite coordinates in metres, got {got:?}")]
+    Viewpoint { got: [f32; 3] },
     #[error(
         "after the {voxel} m voxel grid the cloud keeps {got} points, fewer than the {min} the model needs"
     )]

@@ -19,6 +19,9 @@ pub struct DetectOptions {
     pub descriptor: Option<DescriptorKind>,
     /// The descriptor's support radius in metres; None takes the descriptor's default.
     pub descriptor_radius: Option<f32>,
+    /// The sensor's position in the cloud's frame, which normals turn towards; None is the
+    /// origin (a scan in its sensor's frame).
+    pub viewpoint: Option<[f32; 3]>,
 }
 
 impl Default for DetectOptions {
@@ -30,6 +33,7 @@ impl Default for DetectOptions {
             seed: 0,
             descriptor: None,
             descriptor_radius: None,
+            viewpoint: None,
         }
     }
 }
@@ -53,10 +57,20 @@ impl DetectOptions {
                 got: self.nms_radius,
             });
         }
+        if let Some(v) = self.viewpoint
+            && !v.iter().all(|c| c.is_finite())
+        {
+            return Err(DetectError::Viewpoint { got: v });
+        }
         if let Some(r) = self.descriptor_radius {
             crate::register::describe::check_radius(r).map_err(DetectError::Describe)?;
         }
         Ok(())
+    }
+
+    /// Where normals face: the asked viewpoint, else the origin.
+    pub fn viewpoint_or_origin(&self) -> [f32; 3] {
+        self.viewpoint.unwrap_or([0.0; 3])
     }
 
     /// The descriptor asked for and its radius, defaults filled in.

@@ -185,7 +185,11 @@ impl UsipDetector {
         let ((normals, t_normals), (graph, [t_fps, t_group])) = rayon::join(
             || {
                 let t = Instant::now();
-                let normals = estimate_normals(&points, config.normal_neighbors, [0.0; 3]);
+                let normals = estimate_normals(
+                    &points,
+                    config.normal_neighbors,
+                    options.viewpoint_or_origin(),
+                );
                 (normals, t.elapsed().as_secs_f64())
             },
             || build_nodes(&points, config, &mut rng, |_| {}),
@@ -248,9 +252,10 @@ pub fn describe_keypoints(
     voxels: Vec<[f32; 3]>,
     kind: DescriptorKind,
     radius: f32,
+    viewpoint: [f32; 3],
 ) -> Result<(), DetectError> {
     let t = Instant::now();
-    let support = SupportCloud::new(voxels);
+    let support = SupportCloud::new(voxels, viewpoint);
     let at: Vec<[f32; 3]> = keypoints.points.iter().map(|k| k.position).collect();
     let descriptors = describe(&support, &at, kind, radius).map_err(DetectError::Describe)?;
     keypoints.descriptors = Some(descriptors);
@@ -344,7 +349,13 @@ impl Detector for UsipDetector {
                     ..Default::default()
                 };
                 if let Some((kind, radius)) = o.descriptor_settings() {
-                    describe_keypoints(&mut keypoints, voxels, kind, radius)?;
+                    describe_keypoints(
+                        &mut keypoints,
+                        voxels,
+                        kind,
+                        radius,
+                        o.viewpoint_or_origin(),
+                    )?;
                 }
                 Ok(keypoints)
             })

@@ -177,7 +177,7 @@ fn prepare(
     let detect_seconds = t.elapsed().as_secs_f64();
     Ok(Scan {
         keypoints: found.points.iter().map(|k| k.position).collect(),
-        support: SupportCloud::new(voxel_downsample(cloud, voxel).points),
+        support: SupportCloud::new(voxel_downsample(cloud, voxel).points, [0.0; 3]),
         detect_seconds,
     })
 }

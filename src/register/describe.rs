@@ -105,17 +105,23 @@ impl Descriptors {
 pub struct SupportCloud {
     pub points: Vec<[f32; 3]>,
     pub normals: Vec<[f32; 3]>,
+    /// The sensor position the normals face, for the keypoints' own normals too.
+    pub viewpoint: [f32; 3],
 }
 
 impl SupportCloud {
-    /// Normals of every voxel point from its nearest voxel points, facing the sensor.
-    pub fn new(points: Vec<[f32; 3]>) -> Self {
+    /// Normals of every voxel point from its nearest voxel points, facing the sensor at `viewpoint`.
+    pub fn new(points: Vec<[f32; 3]>, viewpoint: [f32; 3]) -> Self {
         let k = SUPPORT_NORMAL_K.min(points.len());
-        let normals = crate::preprocess::estimate_normals(&points, k, [0.0; 3])
+        let normals = crate::preprocess::estimate_normals(&points, k, viewpoint)
             .into_iter()
             .map(|n| n.normal)
             .collect();
-        Self { points, normals }
+        Self {
+            points,
+            normals,
+            viewpoint,
+        }
     }
 }
 
@@ -131,7 +137,8 @@ pub fn describe(
         DescriptorKind::Fpfh => {
             // one tree for the keypoint normals and the histograms
             let tree = super::neighbours::CloudTree::new(&support.points);
-            let normals = normals::normals_at_tree(&tree, keypoints, radius as f64, [0.0; 3])?;
+            let viewpoint = support.viewpoint.map(f64::from);
+            let normals = normals::normals_at_tree(&tree, keypoints, radius as f64, viewpoint)?;
             fpfh::fpfh_at_queries_tree(
                 &tree,
                 &support.normals,
@@ -197,7 +204,7 @@ mod tests {
 
     #[test]
     fn descriptors_are_one_row_a_keypoint_and_equal_for_a_keypoint_on_a_cloud_point() {
-        let support = SupportCloud::new(plane_with_box());
+        let support = SupportCloud::new(plane_with_box(), [0.0; 3]);
         let on = support.points[1800];
         let d = describe(
             &support,
@@ -218,7 +225,7 @@ mod tests {
 
     #[test]
     fn a_radius_outside_the_limit_is_refused_naming_the_field() {
-        let support = SupportCloud::new(plane_with_box());
+        let support = SupportCloud::new(plane_with_box(), [0.0; 3]);
         for r in [0.0, -1.0, 5.5, f32::NAN] {
             let e = describe(&support, &[[0.0; 3]], DescriptorKind::Fpfh, r).unwrap_err();
             assert!(e.to_string().contains("descriptor_radius"), "{e}");

@@ -88,6 +88,7 @@ impl ServeError {
                 DetectError::KeypointCount { .. } => "keypoint_count",
                 DetectError::SigmaThreshold { .. } => "sigma_threshold",
                 DetectError::NmsRadius { .. } => "nms_radius",
+                DetectError::Viewpoint { .. } => "viewpoint",
                 DetectError::TooFewAfterVoxel { .. } => "too_few_points",
                 DetectError::Cloud(_) => "invalid_cloud",
                 DetectError::Describe(_) => "descriptor_radius",
@@ -161,6 +162,32 @@ impl ServeError {
             | Self::DeadlineTooShort { .. }
             | Self::BodyTimeout { .. } => tonic::Code::DeadlineExceeded,
             _ => tonic::Code::InvalidArgument,
+        }
+    }
+
+    /// Logs a refusal with its message: ERROR only for the server's own faults, WARN for load
+    /// and deadlines (an operator may act), INFO for what the caller must change.
+    pub fn log(&self, transport: &str, method: &str) {
+        let reason = self.reason();
+        match self.severity() {
+            tracing::Level::ERROR => {
+                tracing::error!(transport, method, reason, error = %self, "request failed")
+            }
+            tracing::Level::WARN => {
+                tracing::warn!(transport, method, reason, error = %self, "request refused")
+            }
+            _ => tracing::info!(transport, method, reason, error = %self, "request refused"),
+        }
+    }
+
+    fn severity(&self) -> tracing::Level {
+        match self.grpc_code() {
+            tonic::Code::Internal => tracing::Level::ERROR,
+            tonic::Code::Unavailable | tonic::Code::DeadlineExceeded => tracing::Level::WARN,
+            tonic::Code::ResourceExhausted if !matches!(self, Self::BodyTooLarge { .. }) => {
+                tracing::Level::WARN
+            }
+            _ => tracing::Level::INFO,
         }
     }
 
@@ -244,9 +271,18 @@ impl From<&ServeError> for ErrorBody {
     }
 }
 
-/// Marks a response with the reason it failed, for the request metrics.
-#[derive(Debug, Clone, Copy)]
-pub struct FailureReason(pub &'static str);
+/// Marks a response with the error it carries, for the request metrics and the log.
+#[derive(Debug, Clone)]
+pub struct FailureReason {
+    pub reason: &'static str,
+    error: ServeError,
+}
+
+impl FailureReason {
+    pub fn log(&self, method: &str) {
+        self.error.log("http", method);
+    }
+}
 
 impl IntoResponse for ServeError {
     fn into_response(self) -> Response {
@@ -262,9 +298,10 @@ impl IntoResponse for ServeError {
             }
             _ => {}
         }
-        response
-            .extensions_mut()
-            .insert(FailureReason(self.reason()));
+        response.extensions_mut().insert(FailureReason {
+            reason: self.reason(),
+            error: self,
+        });
         response
     }
 }

@@ -143,12 +143,10 @@ impl<S> Gate<S> {
 
     fn refuse(&self, method: &str, started: Instant, e: &ServeError) -> Response<Body> {
         self.state.metrics.fail("grpc", e.reason());
-        self.state.metrics.observe_request(
-            "grpc",
-            method,
-            &format!("{:?}", e.grpc_code()),
-            started.elapsed().as_secs_f64(),
-        );
+        e.log("grpc", method);
+        self.state
+            .metrics
+            .observe_grpc(method, e.grpc_code(), started.elapsed().as_secs_f64());
         Status::from(e.clone()).into_http()
     }
 }

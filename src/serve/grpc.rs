@@ -39,23 +39,22 @@ impl DetectorService {
             Ok(_) => tonic::Code::Ok,
             Err(e) => {
                 self.state.metrics.fail("grpc", e.reason());
+                e.log("grpc", method);
                 e.grpc_code()
             }
         };
-        self.state.metrics.observe_request(
-            "grpc",
-            method,
-            &format!("{code:?}"),
-            started.elapsed().as_secs_f64(),
-        );
+        self.state
+            .metrics
+            .observe_grpc(method, code, started.elapsed().as_secs_f64());
     }
 
     /// A stream's message the codec refused, in the service's taxonomy and counted
     /// ([`super::gate::codec_refusal`]); other statuses (a cancelled stream) pass as they are.
-    fn stream_refusal(&self, status: Status) -> Status {
+    fn stream_refusal(&self, method: &str, status: Status) -> Status {
         match super::gate::codec_refusal(&status, self.state.limits.max_body_bytes) {
             Some(e) => {
                 self.state.metrics.fail("grpc", e.reason());
+                e.log("grpc", method);
                 Status::from(e)
             }
             None => status,
@@ -295,7 +294,7 @@ impl KeypointDetector for DetectorService {
             .map(move |item| {
                 let service = service.clone();
                 async move {
-                    let request = item.map_err(|s| service.stream_refusal(s))?;
+                    let request = item.map_err(|s| service.stream_refusal("DetectStream", s))?;
                     Ok(stream_item(&service, request).await)
                 }
             })
@@ -469,7 +468,7 @@ impl KeypointDetector for DetectorService {
             |(mut inbound, mut odometry, service)| async move {
                 let item = match inbound.next().await? {
                     Ok(request) => Ok(odometry_item(&service, &mut odometry, request).await),
-                    Err(status) => Err(service.stream_refusal(status)),
+                    Err(status) => Err(service.stream_refusal("RegisterStream", status)),
                 };
                 Some((item, (inbound, odometry, service)))
             },
@@ -545,7 +544,10 @@ pub async fn serve(
                     .and_then(|v| v.to_str().ok())
                     .unwrap_or("-");
                 tracing::info_span!("grpc", request_id = %id, method = %r.uri().path())
-            }),
+            })
+            // Its default logs every non-OK code at ERROR without the message; ServeError::log
+            // logs each refusal at its own level, with the message.
+            .on_failure(()),
         )
         .layer(PropagateRequestIdLayer::x_request_id());
     let mut builder = tonic::transport::Server::builder();

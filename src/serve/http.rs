@@ -24,6 +24,7 @@ use tower_http::timeout::RequestBodyTimeoutLayer;
 use tower_http::trace::TraceLayer;
 
 use super::ServeError;
+use super::classical::DetectorChoice;
 use super::engine::Detection;
 use super::error::{ErrorBody, FailureReason};
 use super::health::Phase;
@@ -157,9 +158,12 @@ async fn detect_one(
     let permit = state.admission.try_acquire(1, &deadline)?;
     let (parts, body) = request.into_parts();
     let limits = &state.limits;
+    // `detector=` (binary bodies) puts a classical baseline in the model's place
+    let mut detector = DetectorChoice::Usip;
     let (id, job) = match body_kind(&parts.headers, false)? {
         BodyKind::Binary => {
             let params = BinaryParams::from_query(parts.uri.query().unwrap_or(""))?;
+            detector = params.detector.unwrap_or_default();
             // Refuse an oversized cloud from its declared length, before reading a byte of it.
             let declared = parts
                 .headers
@@ -195,6 +199,7 @@ async fn detect_one(
         }
         BodyKind::File(format) => {
             let params = BinaryParams::from_query(parts.uri.query().unwrap_or(""))?;
+            detector = params.detector.unwrap_or_default();
             if params.layout.is_some() {
                 return Err(ServeError::Malformed {
                     field: "layout".into(),
@@ -205,10 +210,13 @@ async fn detect_one(
                 });
             }
             let bytes = read_body(&parts.headers, body, limits).await?;
-            let cloud = super::wire::decode_file(&bytes, format, limits.max_points, "body")?;
+            let (cloud, file_viewpoint) =
+                super::wire::decode_file(&bytes, format, limits.max_points, "body")?;
+            let mut options = params.options();
+            options.viewpoint = options.viewpoint.or(file_viewpoint);
             (
                 None,
-                request::checked_job(limits, &state.model, cloud, params.options(), "body")?,
+                request::checked_job(limits, &state.model, cloud, options, "body")?,
             )
         }
         BodyKind::Json | BodyKind::PointCloud2 => {
@@ -236,8 +244,15 @@ async fn detect_one(
             }
         }
     };
-    let d: Detection = state.engine.detect(permit, job, deadline).await?;
-    Ok(json::DetectResponse::new(id, d, &state.model.version))
+    let d: Detection = match detector {
+        DetectorChoice::Usip => state.engine.detect(permit, job, deadline).await?,
+        classical => super::classical::detect(classical, permit, job, deadline).await?,
+    };
+    let mut response = json::DetectResponse::new(id, d, &state.model.version);
+    if detector != DetectorChoice::Usip {
+        response.detector = Some(detector.name().to_string());
+    }
+    Ok(response)
 }
 
 async fn detect_batch(State(state): State<Arc<AppState>>, request: Request) -> Response {
@@ -364,6 +379,7 @@ async fn register_one(
     let counts = (s.points.len(), tg.points.len());
     Ok(super::register::RegisterResponseBody {
         id: input.id,
+        inlier_points: super::register::inlier_points(&registration, &s, &tg),
         registration,
         source_keypoints: counts.0,
         target_keypoints: counts.1,
@@ -466,19 +482,18 @@ async fn track(State(state): State<Arc<AppState>>, request: Request, next: Next)
         .get::<MatchedPath>()
         .map_or_else(|| "unmatched".to_string(), |p| p.as_str().to_string());
     let response = next.run(request).await;
-    if let Some(FailureReason(reason)) = response.extensions().get::<FailureReason>() {
-        state.metrics.fail("http", reason);
+    if let Some(failure) = response.extensions().get::<FailureReason>() {
+        state.metrics.fail("http", failure.reason);
+        failure.log(&method);
     }
-    state.metrics.observe_request(
-        "http",
-        &method,
-        response.status().as_str(),
-        started.elapsed().as_secs_f64(),
-    );
+    state
+        .metrics
+        .observe_http(&method, response.status(), started.elapsed().as_secs_f64());
     response
 }
 
-/// The HTTP API; detection and model routes sit behind the API key, health, metrics and the document do not.
+/// The HTTP API; detection and model routes sit behind the API key, health, metrics, the document
+/// and the viewer page (whose own calls carry the key) do not.
 pub fn router(state: Arc<AppState>) -> Router {
     let guarded = Router::new()
         .route("/v1/detect", post(detect))
@@ -496,6 +511,7 @@ pub fn router(state: Arc<AppState>) -> Router {
         .route("/health/ready", get(ready))
         .route("/metrics", get(metrics))
         .route("/openapi.yaml", get(openapi))
+        .merge(super::viewer::routes())
         .fallback(not_found)
         .method_not_allowed_fallback(method_not_allowed)
         .layer(middleware::from_fn_with_state(state.clone(), linger))
@@ -510,7 +526,9 @@ pub fn router(state: Arc<AppState>) -> Router {
                         .and_then(|v| v.to_str().ok())
                         .unwrap_or("-");
                     tracing::info_span!("http", request_id = %id, method = %r.method(), path = %r.uri().path())
-                }))
+                })
+                // 5xx would be logged at ERROR without the message; `track` logs each refusal.
+                .on_failure(()))
                 .layer(PropagateRequestIdLayer::x_request_id())
                 .layer(RequestBodyTimeoutLayer::new(body_timeout)),
         )

@@ -2,7 +2,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::detect::DetectOptions;
+use crate::detect::{DetectOptions, Keypoints};
 use crate::register::DescriptorKind;
 
 use super::engine::Detection;
@@ -82,14 +82,26 @@ pub struct DetectResponse {
     /// Set when the options asked for a descriptor; each keypoint then carries one.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub descriptor: Option<DescriptorInfo>,
+    /// The classical detector that answered, when `detector=` named one; absent for USIP.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub detector: Option<String>,
 }
 
 impl DetectResponse {
     pub fn new(id: Option<String>, d: Detection, model_version: &str) -> Self {
-        let t = d.keypoints.timings;
-        let descriptors = d.keypoints.descriptors.as_ref();
-        let keypoints = d
-            .keypoints
+        Self::from_keypoints(id, &d.keypoints, d.queue_seconds, model_version)
+    }
+
+    /// The one JSON form of a detection, for the HTTP API and `usip detect --format json` alike.
+    pub fn from_keypoints(
+        id: Option<String>,
+        kps: &Keypoints,
+        queue_seconds: f64,
+        model_version: &str,
+    ) -> Self {
+        let t = kps.timings;
+        let descriptors = kps.descriptors.as_ref();
+        let keypoints = kps
             .points
             .iter()
             .enumerate()
@@ -101,7 +113,7 @@ impl DetectResponse {
             .collect();
         Self {
             id,
-            proposals: d.keypoints.proposals,
+            proposals: kps.proposals,
             keypoints,
             descriptor: descriptors.map(|ds| DescriptorInfo {
                 kind: ds.kind,
@@ -109,7 +121,7 @@ impl DetectResponse {
                 radius: ds.radius,
             }),
             timings: Timings {
-                queue: d.queue_seconds,
+                queue: queue_seconds,
                 preprocess: t.preprocess,
                 normals: t.normals,
                 sampling: t.sampling,
@@ -119,6 +131,7 @@ impl DetectResponse {
                 describe: t.describe,
             },
             model_version: model_version.to_string(),
+            detector: None,
         }
     }
 }

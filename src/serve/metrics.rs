@@ -13,7 +13,8 @@ use super::model_info::ModelInfo;
 #[derive(Clone)]
 pub struct Metrics {
     registry: Registry,
-    /// Labels transport (grpc|http), method, code (gRPC code name or HTTP status).
+    /// Labels transport (grpc|http), method, grpc_code (canonical name, gRPC only) and
+    /// http_status (number, HTTP only): one vocabulary a label, never both in one.
     pub request_duration: HistogramVec,
     /// Time from admission to the start of the forward pass.
     pub queue_duration: Histogram,
@@ -53,7 +54,7 @@ impl Metrics {
                 "Time from request arrival to response",
             )
             .buckets(seconds.clone()),
-            &["transport", "method", "code"],
+            &["transport", "method", "grpc_code", "http_status"],
         )
         .expect("static metric");
         let queue_duration = Histogram::with_opts(
@@ -134,9 +135,17 @@ impl Metrics {
             .set(1);
     }
 
-    pub fn observe_request(&self, transport: &str, method: &str, code: &str, seconds: f64) {
+    /// One finished gRPC call, labelled by its canonical code name (`OK`, `INVALID_ARGUMENT`).
+    pub fn observe_grpc(&self, method: &str, code: tonic::Code, seconds: f64) {
         self.request_duration
-            .with_label_values(&[transport, method, code])
+            .with_label_values(&["grpc", method, grpc_code_name(code), ""])
+            .observe(seconds);
+    }
+
+    /// One finished HTTP request, labelled by its status number.
+    pub fn observe_http(&self, route: &str, status: http::StatusCode, seconds: f64) {
+        self.request_duration
+            .with_label_values(&["http", route, "", status.as_str()])
             .observe(seconds);
     }
 
@@ -190,6 +199,31 @@ impl Metrics {
     }
 }
 
+/// The canonical upper-case name of a gRPC code, as grpc-status documents and other gRPC
+/// servers' metrics spell it (tonic's Debug form is `InvalidArgument`).
+pub fn grpc_code_name(code: tonic::Code) -> &'static str {
+    use tonic::Code::*;
+    match code {
+        Ok => "OK",
+        Cancelled => "CANCELLED",
+        Unknown => "UNKNOWN",
+        InvalidArgument => "INVALID_ARGUMENT",
+        DeadlineExceeded => "DEADLINE_EXCEEDED",
+        NotFound => "NOT_FOUND",
+        AlreadyExists => "ALREADY_EXISTS",
+        PermissionDenied => "PERMISSION_DENIED",
+        ResourceExhausted => "RESOURCE_EXHAUSTED",
+        FailedPrecondition => "FAILED_PRECONDITION",
+        Aborted => "ABORTED",
+        OutOfRange => "OUT_OF_RANGE",
+        Unimplemented => "UNIMPLEMENTED",
+        Internal => "INTERNAL",
+        Unavailable => "UNAVAILABLE",
+        DataLoss => "DATA_LOSS",
+        Unauthenticated => "UNAUTHENTICATED",
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -198,13 +232,15 @@ mod tests {
     fn renders_every_family_with_labels() {
         let m = Metrics::new();
         m.set_model(&ModelInfo::for_tests(1, 8));
-        m.observe_request("grpc", "Detect", "OK", 0.01);
+        m.observe_grpc("Detect", tonic::Code::InvalidArgument, 0.01);
+        m.observe_http("/v1/detect", http::StatusCode::PAYLOAD_TOO_LARGE, 0.01);
         m.fail("http", "overloaded");
         m.batch_clouds.observe(3.0);
         m.observe_stages(&StageTimings::default());
         let text = m.render();
         for needle in [
-            "usip_request_duration_seconds_bucket{code=\"OK\",method=\"Detect\",transport=\"grpc\"",
+            "usip_request_duration_seconds_bucket{grpc_code=\"INVALID_ARGUMENT\",http_status=\"\",method=\"Detect\",transport=\"grpc\"",
+            "usip_request_duration_seconds_bucket{grpc_code=\"\",http_status=\"413\",method=\"/v1/detect\",transport=\"http\"",
             "usip_request_failures_total{reason=\"overloaded\",transport=\"http\"} 1",
             "usip_batch_clouds_count 1",
             "usip_inference_duration_seconds_count{stage=\"network\"} 1",

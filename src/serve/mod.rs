@@ -5,6 +5,7 @@
 
 pub mod admission;
 pub mod auth;
+pub mod classical;
 pub mod config;
 pub mod deadline;
 pub mod drain;
@@ -29,6 +30,7 @@ pub mod server;
 pub mod shutdown;
 pub mod state;
 pub mod tls;
+pub mod viewer;
 pub mod wire;
 
 #[cfg(test)]

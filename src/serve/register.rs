@@ -25,6 +25,8 @@ pub struct RegisterOptionsBody {
     pub seed: Option<u64>,
     pub descriptor: Option<DescriptorKind>,
     pub descriptor_radius: Option<f32>,
+    /// Where the sensor was in each cloud's frame, for the normals; default the origin.
+    pub viewpoint: Option<[f32; 3]>,
     pub inlier_threshold: Option<f32>,
     pub max_iterations: Option<usize>,
     pub confidence: Option<f32>,
@@ -71,6 +73,7 @@ impl RegisterOptionsBody {
             seed: d.seed,
             descriptor: super::request::descriptor_from_proto(d.descriptor()),
             descriptor_radius: d.descriptor_radius,
+            viewpoint: d.viewpoint.map(|v| [v.x, v.y, v.z]),
             inlier_threshold: o.inlier_threshold,
             max_iterations: o.max_iterations.map(|m| m as usize),
             confidence: o.confidence,
@@ -108,6 +111,7 @@ impl RegisterOptionsBody {
             seed: self.seed.unwrap_or(d.seed),
             descriptor: Some(self.descriptor.unwrap_or(DescriptorKind::Fpfh)),
             descriptor_radius: self.descriptor_radius,
+            viewpoint: self.viewpoint,
         };
         let mut s = PairSettings::default();
         if let Some(t) = self.inlier_threshold {
@@ -390,6 +394,28 @@ pub struct RegisterResponseBody {
     /// Seconds of both detections (one pass), descriptors included.
     pub detect_seconds: f64,
     pub model_version: String,
+    /// Each of `inlier_pairs` as positions, (source keypoint in the source's frame, target
+    /// keypoint), so a viewer can draw the matches without detecting again.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub inlier_points: Vec<[[f32; 3]; 2]>,
+}
+
+/// The positions of a registration's inlier pairs; a pair whose index is out of range (never
+/// from [`register_pair`]) is left out.
+pub fn inlier_points(
+    r: &Registration,
+    source: &Keypoints,
+    target: &Keypoints,
+) -> Vec<[[f32; 3]; 2]> {
+    r.inlier_pairs
+        .iter()
+        .filter_map(|&[s, t]| {
+            Some([
+                source.points.get(s)?.position,
+                target.points.get(t)?.position,
+            ])
+        })
+        .collect()
 }
 
 /// `POST /v1/register` with JSON: two clouds as points, and the options.

@@ -39,6 +39,7 @@ pub fn options_from_proto(o: Option<pb::DetectOptions>) -> DetectOptions {
             seed: o.seed.unwrap_or(d.seed),
             descriptor: descriptor_from_proto(o.descriptor()),
             descriptor_radius: o.descriptor_radius,
+            viewpoint: o.viewpoint.map(|v| [v.x, v.y, v.z]),
         },
     }
 }
@@ -75,18 +76,24 @@ pub fn job_from_proto_cloud(
             min: model.min_points,
         });
     };
-    let (decoded, field) = decode_proto_cloud(limits, cloud)?;
+    let (decoded, field, file_viewpoint) = decode_proto_cloud(limits, cloud)?;
+    let options = DetectOptions {
+        viewpoint: options.viewpoint.or(file_viewpoint),
+        ..options
+    };
     checked_job(limits, model, decoded, options, field)
 }
 
-/// A protobuf cloud in its named format, and the field its points came from.
+/// A protobuf cloud in its named format, the field its points came from, and the viewpoint
+/// its file names (a PCD's VIEWPOINT).
 fn decode_proto_cloud(
     limits: &Limits,
     cloud: pb::Cloud,
-) -> Result<(PointCloud, &'static str), ServeError> {
+) -> Result<(PointCloud, &'static str, Option<[f32; 3]>), ServeError> {
     let max = limits.max_points;
     let file = |format| {
-        wire::decode_file(&cloud.data, format, max, "cloud.data").map(|c| (c, "cloud.data"))
+        let (c, viewpoint) = wire::decode_file(&cloud.data, format, max, "cloud.data")?;
+        Ok((c, "cloud.data", viewpoint))
     };
     match pb::CloudFormat::try_from(cloud.format) {
         Ok(pb::CloudFormat::Records) => {
@@ -101,11 +108,11 @@ fn decode_proto_cloud(
                 }
             };
             let decoded = wire::decode_cloud(&cloud.data, layout, max, "cloud.data")?;
-            Ok((decoded, "cloud.data"))
+            Ok((decoded, "cloud.data", None))
         }
         Ok(pb::CloudFormat::KittiBin) => {
             let decoded = wire::decode_cloud(&cloud.data, Layout::Xyzi, max, "cloud.data")?;
-            Ok((decoded, "cloud.data"))
+            Ok((decoded, "cloud.data", None))
         }
         Ok(pb::CloudFormat::Pcd) => file(wire::FileFormat::Pcd),
         Ok(pb::CloudFormat::Ply) => file(wire::FileFormat::Ply),
@@ -116,7 +123,7 @@ fn decode_proto_cloud(
             })?;
             let message = pointcloud2_from_proto(message)?;
             let decoded = wire::decode_pointcloud2(&message, max, "cloud.pointcloud2")?;
-            Ok((decoded, "cloud.pointcloud2"))
+            Ok((decoded, "cloud.pointcloud2", None))
         }
         Err(_) => Err(ServeError::Malformed {
             field: "cloud.format".into(),
@@ -159,12 +166,45 @@ fn pointcloud2_from_proto(m: pb::PointCloud2) -> Result<crate::cloud::PointCloud
     })
 }
 
-/// A JSON body's bytes as a value of `T`, or 400 naming the body.
+/// A JSON body's bytes as a value of `T`, or 400 naming the field by its path
+/// (`requests[1].options.keypoint_count`), `body` when the JSON itself is broken.
 pub fn parse_json<T: serde::de::DeserializeOwned>(bytes: &[u8]) -> Result<T, ServeError> {
-    serde_json::from_slice(bytes).map_err(|e| ServeError::Malformed {
+    let broken = |e: serde_json::Error| ServeError::Malformed {
         field: "body".into(),
         detail: format!("invalid JSON: {e}"),
-    })
+    };
+    let mut de = serde_json::Deserializer::from_slice(bytes);
+    let value = serde_path_to_error::deserialize(&mut de).map_err(|e| {
+        let field = json_field(e.path());
+        let inner = e.into_inner();
+        match inner.classify() {
+            serde_json::error::Category::Data => ServeError::Malformed {
+                field,
+                detail: strip_position(&inner.to_string()),
+            },
+            _ => broken(inner),
+        }
+    })?;
+    de.end().map_err(broken)?;
+    Ok(value)
+}
+
+/// `body` for the document itself, else the path inside it.
+fn json_field(path: &serde_path_to_error::Path) -> String {
+    let p = path.to_string();
+    if p.is_empty() || p == "." {
+        "body".into()
+    } else {
+        p
+    }
+}
+
+/// serde_json appends "at line 1 column 57" to type errors; the field path says where.
+fn strip_position(message: &str) -> String {
+    match message.rfind(" at line ") {
+        Some(i) => message[..i].to_string(),
+        None => message.to_string(),
+    }
 }
 
 /// Checks one JSON request (a `POST /v1/detect` body or one item of a batch).
@@ -202,14 +242,40 @@ pub struct BinaryParams {
     pub seed: Option<u64>,
     pub descriptor: Option<DescriptorKind>,
     pub descriptor_radius: Option<f32>,
+    /// A classical detector to answer instead of USIP (`iss`, `harris3d`, `sift3d`).
+    pub detector: Option<super::classical::DetectorChoice>,
+    /// `x,y,z` in metres: where the sensor was, for the normals.
+    #[serde(default, deserialize_with = "comma_triple")]
+    pub viewpoint: Option<[f32; 3]>,
+}
+
+/// `x,y,z` as three numbers; the range check is the options' own.
+fn comma_triple<'de, D: serde::Deserializer<'de>>(d: D) -> Result<Option<[f32; 3]>, D::Error> {
+    let text = String::deserialize(d)?;
+    let parts: Vec<Option<f32>> = text.split(',').map(|p| p.trim().parse().ok()).collect();
+    match parts.as_slice() {
+        [Some(x), Some(y), Some(z)] => Ok(Some([*x, *y, *z])),
+        _ => Err(serde::de::Error::custom(format!(
+            "expected three comma-separated numbers x,y,z in metres, got {text:?}"
+        ))),
+    }
 }
 
 impl BinaryParams {
     /// Parses a query string (without the `?`); unknown and malformed parameters are refused.
     pub fn from_query(query: &str) -> Result<Self, ServeError> {
-        serde_urlencoded::from_str(query).map_err(|e| ServeError::Malformed {
-            field: "query".into(),
-            detail: format!("Failed to deserialize query string: {e}"),
+        let pairs = form_urlencoded::parse(query.as_bytes());
+        serde_path_to_error::deserialize(serde_urlencoded::Deserializer::new(pairs)).map_err(|e| {
+            let path = e.path().to_string();
+            let field = if path.is_empty() || path == "." {
+                "query".to_string()
+            } else {
+                format!("query.{path}")
+            };
+            ServeError::Malformed {
+                field,
+                detail: e.into_inner().to_string(),
+            }
         })
     }
 
@@ -222,6 +288,7 @@ impl BinaryParams {
             seed: self.seed.unwrap_or(d.seed),
             descriptor: self.descriptor,
             descriptor_radius: self.descriptor_radius,
+            viewpoint: self.viewpoint,
         }
     }
 
@@ -277,6 +344,50 @@ mod tests {
         for bad in ["keypoint=4", "keypoints=many", "seed=-1"] {
             let e = BinaryParams::from_query(bad).unwrap_err();
             assert!(e.to_string().contains("query"), "{bad}: {e}");
+        }
+    }
+
+    fn field_of(e: ServeError) -> String {
+        match e {
+            ServeError::Malformed { field, .. } => field,
+            other => panic!("not malformed: {other:?}"),
+        }
+    }
+
+    #[test]
+    fn a_bad_query_value_is_named_by_its_parameter() {
+        for (query, field) in [
+            ("keypoints=-1", "query.keypoints"),
+            ("layout=xyz&sigma_threshold=low", "query.sigma_threshold"),
+            ("nms_radius=0.5&seed=1e3", "query.seed"),
+            ("keypoint=4", "query.keypoint"),
+        ] {
+            let e = BinaryParams::from_query(query).unwrap_err();
+            let text = e.to_string();
+            assert_eq!(field_of(e), field, "{query}: {text}");
+        }
+        let e = BinaryParams::from_query("keypoints=-1").unwrap_err();
+        assert!(e.to_string().contains("invalid digit"), "{e}");
+    }
+
+    #[test]
+    fn a_bad_json_value_is_named_by_its_path() {
+        let bad = br#"{"requests": [{"points": [[0,0,0]]}, {"points": [[0,0,0]], "options": {"keypoint_count": -1}}]}"#;
+        let e = parse_json::<json::DetectBatchRequest>(bad).unwrap_err();
+        let text = e.to_string();
+        assert_eq!(field_of(e), "requests[1].options.keypoint_count", "{text}");
+        assert!(text.contains("-1"), "{text}");
+        assert!(!text.contains("at line"), "{text}");
+        let e = parse_json::<json::DetectRequest>(br#"{"points": [[0, 0, "z"]]}"#).unwrap_err();
+        assert_eq!(field_of(e), "points[0][2]");
+        let e = parse_json::<json::DetectRequest>(br#"{"points": [], "option": {}}"#).unwrap_err();
+        let text = e.to_string();
+        assert!(text.contains("unknown field `option`"), "{text}");
+        for broken in [&br#"{"points": [[0,0,0]]"#[..], br#"{"points": []} trailing"#, b""] {
+            let e = parse_json::<json::DetectRequest>(broken).unwrap_err();
+            let text = e.to_string();
+            assert_eq!(field_of(e), "body", "{text}");
+            assert!(text.contains("invalid JSON"), "{text}");
         }
     }
 }

@@ -148,22 +148,27 @@ fn checked(cloud: PointCloud, max_points: usize, field: &str) -> Result<PointClo
     Ok(cloud)
 }
 
-/// Decodes a PCD or PLY file (its parsers bound every allocation by the bytes received).
+/// Decodes a PCD or PLY file (its parsers bound every allocation by the bytes received), with
+/// the sensor position its header names (a PCD's VIEWPOINT).
 pub fn decode_file(
     bytes: &[u8],
     format: FileFormat,
     max_points: usize,
     field: &str,
-) -> Result<PointCloud, ServeError> {
-    let parsed = match format {
-        FileFormat::Pcd => crate::cloud::pcd::from_bytes(bytes),
-        FileFormat::Ply => crate::cloud::ply::from_bytes(bytes),
-    };
-    let cloud = parsed.map_err(|source| ServeError::Cloud {
+) -> Result<(PointCloud, Option<[f32; 3]>), ServeError> {
+    let refused = |source| ServeError::Cloud {
         field: field.to_string(),
         source,
-    })?;
-    checked(cloud, max_points, field)
+    };
+    let (parsed, viewpoint) = match format {
+        FileFormat::Pcd => (
+            crate::cloud::pcd::from_bytes(bytes),
+            crate::cloud::pcd::viewpoint(bytes).map_err(refused)?,
+        ),
+        FileFormat::Ply => (crate::cloud::ply::from_bytes(bytes), None),
+    };
+    let cloud = parsed.map_err(refused)?;
+    Ok((checked(cloud, max_points, field)?, viewpoint))
 }
 
 /// Decodes a ROS `sensor_msgs/PointCloud2` as the API mirrors it.

@@ -1,16 +1,21 @@
-//! A KITTI-style lidar simulator: seeded street scenes, an HDL-64E sensor model, drives with
-//! poses, and a writer for KITTI's odometry layout.
+//! A KITTI-style lidar simulator: seeded street scenes, spinning-lidar profiles (HDL-64E,
+//! HDL-32E, VLP-16, OS1-64/128) and an Oxford-style pushbroom with submaps, drives with poses,
+//! and a writer for KITTI's odometry layout.
 
 pub mod birdseye;
 pub mod bvh;
 pub mod material;
 pub mod primitive;
+pub mod profile;
 pub mod props;
+pub mod pushbroom;
+pub mod readme;
 pub mod road;
 pub mod scene;
 pub mod sensor;
 pub mod stats;
 pub mod street;
+pub mod submap;
 pub mod terrain;
 pub mod trajectory;
 pub mod writer;

@@ -1,10 +1,12 @@
-//! The Velodyne HDL-64E model: beam pattern, ego-vehicle occlusion, detection, range noise,
-//! minimum range and intensity.
+//! The spinning-lidar model: beam pattern, ego-vehicle occlusion, detection, range noise,
+//! minimum range and intensity. `hdl64e()` is KITTI's sensor; the other datasheet profiles are
+//! in `profile.rs`, and the pushbroom line scanner reuses [`SensorModel::pulse`].
 
 use nalgebra::Matrix3;
 
 use super::material::SurfaceClass;
 use super::primitive::{Aabb, Ray, V3};
+use super::profile::SensorProfile;
 use super::scene::{Scene, mix64, unit};
 use crate::cloud::PointCloud;
 use crate::geometry::Rigid;
@@ -24,6 +26,8 @@ pub const HDL64E_ELEVATION_DEG: [f32; 64] = [
 /// Sensor parameters; `hdl64e()` gives the KITTI configuration.
 #[derive(Debug, Clone, PartialEq)]
 pub struct SensorModel {
+    /// The `--sensor` profile these parameters came from (named in the dataset's README).
+    pub profile: SensorProfile,
     /// Laser elevations, radians, top first.
     pub elevations: Vec<f32>,
     /// Firings per revolution per laser.
@@ -55,9 +59,18 @@ pub struct Scan {
     pub class: Vec<SurfaceClass>,
 }
 
+/// What one pulse brought back: the measured range and intensity and the surface's class.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Echo {
+    pub range: f32,
+    pub intensity: f32,
+    pub class: SurfaceClass,
+}
+
 impl SensorModel {
     pub fn hdl64e() -> Self {
         Self {
+            profile: SensorProfile::Hdl64e,
             elevations: HDL64E_ELEVATION_DEG
                 .iter()
                 .map(|d| d.to_radians())
@@ -105,64 +118,96 @@ impl SensorModel {
         self.elevations.len() * self.azimuths
     }
 
+    /// Azimuth step between firings, radians.
+    pub fn azimuth_step(&self) -> f32 {
+        std::f32::consts::TAU / self.azimuths as f32
+    }
+
+    /// The small azimuth phase at which laser `ring` fires (each laser has its own).
+    pub fn phase(&self, ring: usize) -> f32 {
+        unit(mix64(0x5EED ^ ring as u64)) * self.azimuth_step()
+    }
+
+    /// Unit direction (sensor frame) of laser `ring`'s firing `j`: elevation from the beam
+    /// table, azimuth `phase + j * step` counter-clockwise from straight ahead.
+    pub fn direction(&self, ring: usize, j: usize) -> V3 {
+        let (se, ce) = self.elevations[ring].sin_cos();
+        let az = self.phase(ring) + j as f32 * self.azimuth_step();
+        let (sa, ca) = az.sin_cos();
+        V3::new(ce * ca, ce * sa, se)
+    }
+
+    /// Fires one pulse along `local` (unit, sensor frame) from a sensor at `origin` turned by
+    /// `rot`: detection from reflectance, incidence and range, random drop, range noise, the
+    /// range limits and the intensity. `k` seeds every draw of this pulse.
+    pub fn pulse(
+        &self,
+        scene: &Scene,
+        origin: V3,
+        rot: &Matrix3<f32>,
+        local: V3,
+        k: u64,
+    ) -> Option<Echo> {
+        let ray = Ray::new(origin, rot * local);
+        let hit = scene.cast(&ray, self.max_range, k)?;
+        let m = &scene.materials[hit.material as usize];
+        let cos_inc = hit.normal.dot(&-ray.dir).clamp(0.0, 1.0);
+        let refl = if hit.interior {
+            m.reflectance * 0.6
+        } else {
+            m.reflectance
+        };
+        // Received power ~ reflectance * incidence / range^2; detection saturates past a knee.
+        let snr = refl * (0.3 + 0.7 * cos_inc) * (self.detection_range / hit.t).powi(2);
+        let p_detect = 1.0 - (-4.0 * snr * snr).exp();
+        if unit(k ^ 0xA1) >= p_detect || unit(k ^ 0xA2) < self.drop_rate {
+            return None;
+        }
+        let r = hit.t + self.range_noise * gauss(k ^ 0xA3);
+        if r < self.min_range || r > self.max_range {
+            return None;
+        }
+        let falloff = 1.0 / (1.0 + (r / self.intensity_range).powi(6));
+        let i = if unit(k ^ 0xA6) < self.zero_rate {
+            0.0
+        } else {
+            refl * (0.75 + 0.25 * cos_inc) * falloff * (1.0 + 0.12 * gauss(k ^ 0xA4))
+                + 0.02 * gauss(k ^ 0xA5)
+        };
+        Some(Echo {
+            range: r,
+            // KITTI stores reflectance in steps of 0.01.
+            intensity: (i.clamp(0.0, 1.0) * 100.0).floor() / 100.0,
+            class: m.class,
+        })
+    }
+
     /// Scans `scene` from `pose` (sensor to world). Points come out ring by ring, top laser
     /// first, each ring counter-clockwise from straight ahead, as in KITTI's files.
     /// `key` seeds every random draw, so a (scene, pose, key) triple always gives the same scan.
     pub fn scan(&self, scene: &Scene, pose: &Rigid, key: u64) -> Scan {
         let rot: Matrix3<f32> = pose.rotation.cast();
         let origin: V3 = pose.translation.cast();
-        let step = std::f32::consts::TAU / self.azimuths as f32;
         let mut points = Vec::with_capacity(self.rays());
         let mut intensity = Vec::with_capacity(self.rays());
         let mut ring_of = Vec::with_capacity(self.rays());
         let mut class = Vec::with_capacity(self.rays());
-        for (ring, &elev) in self.elevations.iter().enumerate() {
-            let (se, ce) = elev.sin_cos();
-            // Each laser fires at its own small azimuth phase.
-            let phase = unit(mix64(0x5EED ^ ring as u64)) * step;
+        for ring in 0..self.elevations.len() {
             for j in 0..self.azimuths {
-                let az = phase + j as f32 * step;
-                let (sa, ca) = az.sin_cos();
-                let local = V3::new(ce * ca, ce * sa, se);
+                let local = self.direction(ring, j);
                 let local_ray = Ray::new(V3::zeros(), local);
                 if self.ego.iter().any(|b| b.hit(&local_ray, 10.0).is_some()) {
                     continue;
                 }
                 let k = mix64(key ^ ((ring as u64) << 32 | j as u64));
-                let ray = Ray::new(origin, rot * local);
-                let Some(hit) = scene.cast(&ray, self.max_range, k) else {
+                let Some(echo) = self.pulse(scene, origin, &rot, local, k) else {
                     continue;
                 };
-                let m = &scene.materials[hit.material as usize];
-                let cos_inc = hit.normal.dot(&-ray.dir).clamp(0.0, 1.0);
-                let refl = if hit.interior {
-                    m.reflectance * 0.6
-                } else {
-                    m.reflectance
-                };
-                // Received power ~ reflectance * incidence / range^2; detection saturates past a knee.
-                let snr = refl * (0.3 + 0.7 * cos_inc) * (self.detection_range / hit.t).powi(2);
-                let p_detect = 1.0 - (-4.0 * snr * snr).exp();
-                if unit(k ^ 0xA1) >= p_detect || unit(k ^ 0xA2) < self.drop_rate {
-                    continue;
-                }
-                let r = hit.t + self.range_noise * gauss(k ^ 0xA3);
-                if r < self.min_range || r > self.max_range {
-                    continue;
-                }
-                let p = local * r;
+                let p = local * echo.range;
                 points.push([p.x, p.y, p.z]);
-                let falloff = 1.0 / (1.0 + (r / self.intensity_range).powi(6));
-                let i = if unit(k ^ 0xA6) < self.zero_rate {
-                    0.0
-                } else {
-                    refl * (0.75 + 0.25 * cos_inc) * falloff * (1.0 + 0.12 * gauss(k ^ 0xA4))
-                        + 0.02 * gauss(k ^ 0xA5)
-                };
-                // KITTI stores reflectance in steps of 0.01.
-                intensity.push((i.clamp(0.0, 1.0) * 100.0).floor() / 100.0);
+                intensity.push(echo.intensity);
                 ring_of.push(ring as u8);
-                class.push(m.class);
+                class.push(echo.class);
             }
         }
         Scan {

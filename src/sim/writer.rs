@@ -1,14 +1,18 @@
 //! Writes simulated sequences in KITTI's odometry layout: `sequences/NN/velodyne/%06d.bin`,
-//! `sequences/NN/calib.txt`, `sequences/NN/times.txt`, `poses/NN.txt`, plus a README.
+//! `sequences/NN/calib.txt`, `sequences/NN/times.txt`, `poses/NN.txt`, plus a README. Spinning
+//! profiles write one scan a frame; the pushbroom writes one submap a frame, posed at its frame.
 
 use std::path::{Path, PathBuf};
 
 use rayon::prelude::*;
 use thiserror::Error;
 
+use super::pushbroom::{Pushbroom, PushbroomSequence};
+use super::readme::{pushbroom_readme, spinning_readme};
 use super::sensor::SensorModel;
 use super::{SimSequence, sequence_seed};
 use crate::cloud::kitti_bin;
+use crate::geometry::Rigid;
 use crate::kitti::calib::Calib;
 use crate::kitti::poses::{camera_poses, format_poses, format_times};
 
@@ -56,6 +60,36 @@ pub fn sequence_id(index: usize) -> String {
     format!("{index:02}")
 }
 
+/// Writes a sequence's `calib.txt`, `times.txt` and `poses/NN.txt` (from sensor-to-world
+/// `poses`) and returns its (created) `velodyne` folder.
+fn write_sequence_meta(
+    root: &Path,
+    id: &str,
+    poses: &[Rigid],
+    times: &[f64],
+) -> Result<PathBuf, SimError> {
+    let dir = root.join("sequences").join(id);
+    let vel = dir.join("velodyne");
+    mkdir(&vel)?;
+    mkdir(&root.join("poses"))?;
+    let calib = Calib::kitti_like();
+    write(&dir.join("calib.txt"), calib.to_text().as_bytes())?;
+    write(&dir.join("times.txt"), format_times(times).as_bytes())?;
+    write(
+        &root.join("poses").join(format!("{id}.txt")),
+        format_poses(&camera_poses(poses, &calib)).as_bytes(),
+    )?;
+    Ok(vel)
+}
+
+/// Length of the polyline through the poses' origins.
+fn path_length(poses: &[Rigid]) -> f64 {
+    poses
+        .windows(2)
+        .map(|w| (w[1].translation - w[0].translation).norm())
+        .sum()
+}
+
 /// Writes one planned sequence under `root`; frames are scanned in parallel (rayon).
 /// `on_frame` is called once per written frame (for a progress bar).
 pub fn write_sequence(
@@ -65,20 +99,7 @@ pub fn write_sequence(
     sensor: &SensorModel,
     on_frame: &(dyn Fn() + Sync),
 ) -> Result<SequenceSummary, SimError> {
-    let dir = root.join("sequences").join(id);
-    let vel = dir.join("velodyne");
-    mkdir(&vel)?;
-    mkdir(&root.join("poses"))?;
-    let calib = Calib::kitti_like();
-    write(&dir.join("calib.txt"), calib.to_text().as_bytes())?;
-    write(
-        &dir.join("times.txt"),
-        format_times(&seq.trajectory.times).as_bytes(),
-    )?;
-    write(
-        &root.join("poses").join(format!("{id}.txt")),
-        format_poses(&camera_poses(&seq.trajectory.poses, &calib)).as_bytes(),
-    )?;
+    let vel = write_sequence_meta(root, id, &seq.trajectory.poses, &seq.trajectory.times)?;
     let points: Result<Vec<usize>, SimError> = (0..seq.frames())
         .into_par_iter()
         .map(|k| {
@@ -90,19 +111,77 @@ pub fn write_sequence(
         })
         .collect();
     let points = points?.iter().sum();
-    let path_length = seq
-        .trajectory
-        .poses
-        .windows(2)
-        .map(|w| (w[1].translation - w[0].translation).norm())
-        .sum();
     Ok(SequenceSummary {
         id: id.to_string(),
         frames: seq.frames(),
         points,
         primitives: seq.world.scene.primitives.len(),
-        path_length,
+        path_length: path_length(&seq.trajectory.poses),
     })
+}
+
+/// Writes one planned pushbroom drive under `root`: one submap a frame, `poses/NN.txt` holding
+/// each submap frame's pose and `times.txt` the time of its middle line scan.
+pub fn write_pushbroom_sequence(
+    root: &Path,
+    id: &str,
+    seq: &PushbroomSequence,
+    pushbroom: &Pushbroom,
+    on_frame: &(dyn Fn() + Sync),
+) -> Result<SequenceSummary, SimError> {
+    let dir = root.join("sequences").join(id);
+    let vel = dir.join("velodyne");
+    mkdir(&vel)?;
+    let mut poses = Vec::with_capacity(seq.submaps);
+    let mut times = Vec::with_capacity(seq.submaps);
+    let mut points = 0;
+    seq.for_each_submap(pushbroom, |k, submap, time| {
+        write(
+            &vel.join(format!("{k:06}.bin")),
+            &kitti_bin::to_bytes(&submap.cloud),
+        )?;
+        points += submap.cloud.len();
+        poses.push(submap.pose);
+        times.push(time);
+        on_frame();
+        Ok::<(), SimError>(())
+    })?;
+    write_sequence_meta(root, id, &poses, &times)?;
+    let vehicle: Vec<Rigid> = seq.lines.iter().map(|l| l.pose).collect();
+    Ok(SequenceSummary {
+        id: id.to_string(),
+        frames: seq.submaps,
+        points,
+        primitives: seq.drive.world.scene.primitives.len(),
+        path_length: path_length(&vehicle),
+    })
+}
+
+/// Plans and writes every pushbroom sequence of `spec` (`frames` = submaps a sequence) under
+/// `root`, then the README.
+pub fn write_pushbroom_dataset(
+    root: &Path,
+    spec: &DatasetSpec,
+    pushbroom: &Pushbroom,
+    on_frame: &(dyn Fn() + Sync),
+) -> Result<Vec<SequenceSummary>, SimError> {
+    mkdir(root)?;
+    let mut out = Vec::new();
+    for i in 0..spec.sequences {
+        let seq = PushbroomSequence::plan(sequence_seed(spec.seed, i), spec.frames, pushbroom);
+        out.push(write_pushbroom_sequence(
+            root,
+            &sequence_id(i),
+            &seq,
+            pushbroom,
+            on_frame,
+        )?);
+    }
+    write(
+        &root.join("README.md"),
+        pushbroom_readme(spec, pushbroom, &out).as_bytes(),
+    )?;
+    Ok(out)
 }
 
 /// Plans and writes every sequence of `spec` under `root`, then the README.
@@ -126,45 +205,7 @@ pub fn write_dataset(
     }
     write(
         &root.join("README.md"),
-        readme(spec, sensor, &out).as_bytes(),
+        spinning_readme(spec, sensor, &out).as_bytes(),
     )?;
     Ok(out)
-}
-
-fn readme(spec: &DatasetSpec, sensor: &SensorModel, seqs: &[SequenceSummary]) -> String {
-    let mut s = format!(
-        "# Simulated KITTI-style odometry data\n\n\
-         Made by `usip simulate --sequences {} --frames {} --seed {}` (usip {}).\n\
-         Same seed, same bytes. Layout and conventions as KITTI odometry: \
-         `sequences/NN/velodyne/%06d.bin` (float32 x, y, z, reflectance in the Velodyne frame), \
-         `sequences/NN/calib.txt` (P0..P3 and Tr from KITTI sequence 00, Tr made orthonormal), \
-         `sequences/NN/times.txt`, `poses/NN.txt` (camera-0 poses; Velodyne pose = Tr^-1 P Tr).\n\n\
-         Sensor: HDL-64E model, {} lasers at KITTI's measured elevations, {} firings a revolution, \
-         range {}..{} m, range noise {} m, random drop {}, ego bonnet and boot occlusion. \
-         Scans are not motion-distorted (each is taken from one pose). No moving objects: \
-         pedestrians, cyclists and cars are static.\n\n\
-         | sequence | frames | points | mean points/scan | path m | primitives |\n|---|---|---|---|---|---|\n",
-        spec.sequences,
-        spec.frames,
-        spec.seed,
-        env!("CARGO_PKG_VERSION"),
-        sensor.elevations.len(),
-        sensor.azimuths,
-        sensor.min_range,
-        sensor.max_range,
-        sensor.range_noise,
-        sensor.drop_rate,
-    );
-    for q in seqs {
-        s.push_str(&format!(
-            "| {} | {} | {} | {:.0} | {:.1} | {} |\n",
-            q.id,
-            q.frames,
-            q.points,
-            q.points as f64 / q.frames.max(1) as f64,
-            q.path_length,
-            q.primitives
-        ));
-    }
-    s
 }

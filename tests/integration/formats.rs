@@ -234,3 +234,107 @@ async fn a_file_sent_as_records_is_refused_naming_its_format() {
     assert_eq!(status, 400, "{body}");
     assert!(body.contains("query") && body.contains("options"), "{body}");
 }
+
+/// The bytes of `bytes` (a PCD from `pcd::to_bytes`) with its VIEWPOINT moved to `at`.
+fn with_viewpoint(bytes: &[u8], at: &str) -> Vec<u8> {
+    let needle = b"VIEWPOINT 0 0 0 1 0 0 0\n";
+    let i = bytes
+        .windows(needle.len())
+        .position(|w| w == needle)
+        .expect("the writer's VIEWPOINT line");
+    let mut out = bytes[..i].to_vec();
+    out.extend_from_slice(format!("VIEWPOINT {at} 1 0 0 0\n").as_bytes());
+    out.extend_from_slice(&bytes[i + needle.len()..]);
+    out
+}
+
+/// Normals face the sensor: a PCD's VIEWPOINT, or the request's viewpoint option, moves it
+/// from the origin; both transports, both ways of saying it, give the same keypoints, an
+/// explicit option beats the file's header, and a bad viewpoint is refused naming the field.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_viewpoint_of_a_pcd_or_the_request_turns_the_normals() {
+    let seq = scans::kitti().unwrap_or_else(|| scans::simulated(1));
+    let scan = &seq.scans[0];
+    let server = ServerProcess::start(&[]).await;
+    let mut client = server.client().await;
+    let records = || file_cloud(pb::CloudFormat::Records, scan.bytes.to_vec()).with_layout();
+    let at_origin = grpc(&mut client, records()).await.expect("the .bin detects");
+    // below the road: every ground normal turns over
+    let (vx, vy, vz) = (0.0f32, 0.0f32, -40.0f32);
+    let moved = {
+        let mut o = scans::pb_options(&options());
+        o.viewpoint = Some(pb::Viewpoint {
+            x: vx,
+            y: vy,
+            z: vz,
+        });
+        let reply = client
+            .detect(pb::DetectRequest {
+                id: String::new(),
+                cloud: Some(records()),
+                options: Some(o),
+            })
+            .await
+            .expect("a viewpoint option detects")
+            .into_inner();
+        from_pb(&reply.keypoints)
+    };
+    let differs = moved
+        .iter()
+        .zip(&at_origin)
+        .any(|(a, b)| (0..3).any(|j| (a[j] - b[j]).abs() > 1e-3));
+    assert!(differs, "normals turned over yet the same keypoints");
+
+    let pcd_moved = with_viewpoint(
+        &pcd::to_bytes(&scan.cloud, pcd::PcdEncoding::Binary),
+        &format!("{vx} {vy} {vz}"),
+    );
+    let got = grpc(&mut client, file_cloud(pb::CloudFormat::Pcd, pcd_moved.clone()))
+        .await
+        .expect("the PCD detects");
+    assert_same("PCD VIEWPOINT over gRPC", &got, &moved);
+    let (status, body) = http(&server, "application/x-pcd", "?keypoints=64", pcd_moved.clone()).await;
+    assert_eq!(status, 200, "{body}");
+    assert_same("PCD VIEWPOINT over HTTP", &keypoints_of(&body), &moved);
+    let query = format!("?keypoints=64&viewpoint={vx},{vy},{vz}");
+    let (status, body) = http(&server, "application/octet-stream", &query, scan.bytes.to_vec()).await;
+    assert_eq!(status, 200, "{body}");
+    assert_same("viewpoint query over HTTP", &keypoints_of(&body), &moved);
+    // the request's own option wins over the file's header
+    let (status, body) = http(
+        &server,
+        "application/x-pcd",
+        "?keypoints=64&viewpoint=0,0,0",
+        pcd_moved,
+    )
+    .await;
+    assert_eq!(status, 200, "{body}");
+    assert_same("option over header", &keypoints_of(&body), &at_origin);
+
+    let (status, body) = http(
+        &server,
+        "application/octet-stream",
+        "?viewpoint=1,2",
+        scan.bytes.to_vec(),
+    )
+    .await;
+    assert_eq!(status, 400, "{body}");
+    assert!(body.contains("query.viewpoint: expected three"), "{body}");
+    let mut o = scans::pb_options(&options());
+    o.viewpoint = Some(pb::Viewpoint {
+        x: f32::NAN,
+        y: 0.0,
+        z: 0.0,
+    });
+    let e = client
+        .detect(pb::DetectRequest {
+            id: String::new(),
+            cloud: Some(records()),
+            options: Some(o),
+        })
+        .await
+        .unwrap_err();
+    assert_eq!(e.code(), tonic::Code::InvalidArgument, "{e:?}");
+    assert_eq!(e.metadata().get("x-usip-error-type").unwrap(), "viewpoint");
+    assert!(e.message().contains("viewpoint"), "{e:?}");
+}

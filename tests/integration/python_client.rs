@@ -1,7 +1,9 @@
 //! The Python client package (`clients/python`, import name `usip_client`) against the real
 //! server: `tests/python/python_client_check.py` drives it over gRPC, HTTP and asyncio with an
-//! API key, and its keypoints and pose must be the Rust client's; the package's offline tests
-//! (fake servers for the retries) pass; its committed stubs match `proto/`.
+//! API key, and its keypoints and pose must be the Rust client's;
+//! `tests/python/python_client_streams.py` drives its streaming and multi-cloud calls
+//! (detect_stream, register_stream, register_candidates, register_features) on real scans; the
+//! package's offline tests (fake servers for the retries) pass; its committed stubs match `proto/`.
 //!
 //! The package runs from the checkout (`PYTHONPATH=clients/python/src`), so the code under test
 //! is the working tree's; its dependencies (grpcio, protobuf, numpy) come from `USIP_PYTHON`.
@@ -251,6 +253,153 @@ async fn the_python_client_detects_and_registers_like_the_rust_client_on_both_tr
         } else {
             "simulated"
         }
+    );
+}
+
+/// Four consecutive scans and their reference poses: the real KITTI scans with
+/// `relative_poses_icp.txt`, else four simulated ones in `dir` without.
+fn stream_scans(dir: &Path) -> (Vec<PathBuf>, Option<PathBuf>) {
+    if let Some(kitti) = scans::kitti_dir() {
+        let files: Vec<PathBuf> = (0..4).map(|i| kitti.join(format!("{i:06}.bin"))).collect();
+        if files.iter().all(|f| f.is_file()) {
+            return (files, Some(kitti.join("relative_poses_icp.txt")));
+        }
+    }
+    (scans::simulated(4).write_bins(dir), None)
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_python_client_streams_and_registers_many_clouds_over_grpc() {
+    let python = match python_with_client() {
+        Ok(p) => p,
+        Err(why) => {
+            return usip::require::skip("usip_client", &format!("the Python client: {why}"));
+        }
+    };
+    let dir = tempfile::tempdir().unwrap();
+    let (files, poses) = stream_scans(dir.path());
+    let server = ServerProcess::start(&["--api-key", API_KEY]).await;
+    let mut cmd = python_command(&python);
+    cmd.arg(repo().join("tests/python/python_client_streams.py"))
+        .arg("--grpc")
+        .arg(server.grpc_addr.to_string())
+        .arg("--http")
+        .arg(server.http_addr.to_string())
+        .args(["--api-key", API_KEY])
+        .arg("--scans")
+        .args(&files);
+    if let Some(poses) = &poses {
+        cmd.arg("--poses").arg(poses);
+    }
+    let out = cmd.output().expect("the Python streams check runs");
+    let summary: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap_or_else(|e| {
+        panic!(
+            "the check prints a JSON summary ({e}); {}",
+            stdout_and_stderr(&out)
+        )
+    });
+    assert!(
+        out.status.success() && summary["ok"] == true,
+        "the Python streams check failed: {}; {}",
+        summary["failed"],
+        stdout_and_stderr(&out)
+    );
+    let names: Vec<&str> = summary["checks"]
+        .as_array()
+        .expect("checks")
+        .iter()
+        .map(|c| c["name"].as_str().unwrap())
+        .collect();
+    for want in [
+        "detect_stream: each answer is detect's, in order",
+        "detect_stream: a refused scan in its place, early stop",
+        "register_candidates: the true neighbour first",
+        "register_features: Register's pose from stored keypoints and descriptors",
+        "register_stream: the poses chain the links",
+        "http: the four calls are gRPC only",
+        "async client: the same answers",
+    ] {
+        assert!(
+            names.contains(&want),
+            "check {want:?} did not run: {names:?}"
+        );
+    }
+    // the neighbour (the second scan) at index 3 of noise, scan 3, four points, scan 1, scan 2
+    assert_eq!(summary["candidates"]["best"], 3, "{summary}");
+    if poses.is_some() {
+        let gaps = summary["register_stream"]["reference_gaps"]
+            .as_object()
+            .expect("gaps");
+        assert_eq!(
+            gaps.len(),
+            3,
+            "every pose compared with the reference: {gaps:?}"
+        );
+    }
+
+    // The stream's answer for the second scan is the Rust client's Detect of it.
+    let mut client = server.client().await;
+    let want = client
+        .detect(with_key(pb::DetectRequest {
+            id: "rust".into(),
+            cloud: xyzi(&files[1]),
+            options: Some(pb::DetectOptions {
+                keypoint_count: Some(KEYPOINTS),
+                seed: Some(SEED),
+                descriptor: pb::Descriptor::Fpfh as i32,
+                ..Default::default()
+            }),
+        }))
+        .await
+        .expect("Detect succeeds")
+        .into_inner();
+    let stream = &summary["detect_stream"];
+    assert_eq!(stream["proposals"], want.proposals, "{stream}");
+    let got = f64s(&stream["first"]);
+    let first = &want.keypoints[0];
+    assert_eq!(
+        [got[0] as f32, got[1] as f32, got[2] as f32],
+        [first.x, first.y, first.z],
+        "the stream's most stable keypoint: Python vs Rust client"
+    );
+    assert_eq!(stream["first_sigma"].as_f64().unwrap() as f32, first.sigma);
+
+    // Registration from the stored features is the Rust client's Register without ICP.
+    let ransac = client
+        .register(with_key(pb::RegisterRequest {
+            id: "rust".into(),
+            source: xyzi(&files[0]),
+            target: xyzi(&files[1]),
+            options: Some(pb::RegisterOptions {
+                refine: pb::Refine::None as i32,
+                ..Default::default()
+            }),
+        }))
+        .await
+        .expect("Register succeeds")
+        .into_inner();
+    let features = &summary["register_features"];
+    assert_eq!(features["inliers"], ransac.inliers, "{features}");
+    let t = f64s(&features["transform"]);
+    let gap = t
+        .iter()
+        .zip(&ransac.transform)
+        .map(|(a, b)| (a - b).abs())
+        .fold(0.0, f64::max);
+    assert!(
+        gap < 1e-9,
+        "stored features: the pose is {gap} from the Rust client's Register (no ICP)"
+    );
+    println!(
+        "Python client streams: {} checks passed on {} scans ({}); candidate scores {}",
+        names.len(),
+        files.len(),
+        if poses.is_some() {
+            "real KITTI, reference poses"
+        } else {
+            "simulated"
+        },
+        summary["candidates"]["scores"]
     );
 }
 

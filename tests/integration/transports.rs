@@ -91,3 +91,71 @@ async fn a_piped_server_log_has_no_colour_codes() {
         "colour codes in a piped log: {log:?}"
     );
 }
+
+/// A caller's mistake is logged once, below ERROR, with the message it was answered; tower's
+/// trace layer used to log every non-OK gRPC code at ERROR with no message at all.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn client_errors_are_logged_below_error_with_their_message() {
+    let server = ServerProcess::start(&[]).await;
+    let mut client = server.client().await;
+    let scan = &scans::simulated(1).scans[0];
+    let bad = request(
+        "too-many",
+        scan,
+        &DetectOptions {
+            keypoint_count: 100_000,
+            ..Default::default()
+        },
+    );
+    let status = client.detect(bad).await.unwrap_err();
+    assert_eq!(status.code(), tonic::Code::InvalidArgument);
+    let http = reqwest::Client::new()
+        .post(server.http_url("/v1/detect?keypoints=-1"))
+        .header("content-type", "application/octet-stream")
+        .body(vec![0u8; 160])
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(http.status(), 400);
+    // the log line follows the answer; give the writer a moment
+    let wanted = |log: &str| log.matches("request refused").count() >= 2;
+    for _ in 0..50 {
+        if wanted(&server.output()) {
+            break;
+        }
+        tokio::time::sleep(std::time::Duration::from_millis(20)).await;
+    }
+    let log = server.output();
+    let lines: Vec<serde_json::Value> = log
+        .lines()
+        .filter_map(|l| serde_json::from_str(l).ok())
+        .collect();
+    let refused: Vec<&serde_json::Value> = lines
+        .iter()
+        .filter(|v| v["fields"]["message"] == "request refused")
+        .collect();
+    let line_for = |transport: &str| {
+        refused
+            .iter()
+            .find(|v| v["fields"]["transport"] == transport)
+            .unwrap_or_else(|| panic!("no refusal logged for {transport}:\n{log}"))
+    };
+    let grpc = line_for("grpc");
+    assert_eq!(grpc["level"], "INFO", "{grpc}");
+    assert_eq!(grpc["fields"]["method"], "Detect", "{grpc}");
+    assert_eq!(grpc["fields"]["reason"], "keypoint_count", "{grpc}");
+    assert_eq!(grpc["fields"]["error"], status.message(), "{grpc}");
+    let http = line_for("http");
+    assert_eq!(http["level"], "INFO", "{http}");
+    assert_eq!(http["fields"]["reason"], "malformed", "{http}");
+    assert!(
+        http["fields"]["error"]
+            .as_str()
+            .is_some_and(|e| e.starts_with("query.keypoints:")),
+        "{http}"
+    );
+    assert!(
+        !lines.iter().any(|v| v["level"] == "ERROR"),
+        "an ERROR line for a caller's mistake:\n{log}"
+    );
+}

@@ -9,9 +9,11 @@
 from ._cloud import load_cloud
 from .client import AsyncClient, Client
 from .errors import UsipError
-from .types import DetectResult, Limits, ModelInfo, Registration
+from .types import (CandidateResult, Candidates, DetectResult, Features, Limits, ModelInfo,
+                    OdometryStep, Registration)
 
 __version__ = "0.1.0"
 
-__all__ = ["AsyncClient", "Client", "DetectResult", "Limits", "ModelInfo", "Registration",
-           "UsipError", "load_cloud", "__version__"]
+__all__ = ["AsyncClient", "CandidateResult", "Candidates", "Client", "DetectResult", "Features",
+           "Limits", "ModelInfo", "OdometryStep", "Registration", "UsipError", "load_cloud",
+           "__version__"]

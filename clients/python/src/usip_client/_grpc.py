@@ -6,7 +6,8 @@ import asyncio
 import json
 import time
 from pathlib import Path
-from typing import Any, Callable, Dict, List, Optional, Sequence, Tuple, Union
+from typing import (Any, AsyncIterator, Callable, Dict, Iterator, List, Optional, Sequence,
+                    Tuple, Union)
 
 import grpc
 import numpy as np
@@ -14,7 +15,8 @@ import numpy as np
 from ._proto import detector_pb2 as pb
 from ._proto import detector_pb2_grpc as pb_grpc
 from .errors import UsipError
-from .types import DetectResult, Limits, ModelInfo, Registration
+from .types import (CandidateResult, Candidates, DetectResult, Features, Limits, ModelInfo,
+                    OdometryStep, Registration)
 
 SERVICE = "usip.v1.KeypointDetector"
 
@@ -143,6 +145,78 @@ def register_options(opts: Dict[str, Any]) -> pb.RegisterOptions:
     return o
 
 
+def register_stream_request(id: str, layout: str, data: bytes, opts: Dict[str, Any]
+                            ) -> pb.RegisterStreamRequest:
+    return pb.RegisterStreamRequest(id=id, cloud=cloud(layout, data),
+                                    options=register_options(opts))
+
+
+def features(f: Any, name: str) -> pb.Features:
+    """A stored detection (`Features`, or a `DetectResult` with descriptors) as the message."""
+    if isinstance(f, DetectResult):
+        f = f.features()
+    if not isinstance(f, Features):
+        raise TypeError(f"{name} must be Features or a DetectResult with descriptors, "
+                        f"got {type(f).__name__}")
+    positions = np.asarray(f.positions, dtype=np.float32)
+    descriptors = np.asarray(f.descriptors, dtype="<f4")
+    k = positions.shape[0] if positions.ndim == 2 else -1
+    if positions.ndim != 2 or positions.shape[1] != 3:
+        raise ValueError(f"{name}.positions must be (K, 3), got shape {positions.shape}")
+    if descriptors.ndim != 2 or descriptors.shape[0] != k:
+        raise ValueError(f"{name}.descriptors must be ({k}, D), got shape {descriptors.shape}")
+    sigmas = (np.zeros(k, dtype=np.float32) if f.sigmas is None
+              else np.asarray(f.sigmas, dtype=np.float32).reshape(-1))
+    if sigmas.shape != (k,):
+        raise ValueError(f"{name}.sigmas must be ({k},), got shape {sigmas.shape}")
+    if f.kind not in _DESCRIPTORS:
+        raise ValueError(f"{name}.kind must be one of {tuple(_DESCRIPTORS)}, got {f.kind!r}")
+    keypoints = [pb.Keypoint(x=p[0], y=p[1], z=p[2], sigma=s)
+                 for p, s in zip(positions.tolist(), sigmas.tolist())]
+    return pb.Features(keypoints=keypoints, descriptors=pb.Descriptors(
+        kind=_DESCRIPTORS[f.kind], dim=int(descriptors.shape[1]), radius=float(f.radius),
+        data=np.ascontiguousarray(descriptors).tobytes()))
+
+
+class Requests:
+    """The requests of a stream, built from the caller's items as grpcio asks for them: an
+    item that cannot be sent (a bad cloud, ids that run out) ends the stream there, so the
+    server answers the ones sent, and is raised after their answers (`raise_error`)."""
+
+    def __init__(self, items: Any, build: Callable[[int, Any], Any]) -> None:
+        self._items = items
+        self._build = build
+        self.sent = 0
+        self.error: Optional[BaseException] = None
+
+    def _next(self, item: Any) -> Any:
+        request = self._build(self.sent, item)
+        self.sent += 1
+        return request
+
+    def __iter__(self) -> Iterator[Any]:
+        try:
+            for item in self._items:
+                yield self._next(item)
+        except Exception as e:  # noqa: BLE001 - kept for the caller, after the answers
+            self.error = e
+
+    async def __aiter__(self) -> AsyncIterator[Any]:
+        try:
+            if hasattr(self._items, "__aiter__"):
+                async for item in self._items:
+                    yield self._next(item)
+            else:
+                for item in self._items:
+                    yield self._next(item)
+        except Exception as e:  # noqa: BLE001 - as __iter__
+            self.error = e
+
+    def raise_error(self) -> None:
+        if self.error is not None:
+            raise self.error
+
+
 # ---- answers ----
 
 def detect_result(r: pb.DetectResponse) -> DetectResult:
@@ -191,6 +265,31 @@ def registration(r: pb.RegisterResponse) -> Registration:
         target_keypoints=int(r.target_keypoints),
         id=r.id,
     )
+
+
+def stream_outcome(r: pb.DetectResponse, index: int) -> Union[DetectResult, UsipError]:
+    return UsipError.from_proto_error(r.error, index=index) if r.HasField("error") \
+        else detect_result(r)
+
+
+def odometry_outcome(r: pb.RegisterStreamResponse, index: int
+                     ) -> Union[OdometryStep, UsipError]:
+    if r.HasField("error"):
+        return UsipError.from_proto_error(r.error, index=index)
+    link = None
+    if r.HasField("registration"):
+        link = registration(r.registration)
+        link.id = r.id
+    return OdometryStep(pose=np.array(r.pose, dtype=np.float64).reshape(4, 4), registration=link,
+                        extrapolated=bool(r.extrapolated), id=r.id, index=index)
+
+
+def candidates(r: pb.RegisterCandidatesResponse) -> Candidates:
+    results = [CandidateResult(
+        registration=registration(c.registration) if c.HasField("registration") else None,
+        error=UsipError.from_proto_error(c.error, index=i) if c.HasField("error") else None,
+        score=float(c.score), index=i) for i, c in enumerate(r.results)]
+    return Candidates(results=results, best=int(r.best) if r.HasField("best") else None, id=r.id)
 
 
 def model_info(m: pb.ModelInfo) -> ModelInfo:
@@ -281,6 +380,26 @@ class GrpcTransport(_Base):
     def model(self, timeout: Optional[float]) -> ModelInfo:
         return model_info(self._call(self.stub.GetModel, pb.GetModelRequest(), timeout))
 
+    def register_features(self, request: pb.RegisterFeaturesRequest, timeout: Optional[float]
+                          ) -> Registration:
+        return registration(self._call(self.stub.RegisterFeatures, request, timeout))
+
+    def register_candidates(self, request: pb.RegisterCandidatesRequest,
+                            timeout: Optional[float]) -> Candidates:
+        return candidates(self._call(self.stub.RegisterCandidates, request, timeout))
+
+    def stream(self, rpc: str, requests: Requests, timeout: Optional[float]) -> Iterator[Any]:
+        """The answers of a bidirectional stream, one per request, as they arrive; closing the
+        iterator early cancels the call."""
+        call = getattr(self.stub, rpc)(iter(requests), timeout=timeout, metadata=self.metadata)
+        try:
+            yield from call
+        except grpc.RpcError as e:
+            raise UsipError.from_rpc_error(e) from None
+        finally:
+            call.cancel()
+        requests.raise_error()
+
     def close(self) -> None:
         self.channel.close()
 
@@ -322,6 +441,28 @@ class AsyncGrpcTransport(_Base):
 
     async def model(self, timeout: Optional[float]) -> ModelInfo:
         return model_info(await self._call(self.stub.GetModel, pb.GetModelRequest(), timeout))
+
+    async def register_features(self, request: pb.RegisterFeaturesRequest,
+                                timeout: Optional[float]) -> Registration:
+        return registration(await self._call(self.stub.RegisterFeatures, request, timeout))
+
+    async def register_candidates(self, request: pb.RegisterCandidatesRequest,
+                                  timeout: Optional[float]) -> Candidates:
+        return candidates(await self._call(self.stub.RegisterCandidates, request, timeout))
+
+    async def stream(self, rpc: str, requests: Requests, timeout: Optional[float]
+                     ) -> AsyncIterator[Any]:
+        """As `GrpcTransport.stream`, on the grpc.aio channel."""
+        call = getattr(self.stub, rpc)(requests.__aiter__(), timeout=timeout,
+                                       metadata=self.metadata)
+        try:
+            async for response in call:
+                yield response
+        except grpc.aio.AioRpcError as e:
+            raise UsipError.from_rpc_error(e) from None
+        finally:
+            call.cancel()
+        requests.raise_error()
 
     async def close(self) -> None:
         await self.channel.close()

@@ -106,6 +106,20 @@ def register_options(options: Dict[str, Any]) -> Dict[str, Any]:
     return out
 
 
+#: Register options that shape the detections: stored features were detected already.
+DETECTION_KEYS = ("keypoints", "sigma_threshold", "nms_radius", "seed", "descriptor",
+                  "descriptor_radius")
+
+
+def features_options(options: Dict[str, Any]) -> Dict[str, Any]:
+    """`register_features` options: those of `register` but the detection ones."""
+    detection = sorted(k for k in options if k in DETECTION_KEYS and options[k] is not None)
+    if detection:
+        raise TypeError(f"register_features: {detection} shape a detection, and stored features "
+                        "are detected already; set them when detecting")
+    return register_options(options)
+
+
 def query(opts: Dict[str, Any], layout: str) -> List[Tuple[str, str]]:
     """`POST /v1/detect` query parameters (octet-stream) for detect options."""
     names = {"keypoint_count": "keypoints"}

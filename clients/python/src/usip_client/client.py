@@ -3,17 +3,19 @@
 from __future__ import annotations
 
 import asyncio
-from typing import Any, Dict, Iterable, List, Literal, Optional, Sequence, Tuple, Union
+from typing import (Any, AsyncIterable, AsyncIterator, Callable, Dict, Iterable, Iterator, List,
+                    Literal, Optional, Sequence, Tuple, Union)
 
 from . import _cloud, _grpc, _options
 from ._cloud import CloudLike
 from ._http import HttpTransport
 from .errors import UsipError
-from .types import DetectResult, Limits, ModelInfo, Registration
+from .types import Candidates, DetectResult, Limits, ModelInfo, OdometryStep, Registration
 
 Transport = Literal["grpc", "http"]
 Errors = Literal["raise", "return"]
 Outcome = Union[DetectResult, UsipError]
+Step = Union[OdometryStep, UsipError]
 
 #: Bytes kept free under the server's max_body_bytes when a batch is split.
 _BODY_MARGIN = 64 << 10
@@ -47,6 +49,42 @@ def _settle(results: List[Outcome], errors: Errors) -> List[Any]:
 def _check_errors(errors: str) -> None:
     if errors not in ("raise", "return"):
         raise ValueError(f"errors must be 'raise' or 'return', got {errors!r}")
+
+
+def _stream_id(names: Optional[Iterator[Any]], i: int) -> str:
+    if names is None:
+        return str(i)
+    try:
+        return str(next(names))
+    except StopIteration:
+        raise ValueError(f"ids ran out at cloud {i}") from None
+
+
+def _settle_stream(answers: Iterator[Any], convert: Callable[[Any, int], Any],
+                   errors: Errors) -> Iterator[Any]:
+    """Each answer converted; with errors="raise" a failed one raises (and ends the stream)."""
+    try:
+        for i, answer in enumerate(answers):
+            outcome = convert(answer, i)
+            if errors == "raise" and isinstance(outcome, UsipError):
+                raise outcome
+            yield outcome
+    finally:
+        answers.close()  # type: ignore[attr-defined]
+
+
+async def _settle_async_stream(answers: AsyncIterator[Any], convert: Callable[[Any, int], Any],
+                               errors: Errors) -> AsyncIterator[Any]:
+    try:
+        i = 0
+        async for answer in answers:
+            outcome = convert(answer, i)
+            if errors == "raise" and isinstance(outcome, UsipError):
+                raise outcome
+            yield outcome
+            i += 1
+    finally:
+        await answers.aclose()  # type: ignore[attr-defined]
 
 
 class _Common:
@@ -88,6 +126,47 @@ class _Common:
                 sizes.append(HttpTransport.size(item))
             items.append(item)
         return items, sizes
+
+    def _grpc_only(self, method: str, rpc: str) -> None:
+        if self.transport != "grpc":
+            raise NotImplementedError(
+                f"{method}: usip serves {rpc} over gRPC only (there is no HTTP route for it); "
+                "use a client with transport='grpc' on the server's gRPC port")
+
+    def _detect_stream_requests(self, clouds: Any, ids: Optional[Iterable[str]],
+                                opts: Dict[str, Any]) -> _grpc.Requests:
+        names = None if ids is None else iter(ids)
+
+        def build(i: int, cloud: CloudLike) -> Any:
+            layout, data = _cloud.encode(cloud)
+            return _grpc.detect_request(_stream_id(names, i), layout, data, opts)
+
+        return _grpc.Requests(clouds, build)
+
+    def _register_stream_requests(self, clouds: Any, ids: Optional[Iterable[str]],
+                                  opts: Dict[str, Any]) -> _grpc.Requests:
+        names = None if ids is None else iter(ids)
+
+        def build(i: int, cloud: CloudLike) -> Any:
+            layout, data = _cloud.encode(cloud)
+            return _grpc.register_stream_request(_stream_id(names, i), layout, data, opts)
+
+        return _grpc.Requests(clouds, build)
+
+    @staticmethod
+    def _candidates_request(source: CloudLike, candidates: Iterable[CloudLike], id: str,
+                            opts: Dict[str, Any]) -> Any:
+        clouds = [_grpc.cloud(*_cloud.encode(c)) for c in candidates]
+        return _grpc.pb.RegisterCandidatesRequest(
+            id=id, source=_grpc.cloud(*_cloud.encode(source)), candidates=clouds,
+            options=_grpc.register_options(opts))
+
+    @staticmethod
+    def _features_request(source: Any, target: Any, id: str, options: Dict[str, Any]) -> Any:
+        opts = _options.features_options(options)
+        return _grpc.pb.RegisterFeaturesRequest(
+            id=id, source=_grpc.features(source, "source"),
+            target=_grpc.features(target, "target"), options=_grpc.register_options(opts))
 
     def _chunks(self, sizes: List[int], limits: Limits) -> List[List[int]]:
         max_bytes = max(limits.max_body_bytes - _BODY_MARGIN, 1)
@@ -131,7 +210,7 @@ class Client(_Common):
 
     @property
     def stub(self) -> Any:
-        """The generated `KeypointDetectorStub` (gRPC only), for the RPCs this client does not wrap."""
+        """The generated `KeypointDetectorStub` (gRPC only), for calling the RPCs directly."""
         if self.transport != "grpc":
             raise AttributeError("stub: only the gRPC transport has one")
         return self._t.stub
@@ -209,6 +288,77 @@ class Client(_Common):
         opts = _options.register_options(options)
         s, tg = _cloud.encode(source), _cloud.encode(target)
         return self._t.register(s, tg, opts, id, self._timeout(timeout))
+
+    def detect_stream(self, clouds: Iterable[CloudLike], keypoints: Optional[int] = None,
+                      sigma_threshold: Optional[float] = None, nms_radius: Optional[float] = None,
+                      seed: Optional[int] = None, descriptor: Optional[str] = None, *,
+                      descriptor_radius: Optional[float] = None,
+                      ids: Optional[Iterable[str]] = None, errors: Errors = "raise",
+                      timeout: Optional[float] = None) -> Iterator[Outcome]:
+        """Keypoints of a sequence of clouds over one DetectStream (gRPC only): an iterator of
+        `DetectResult`, one per cloud in order, each as soon as the server answers it, while
+        `clouds` (any iterable, read as the server takes them: at most max_stream_in_flight
+        unanswered) is still being sent. Each answer equals `detect` of that cloud.
+
+        ids default to "0", "1", ...; `timeout` is the whole stream's deadline. A cloud the
+        server refuses does not end the stream: with errors="raise" its UsipError (`.index`)
+        is raised there, with errors="return" it is yielded in its place. A cloud that cannot
+        be sent (a bad array) ends the stream after the answers before it, then raises.
+        Stopping the iteration early cancels the stream.
+        """
+        self._grpc_only("detect_stream", "DetectStream")
+        _check_errors(errors)
+        opts = _options.detect_options(keypoints, sigma_threshold, nms_radius, seed, descriptor,
+                                       descriptor_radius)
+        requests = self._detect_stream_requests(clouds, ids, opts)
+        answers = self._t.stream("DetectStream", requests, self._timeout(timeout))
+        return _settle_stream(answers, _grpc.stream_outcome, errors)
+
+    def register_stream(self, clouds: Iterable[CloudLike], *, ids: Optional[Iterable[str]] = None,
+                        errors: Errors = "raise", timeout: Optional[float] = None,
+                        **options: Any) -> Iterator[Step]:
+        """Odometry over one RegisterStream (gRPC only): consecutive clouds in, an iterator of
+        `OdometryStep` out, one per cloud in order: its `pose` (4x4) in the first cloud's frame
+        and its `registration` onto the cloud before it (None for the first). Options are
+        `register`'s, sent with every cloud (the descriptor must not change along a stream).
+
+        A refused cloud is skipped by the server (the next registers onto the last good one):
+        with errors="raise" its UsipError is raised there, with errors="return" it is yielded
+        in its place. `ids` and `timeout` as in `detect_stream`.
+        """
+        self._grpc_only("register_stream", "RegisterStream")
+        _check_errors(errors)
+        opts = _options.register_options(options)
+        requests = self._register_stream_requests(clouds, ids, opts)
+        answers = self._t.stream("RegisterStream", requests, self._timeout(timeout))
+        return _settle_stream(answers, _grpc.odometry_outcome, errors)
+
+    def register_candidates(self, source: CloudLike, candidates: Iterable[CloudLike], *,
+                            id: str = "", timeout: Optional[float] = None,
+                            **options: Any) -> Candidates:
+        """`source` registered onto each candidate (loop-closure verification; gRPC only):
+        every cloud detected in one pass, one `CandidateResult` per candidate in order (its
+        `registration`, or the `error` of a refused candidate, and its `score`: RANSAC inliers
+        when converged, else 0), and `best`, the converged candidate with the highest score.
+        At most the server's max_batch - 1 candidates. Options as `register`.
+        """
+        self._grpc_only("register_candidates", "RegisterCandidates")
+        request = self._candidates_request(source, candidates, id,
+                                           _options.register_options(options))
+        return self._t.register_candidates(request, self._timeout(timeout))
+
+    def register_features(self, source: Any, target: Any, *, id: str = "",
+                          timeout: Optional[float] = None, **options: Any) -> Registration:
+        """The pose of `source` in `target`'s frame from stored detections (gRPC only): each a
+        `Features` or a `DetectResult` that carries descriptors (`detect(..., descriptor=
+        "fpfh")`), of the same kind on both sides. Matching and RANSAC as `register`, without
+        ICP (the clouds are not sent), so `fitness` and `rmse` are None. Options: `register`'s
+        but the detection ones (keypoints, sigma_threshold, nms_radius, seed, descriptor,
+        descriptor_radius), which raise TypeError.
+        """
+        self._grpc_only("register_features", "RegisterFeatures")
+        request = self._features_request(source, target, id, options)
+        return self._t.register_features(request, self._timeout(timeout))
 
 
 class AsyncClient(_Common):
@@ -292,3 +442,45 @@ class AsyncClient(_Common):
         opts = _options.register_options(options)
         s, tg = _cloud.encode(source), _cloud.encode(target)
         return await self._run("register", s, tg, opts, id, self._timeout(timeout))
+
+    def detect_stream(self, clouds: Union[Iterable[CloudLike], AsyncIterable[CloudLike]],
+                      keypoints: Optional[int] = None, sigma_threshold: Optional[float] = None,
+                      nms_radius: Optional[float] = None, seed: Optional[int] = None,
+                      descriptor: Optional[str] = None, *,
+                      descriptor_radius: Optional[float] = None,
+                      ids: Optional[Iterable[str]] = None, errors: Errors = "raise",
+                      timeout: Optional[float] = None) -> AsyncIterator[Outcome]:
+        """`Client.detect_stream` as an async iterator (`async for r in a.detect_stream(...)`);
+        `clouds` may be an async iterable too."""
+        self._grpc_only("detect_stream", "DetectStream")
+        _check_errors(errors)
+        opts = _options.detect_options(keypoints, sigma_threshold, nms_radius, seed, descriptor,
+                                       descriptor_radius)
+        requests = self._detect_stream_requests(clouds, ids, opts)
+        answers = self._t.stream("DetectStream", requests, self._timeout(timeout))
+        return _settle_async_stream(answers, _grpc.stream_outcome, errors)
+
+    def register_stream(self, clouds: Union[Iterable[CloudLike], AsyncIterable[CloudLike]], *,
+                        ids: Optional[Iterable[str]] = None, errors: Errors = "raise",
+                        timeout: Optional[float] = None, **options: Any) -> AsyncIterator[Step]:
+        """`Client.register_stream` as an async iterator; `clouds` may be an async iterable."""
+        self._grpc_only("register_stream", "RegisterStream")
+        _check_errors(errors)
+        opts = _options.register_options(options)
+        requests = self._register_stream_requests(clouds, ids, opts)
+        answers = self._t.stream("RegisterStream", requests, self._timeout(timeout))
+        return _settle_async_stream(answers, _grpc.odometry_outcome, errors)
+
+    async def register_candidates(self, source: CloudLike, candidates: Iterable[CloudLike], *,
+                                  id: str = "", timeout: Optional[float] = None,
+                                  **options: Any) -> Candidates:
+        self._grpc_only("register_candidates", "RegisterCandidates")
+        request = self._candidates_request(source, candidates, id,
+                                           _options.register_options(options))
+        return await self._t.register_candidates(request, self._timeout(timeout))
+
+    async def register_features(self, source: Any, target: Any, *, id: str = "",
+                                timeout: Optional[float] = None, **options: Any) -> Registration:
+        self._grpc_only("register_features", "RegisterFeatures")
+        request = self._features_request(source, target, id, options)
+        return await self._t.register_features(request, self._timeout(timeout))

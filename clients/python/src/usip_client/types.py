@@ -3,9 +3,12 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, Optional
+from typing import TYPE_CHECKING, Any, Iterator, List, Optional
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from .errors import UsipError
 
 
 @dataclass(eq=False)
@@ -37,6 +40,36 @@ class DetectResult:
     def keypoints(self) -> np.ndarray:
         """(K, 4) float32: x, y, z, sigma."""
         return np.hstack([self.positions, self.sigmas[:, None]]).astype(np.float32)
+
+    def features(self) -> "Features":
+        """The keypoints and their descriptors, to store and register later (`register_features`)."""
+        if self.descriptors is None or self.descriptor_kind is None:
+            raise ValueError("this detection carries no descriptors: detect with "
+                             "descriptor='fpfh' or 'shot'")
+        return Features(positions=self.positions, descriptors=self.descriptors,
+                        kind=self.descriptor_kind,
+                        radius=1.5 if self.descriptor_radius is None else self.descriptor_radius,
+                        sigmas=self.sigmas)
+
+
+@dataclass(eq=False)
+class Features:
+    """A stored detection: keypoints with one descriptor each (`DetectResult.features()`, or
+    arrays kept from one), what `register_features` registers without the clouds."""
+
+    #: (K, 3) keypoint positions in metres.
+    positions: np.ndarray
+    #: (K, D) descriptors, D = 33 for "fpfh", 352 for "shot".
+    descriptors: np.ndarray
+    #: "fpfh" or "shot".
+    kind: str
+    #: The descriptors' support radius in metres.
+    radius: float = 1.5
+    #: (K,) sigmas; None sends zeros (registration does not read them).
+    sigmas: Optional[np.ndarray] = None
+
+    def __len__(self) -> int:
+        return int(np.asarray(self.positions).shape[0])
 
 
 @dataclass(eq=False)
@@ -94,3 +127,61 @@ class ModelInfo:
     #: SHA-256 of the weights, hex.
     sha256: str
     limits: Limits
+
+
+@dataclass(eq=False)
+class CandidateResult:
+    """The source registered onto one candidate of `register_candidates`."""
+
+    #: None when `error` is set.
+    registration: Optional[Registration]
+    #: This candidate was refused or could not be registered (the others went on).
+    error: Optional["UsipError"]
+    #: RANSAC inliers of a converged registration, 0 otherwise: how candidates rank.
+    score: float
+    #: Its position among the candidates.
+    index: int
+
+
+@dataclass(eq=False)
+class Candidates:
+    """`register_candidates`: one result per candidate, in order, and the best."""
+
+    results: List[CandidateResult]
+    #: Index of the converged candidate with the highest score; None when none converged.
+    best: Optional[int]
+    id: str = ""
+
+    def __len__(self) -> int:
+        return len(self.results)
+
+    def __getitem__(self, i: int) -> CandidateResult:
+        return self.results[i]
+
+    def __iter__(self) -> Iterator[CandidateResult]:
+        return iter(self.results)
+
+    @property
+    def scores(self) -> np.ndarray:
+        """(N,) float64 scores, in candidate order."""
+        return np.array([r.score for r in self.results], dtype=np.float64)
+
+    @property
+    def best_registration(self) -> Optional[Registration]:
+        return None if self.best is None else self.results[self.best].registration
+
+
+@dataclass(eq=False)
+class OdometryStep:
+    """One cloud's answer of `register_stream`."""
+
+    #: (4, 4) float64: this cloud's pose in the first cloud's frame (the chain of the links).
+    pose: np.ndarray
+    #: This cloud (source) registered onto the previous good one (target); None for the first.
+    registration: Optional[Registration]
+    #: The chain took the last converged motion for this link (constant velocity).
+    extrapolated: bool
+    #: The cloud's id, as echoed by the server.
+    id: str
+    #: The cloud's position in the stream.
+    index: int

@@ -92,20 +92,32 @@ class PointCloud2(_message.Message):
     def __init__(self, height: _Optional[int] = ..., width: _Optional[int] = ..., fields: _Optional[_Iterable[_Union[PointField, _Mapping]]] = ..., is_bigendian: _Optional[bool] = ..., point_step: _Optional[int] = ..., row_step: _Optional[int] = ..., data: _Optional[bytes] = ..., is_dense: _Optional[bool] = ...) -> None: ...
 
 class DetectOptions(_message.Message):
-    __slots__ = ("keypoint_count", "sigma_threshold", "nms_radius", "seed", "descriptor", "descriptor_radius")
+    __slots__ = ("keypoint_count", "sigma_threshold", "nms_radius", "seed", "descriptor", "descriptor_radius", "viewpoint")
     KEYPOINT_COUNT_FIELD_NUMBER: _ClassVar[int]
     SIGMA_THRESHOLD_FIELD_NUMBER: _ClassVar[int]
     NMS_RADIUS_FIELD_NUMBER: _ClassVar[int]
     SEED_FIELD_NUMBER: _ClassVar[int]
     DESCRIPTOR_FIELD_NUMBER: _ClassVar[int]
     DESCRIPTOR_RADIUS_FIELD_NUMBER: _ClassVar[int]
+    VIEWPOINT_FIELD_NUMBER: _ClassVar[int]
     keypoint_count: int
     sigma_threshold: float
     nms_radius: float
     seed: int
     descriptor: Descriptor
     descriptor_radius: float
-    def __init__(self, keypoint_count: _Optional[int] = ..., sigma_threshold: _Optional[float] = ..., nms_radius: _Optional[float] = ..., seed: _Optional[int] = ..., descriptor: _Optional[_Union[Descriptor, str]] = ..., descriptor_radius: _Optional[float] = ...) -> None: ...
+    viewpoint: Viewpoint
+    def __init__(self, keypoint_count: _Optional[int] = ..., sigma_threshold: _Optional[float] = ..., nms_radius: _Optional[float] = ..., seed: _Optional[int] = ..., descriptor: _Optional[_Union[Descriptor, str]] = ..., descriptor_radius: _Optional[float] = ..., viewpoint: _Optional[_Union[Viewpoint, _Mapping]] = ...) -> None: ...
+
+class Viewpoint(_message.Message):
+    __slots__ = ("x", "y", "z")
+    X_FIELD_NUMBER: _ClassVar[int]
+    Y_FIELD_NUMBER: _ClassVar[int]
+    Z_FIELD_NUMBER: _ClassVar[int]
+    x: float
+    y: float
+    z: float
+    def __init__(self, x: _Optional[float] = ..., y: _Optional[float] = ..., z: _Optional[float] = ...) -> None: ...
 
 class Descriptors(_message.Message):
     __slots__ = ("kind", "dim", "radius", "data")
