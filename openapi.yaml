@@ -667,8 +667,8 @@ components:
             maxItems: 4
           minItems: 4
           maxItems: 4
-        prior_max_translation: { type: number, nullable: true, exclusiveMinimum: true, minimum: 0, maximum: 1000, description: "metres, (0, 1000]; default 5; read only with a prior" }
-        prior_max_rotation_deg: { type: number, nullable: true, exclusiveMinimum: true, minimum: 0, maximum: 180, description: "degrees, (0, 180]; default 30; read only with a prior" }
+        prior_max_translation: { type: number, nullable: true, exclusiveMinimum: true, minimum: 0, maximum: 1000, description: "metres, (0, 1000]; default 5; used only with a prior, checked always" }
+        prior_max_rotation_deg: { type: number, nullable: true, exclusiveMinimum: true, minimum: 0, maximum: 180, description: "degrees, (0, 180]; default 30; used only with a prior, checked always" }
     RegisterRequest:
       type: object
       additionalProperties: false

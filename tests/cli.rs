@@ -285,3 +285,35 @@ fn bench_pairs_usip_with_open3d_scan_by_scan() {
         "{text}"
     );
 }
+
+/// `usip register --format json` writes the HTTP API's register answer, whole and consistent.
+#[test]
+fn register_writes_the_http_apis_answer() {
+    let data = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/kitti-real");
+    let (a, b) = (data.join("000000.bin"), data.join("000001.bin"));
+    if !a.exists() || !b.exists() {
+        println!("skipped: {} holds no KITTI scans", data.display());
+        return;
+    }
+    let out = usip()
+        .args(["register", "--format", "json"])
+        .arg(&a)
+        .arg(&b)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let body: usip::serve::register::RegisterResponseBody =
+        serde_json::from_slice(&out.stdout).expect("the HTTP API's register answer");
+    assert!(body.registration.converged, "{body:?}");
+    assert_eq!(body.inlier_points.len(), body.registration.inliers);
+    assert!(body.source_keypoints > 0 && body.target_keypoints > 0);
+    assert!(!body.model_version.is_empty());
+    // consecutive KITTI scans: about a metre forward, nearly no turn
+    let t = &body.registration.transform;
+    let moved = (t[0][3].powi(2) + t[1][3].powi(2) + t[2][3].powi(2)).sqrt();
+    assert!(moved > 0.3 && moved < 3.0, "{t:?}");
+}

@@ -11,6 +11,7 @@ use usip::inference::Matmul;
 use usip::kitti::OdometryRoot;
 use usip::model::default_model_dir;
 use usip::register::{DescriptorKind, PairSettings, Registration};
+use usip::serve::register::{RegisterResponseBody, inlier_points};
 
 /// Register SOURCE into TARGET's frame (keypoints, descriptors, RANSAC, ICP), or chain a KITTI
 /// sequence's consecutive scans into poses.
@@ -116,11 +117,25 @@ impl RegisterArgs {
         if let Some(n) = self.repeat {
             return self.bench(&detector, &a, &b, n);
         }
+        let started = std::time::Instant::now();
         let found = self.detect(&detector, &[&a, &b])?;
+        let detect_seconds = started.elapsed().as_secs_f64();
         let r = register_detections(&found[0], &found[1], &self.settings())?;
         let mut out = std::io::stdout();
         match self.format {
-            PoseFormat::Json => writeln!(out, "{}", serde_json::to_string_pretty(&r)?)?,
+            PoseFormat::Json => {
+                // The HTTP API's answer, so one parser reads both.
+                let body = RegisterResponseBody {
+                    id: None,
+                    inlier_points: inlier_points(&r, &found[0], &found[1]),
+                    source_keypoints: found[0].points.len(),
+                    target_keypoints: found[1].points.len(),
+                    detect_seconds,
+                    model_version: detector.manifest().version.clone(),
+                    registration: r,
+                };
+                writeln!(out, "{}", serde_json::to_string_pretty(&body)?)?
+            }
             PoseFormat::Kitti => writeln!(out, "{}", kitti_row(&r.transform))?,
         }
         Ok(())

@@ -141,7 +141,12 @@ impl Admission {
         {
             return Err(ServeError::DeadlineTooShort {
                 budget_ms: deadline.budget_ms(),
-                need_ms: need.as_millis().try_into().unwrap_or(u64::MAX),
+                // rounded up: "1 ms is less than at least 0 ms" would contradict itself
+                need_ms: need
+                    .as_micros()
+                    .div_ceil(1000)
+                    .try_into()
+                    .unwrap_or(u64::MAX),
             });
         }
         // Nothing ahead, so the queue is not why it would be late; and a pace measured across a

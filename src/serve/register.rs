@@ -158,6 +158,11 @@ impl RegisterOptionsBody {
             }
         };
         s.ransac.yaw_only = self.yaw_only;
+        // checked with or without a prior: a bound the caller set is never silently ignored
+        let t = self.prior_max_translation.unwrap_or(5.0);
+        let r = self.prior_max_rotation_deg.unwrap_or(30.0);
+        check_range("options.prior_max_translation", t, 0.0, 1000.0, false)?;
+        check_range("options.prior_max_rotation_deg", r, 0.0, 180.0, false)?;
         if let Some(m) = &self.prior {
             let pose = nalgebra::Matrix4::from_fn(|r, c| m[r][c]);
             let rot = pose.fixed_view::<3, 3>(0, 0).into_owned();
@@ -171,10 +176,6 @@ impl RegisterOptionsBody {
                     "must be a rigid 4x4 pose, row-major: an orthonormal rotation with determinant 1 and a last row 0 0 0 1",
                 ));
             }
-            let t = self.prior_max_translation.unwrap_or(5.0);
-            let r = self.prior_max_rotation_deg.unwrap_or(30.0);
-            check_range("options.prior_max_translation", t, 0.0, 1000.0, false)?;
-            check_range("options.prior_max_rotation_deg", r, 0.0, 180.0, false)?;
             s.ransac.prior = Some(PosePrior {
                 pose,
                 max_translation: t as f64,
