@@ -88,6 +88,13 @@ paths:
             random points of sigma 1); the answer names it in `detector`. Under the same
             limits, admission and deadline; not with descriptor (400 malformed). Binary bodies only.
           schema: { type: string, enum: [usip, iss, harris3d, sift3d], default: usip }
+        - name: model
+          in: query
+          description: >-
+            The served model to run (GET /v1/models); absent or empty = the default model, an
+            unknown name 404 unknown_model listing the served ones. Binary bodies only (a JSON
+            body names it in its "model" field).
+          schema: { type: string }
       requestBody:
         required: true
         description: >-
@@ -117,6 +124,7 @@ paths:
               schema: { $ref: "#/components/schemas/DetectResponse" }
         "400": { $ref: "#/components/responses/BadRequest" }
         "401": { $ref: "#/components/responses/Unauthorized" }
+        "404": { $ref: "#/components/responses/UnknownModel" }
         "408": { $ref: "#/components/responses/BodyTimeout" }
         "413": { $ref: "#/components/responses/TooLarge" }
         "415": { $ref: "#/components/responses/UnsupportedMediaType" }
@@ -150,6 +158,7 @@ paths:
               schema: { $ref: "#/components/schemas/DetectBatchResponse" }
         "400": { $ref: "#/components/responses/BadRequest" }
         "401": { $ref: "#/components/responses/Unauthorized" }
+        "404": { $ref: "#/components/responses/UnknownModel" }
         "408": { $ref: "#/components/responses/BodyTimeout" }
         "413": { $ref: "#/components/responses/TooLarge" }
         "415": { $ref: "#/components/responses/UnsupportedMediaType" }
@@ -213,6 +222,7 @@ paths:
               schema: { $ref: "#/components/schemas/RegisterResponse" }
         "400": { $ref: "#/components/responses/BadRequest" }
         "401": { $ref: "#/components/responses/Unauthorized" }
+        "404": { $ref: "#/components/responses/UnknownModel" }
         "408": { $ref: "#/components/responses/BodyTimeout" }
         "413": { $ref: "#/components/responses/TooLarge" }
         "415": { $ref: "#/components/responses/UnsupportedMediaType" }
@@ -223,16 +233,48 @@ paths:
         "504": { $ref: "#/components/responses/DeadlineExceeded" }
   /v1/model:
     get:
-      summary: The served model and the server's limits
+      summary: The default model (or the one named) and the server's limits
       security:
         - {}
         - bearer: []
+      parameters:
+        - name: name
+          in: query
+          description: A served model's name (GET /v1/models); absent or empty = the default model.
+          schema: { type: string }
       responses:
         "200":
           description: Model identity and limits
           content:
             application/json:
               schema: { $ref: "#/components/schemas/ModelInfo" }
+        "401": { $ref: "#/components/responses/Unauthorized" }
+        "404": { $ref: "#/components/responses/UnknownModel" }
+  /v1/models:
+    get:
+      summary: Every served model, in name order, the default one flagged
+      security:
+        - {}
+        - bearer: []
+      responses:
+        "200":
+          description: The served models
+          content:
+            application/json:
+              schema:
+                type: object
+                required: [models]
+                properties:
+                  models:
+                    type: array
+                    items:
+                      allOf:
+                        - { $ref: "#/components/schemas/ModelInfo" }
+                        - type: object
+                          required: [default, memory_bytes]
+                          properties:
+                            default: { type: boolean, description: Whether requests naming no model run on it }
+                            memory_bytes: { type: integer, description: Bytes of its weights (its weights file) }
         "401": { $ref: "#/components/responses/Unauthorized" }
   /health/live:
     get:
@@ -340,6 +382,13 @@ components:
       description: The error's stable reason, as in the body's error_type
       schema: { type: string }
   responses:
+    UnknownModel:
+      description: The request names no served model (error_type unknown_model); the message lists the served ones
+      headers:
+        x-usip-error-type: { $ref: "#/components/headers/ErrorType" }
+      content:
+        application/json:
+          schema: { $ref: "#/components/schemas/Error" }
     BadRequest:
       description: "Malformed: invalid JSON, a body that is not whole records, an unknown layout, a bad query parameter or header"
       headers:
@@ -438,6 +487,7 @@ components:
         id: { type: string, nullable: true, description: Echoed in the response }
         cloud: { $ref: "#/components/schemas/PointCloud2" }
         options: { $ref: "#/components/schemas/DetectOptions" }
+        model: { type: string, nullable: true, description: "The served model to run (GET /v1/models); absent = the default model, an unknown name 404 unknown_model" }
     PointCloud2:
       type: object
       description: |
@@ -525,6 +575,7 @@ components:
         id: { type: string, nullable: true, description: Echoed in the response }
         points: { $ref: "#/components/schemas/Points" }
         options: { $ref: "#/components/schemas/DetectOptions" }
+        model: { type: string, nullable: true, description: "The served model to run (GET /v1/models); absent = the default model, an unknown name 404 unknown_model" }
     Points:
       type: array
       description: >-
@@ -549,6 +600,7 @@ components:
           description: At most --max-batch clouds (16 by default; GET /v1/model limits.max_batch), else 413 batch_too_large.
           maxItems: 16
           items: { $ref: "#/components/schemas/DetectBatchItem" }
+        model: { type: string, nullable: true, description: "The served model of the whole batch (GET /v1/models); absent = the default model, an unknown name 404 unknown_model" }
     DetectBatchItem:
       type: object
       description: >-
@@ -576,6 +628,7 @@ components:
             descriptor: { type: string, nullable: true, enum: [fpfh, shot, null] }
             descriptor_radius: { type: number, nullable: true }
             viewpoint: { type: array, nullable: true, items: { type: number }, minItems: 3, maxItems: 3 }
+        model: { type: string, nullable: true, description: "Absent, or the batch's own model; another name fails this item (malformed)" }
     Keypoint:
       type: object
       required: [position, sigma]
@@ -678,6 +731,7 @@ components:
         source: { $ref: "#/components/schemas/PointsCloud" }
         target: { $ref: "#/components/schemas/PointsCloud" }
         options: { $ref: "#/components/schemas/RegisterOptions" }
+        model: { type: string, nullable: true, description: "The served model that detects both clouds (GET /v1/models); absent = the default model, an unknown name 404 unknown_model. A multipart body runs on the default model" }
     RegisterResponse:
       type: object
       required: [transform, inliers, inlier_pairs, correspondences, inlier_ratio, iterations, information, converged, reason, timings, source_keypoints, target_keypoints, detect_seconds, model_version]
@@ -776,5 +830,5 @@ components:
                  unknown_layout, malformed, body_too_large, body_timeout, batch_too_large,
                  unsupported_media_type, unauthenticated, overloaded, deadline_unreachable, unavailable,
                  deadline_exceeded, deadline_too_short, wrong_format, internal, not_found,
-                 method_not_allowed]
+                 method_not_allowed, unknown_model]
         status: { type: integer, description: The HTTP status }

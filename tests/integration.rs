@@ -12,6 +12,8 @@ mod formats;
 mod harness;
 #[path = "integration/load.rs"]
 mod load;
+#[path = "integration/models.rs"]
+mod models;
 #[path = "integration/python_client.rs"]
 mod python_client;
 #[path = "integration/register_api.rs"]

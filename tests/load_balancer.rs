@@ -618,6 +618,7 @@ fn message(load: &Load, r: &Req) -> DetectRequest {
             keypoint_count: Some(KEYPOINTS),
             ..Default::default()
         }),
+        ..Default::default()
     }
 }
 

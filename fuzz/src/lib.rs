@@ -21,6 +21,7 @@ pub fn model() -> ModelInfo {
         sha256: "0".repeat(64),
         min_points: 256,
         max_keypoints: 256,
+        memory_bytes: 0,
     }
 }
 

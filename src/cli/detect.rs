@@ -123,7 +123,10 @@ impl DetectArgs {
 
 /// A PCD file's VIEWPOINT position; other formats name none.
 fn file_viewpoint(file: &Path) -> anyhow::Result<Option<[f32; 3]>> {
-    if !matches!(cloud::CloudFormat::from_path(file), Ok(cloud::CloudFormat::Pcd)) {
+    if !matches!(
+        cloud::CloudFormat::from_path(file),
+        Ok(cloud::CloudFormat::Pcd)
+    ) {
         return Ok(None);
     }
     let bytes = std::fs::read(file).with_context(|| format!("reading {}", file.display()))?;

@@ -1,4 +1,4 @@
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
 use anyhow::Context;
@@ -6,7 +6,7 @@ use clap::Args;
 
 use usip::detect::{Detector, UsipDetector};
 use usip::inference::Matmul;
-use usip::model::{FpnConfig, default_model_dir};
+use usip::model::{FpnConfig, MANIFEST_FILE, WEIGHTS_FILE, default_model_dir};
 use usip::serve::{LogFormat, ModelInfo, ServeConfig, Server};
 
 /// Serve the detector over gRPC and HTTP until SIGTERM or SIGINT, then drain and exit 0.
@@ -16,7 +16,7 @@ pub struct ServeArgs {
     pub config: ServeConfig,
     /// Serve a randomly initialised network of this built-in configuration (paper, small, tiny)
     /// instead of a model directory: for benchmarks and smoke tests only.
-    #[arg(long, conflicts_with = "model")]
+    #[arg(long, conflicts_with_all = ["model", "models"])]
     pub random_config: Option<String>,
 }
 
@@ -27,6 +27,7 @@ pub fn load_model(
     random_config: Option<&str>,
     matmul: Matmul,
 ) -> anyhow::Result<(Arc<dyn Detector>, ModelInfo)> {
+    let mut memory_bytes = 0;
     let detector = match random_config {
         Some(name) => UsipDetector::random_with(
             FpnConfig::by_name(name).with_context(|| format!("unknown config {name}"))?,
@@ -35,6 +36,7 @@ pub fn load_model(
         ),
         None => {
             let dir = model.map_or_else(default_model_dir, Path::to_path_buf);
+            memory_bytes = std::fs::metadata(dir.join(WEIGHTS_FILE)).map_or(0, |m| m.len());
             UsipDetector::load_with(&dir, matmul)
                 .with_context(|| format!("loading model {}", dir.display()))?
         }
@@ -53,8 +55,33 @@ pub fn load_model(
         sha256: m.weights_sha256.clone(),
         min_points: detector.min_points(),
         max_keypoints: detector.max_keypoints(),
+        memory_bytes,
     };
     Ok((Arc::new(detector), info))
+}
+
+/// The model folders of `--models`: its subfolders holding a manifest, in name order.
+fn model_folders(dir: &Path) -> anyhow::Result<Vec<(String, PathBuf)>> {
+    let entries =
+        std::fs::read_dir(dir).with_context(|| format!("reading --models {}", dir.display()))?;
+    let mut found = Vec::new();
+    for entry in entries {
+        let path = entry?.path();
+        if path.join(MANIFEST_FILE).is_file() {
+            let name = path
+                .file_name()
+                .and_then(|n| n.to_str())
+                .with_context(|| format!("--models: {} is no UTF-8 name", path.display()))?;
+            found.push((name.to_string(), path.clone()));
+        }
+    }
+    found.sort();
+    anyhow::ensure!(
+        !found.is_empty(),
+        "--models {}: no subfolder holds a {MANIFEST_FILE}",
+        dir.display()
+    );
+    Ok(found)
 }
 
 fn init_logs(format: LogFormat) {
@@ -76,18 +103,37 @@ impl ServeArgs {
         init_logs(self.config.log_format);
         // ApiKey's Debug is redacted, so the whole configuration can be logged.
         tracing::info!(config = ?self.config, "starting");
-        let (detector, info) = load_model(
-            self.config.model.as_deref(),
-            self.random_config.as_deref(),
-            self.config.matmul,
-        )?;
-        tracing::info!(name = %info.name, version = %info.version, sha256 = %info.sha256, "model loaded");
+        let config = &self.config;
+        let mut models = Vec::new();
+        // `--model` (or the shipped model) unless `--models` alone names what to serve
+        if config.models.is_none() || config.model.is_some() || self.random_config.is_some() {
+            models.push(load_model(
+                config.model.as_deref(),
+                self.random_config.as_deref(),
+                config.matmul,
+            )?);
+        }
+        let default = config
+            .default_model
+            .clone()
+            .or_else(|| models.first().map(|(_, info)| info.name.clone()));
+        if let Some(dir) = &config.models {
+            for (name, path) in model_folders(dir)? {
+                let (detector, mut info) = load_model(Some(&path), None, config.matmul)?;
+                // named by its folder: two copies of one model differ only there
+                info.name = name;
+                models.push((detector, info));
+            }
+        }
+        for (_, info) in &models {
+            tracing::info!(name = %info.name, version = %info.version, sha256 = %info.sha256, memory_bytes = info.memory_bytes, "model loaded");
+        }
         let runtime = tokio::runtime::Builder::new_multi_thread()
             .enable_all()
             .thread_name("usip-io")
             .build()?;
         runtime.block_on(async {
-            let server = Server::start(&self.config, detector, info).await?;
+            let server = Server::start_models(&self.config, models, default.as_deref()).await?;
             let report = server.run_until_signal().await?;
             if report.left_over > 0 {
                 tracing::warn!(

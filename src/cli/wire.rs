@@ -161,6 +161,7 @@ impl Wire {
                 seed: Some(self.options.seed),
                 ..Default::default()
             }),
+            ..Default::default()
         }
     }
 

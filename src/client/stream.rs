@@ -226,6 +226,7 @@ async fn send(
         id: pending.job.name.clone(),
         cloud: Some(cloud),
         options: Some(ctx.settings.options),
+        ..Default::default()
     };
     if tx.send(request).await.is_err() {
         // The stream is gone; the scan goes back untried.

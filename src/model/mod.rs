@@ -10,7 +10,8 @@ mod segment;
 
 pub use config::{ConfigShapeError, FpnConfig};
 pub use file::{
-    MANIFEST_FORMAT, ModelError, ModelFiles, ModelManifest, Provenance, default_model_dir,
+    MANIFEST_FILE, MANIFEST_FORMAT, ModelError, ModelFiles, ModelManifest, Provenance,
+    WEIGHTS_FILE, default_model_dir,
 };
 pub use fpn::{Fpn, FpnOutput, SIGMA_FLOOR};
 pub use input::{FpnBatch, PreparedCloud};

@@ -141,6 +141,13 @@ pub struct ServeConfig {
     /// Model directory (manifest.json + weights.bpk) to serve; default: the shipped model.
     #[arg(long, env = "USIP_MODEL")]
     pub model: Option<PathBuf>,
+    /// A directory of models served at once: each subfolder holding a manifest.json is a model
+    /// named by its folder (beside --model's, when both are given); requests pick one by name.
+    #[arg(long, env = "USIP_MODELS")]
+    pub models: Option<PathBuf>,
+    /// The model of requests that name none: default --model's, else the first of --models by name.
+    #[arg(long, env = "USIP_DEFAULT_MODEL")]
+    pub default_model: Option<String>,
     /// Matrix-product kernel: auto runs on AMX tiles where the CPU has them and a check at load
     /// finds them within 1e-5 of f32 for this model; f32 and tiles force one or the other.
     #[arg(long, env = "USIP_MATMUL", value_enum, default_value_t = Matmul::Auto)]

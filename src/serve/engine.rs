@@ -83,10 +83,11 @@ pub struct Engine {
 }
 
 impl Engine {
-    /// Starts the actor on the current tokio runtime and its compute pool; it publishes the
-    /// seconds a cloud it measures to `pace`. `queue_capacity` should exceed the admission
+    /// Starts the actor of the model named `model` (its metrics' label) on the current tokio
+    /// runtime and its compute pool; it publishes the seconds a cloud it measures to `pace`. `queue_capacity` should exceed the admission
     /// limit, so a submit never waits.
     pub fn start(
+        model: &str,
         detector: Arc<dyn Detector>,
         batching: &BatchingConfig,
         queue_capacity: usize,
@@ -130,6 +131,7 @@ impl Engine {
         let (tx, rx) = mpsc::channel(queue_capacity.max(1));
         let (done_tx, done_rx) = mpsc::unbounded_channel();
         let batcher = Batcher {
+            model: model.into(),
             detector,
             idle_pools: pools,
             max_clouds: batching.max_batch_clouds.max(1),
@@ -215,6 +217,8 @@ impl Engine {
 }
 
 struct Batcher {
+    /// The served model's name, labelling its stage metrics.
+    model: Arc<str>,
     detector: Arc<dyn Detector>,
     /// The pass slots' pools not running a pass; a pass takes one and gives it back when done.
     idle_pools: Vec<Arc<rayon::ThreadPool>>,
@@ -373,13 +377,13 @@ impl Batcher {
                 .observe((now - e.enqueued).as_secs_f64());
             self.metrics.cloud_points.observe(e.job.cloud.len() as f64);
         }
-        let detector = self.detector.clone();
+        let (model, detector) = (self.model.clone(), self.detector.clone());
         let metrics = self.metrics.clone();
         let done = self.done_tx.clone();
         pool.clone().spawn(move || {
             let clouds = batch.len();
             let started = std::time::Instant::now();
-            run_pass(detector.as_ref(), batch, now, &metrics);
+            run_pass(&model, detector.as_ref(), batch, now, &metrics);
             let seconds = started.elapsed().as_secs_f64();
             done.send(PassDone {
                 clouds,
@@ -417,7 +421,13 @@ fn pin_to_cpu(cpus: &[usize], index: usize) {
 }
 
 /// One forward pass on a compute thread; every entry gets an answer, even if the detector panics.
-fn run_pass(detector: &dyn Detector, batch: Vec<Entry>, dispatched: Instant, metrics: &Metrics) {
+fn run_pass(
+    model: &str,
+    detector: &dyn Detector,
+    batch: Vec<Entry>,
+    dispatched: Instant,
+    metrics: &Metrics,
+) {
     let started = std::time::Instant::now();
     let clouds: Vec<&PointCloud> = batch.iter().map(|e| &e.job.cloud).collect();
     let options: Vec<DetectOptions> = batch.iter().map(|e| e.job.options).collect();
@@ -427,7 +437,7 @@ fn run_pass(detector: &dyn Detector, batch: Vec<Entry>, dispatched: Instant, met
     if batch.iter().any(|e| !e.permit.is_internal()) {
         metrics
             .inference_duration
-            .with_label_values(&["batch"])
+            .with_label_values(&[model, "batch"])
             .observe(started.elapsed().as_secs_f64());
     }
     let n = batch.len();
@@ -449,7 +459,7 @@ fn run_pass(detector: &dyn Detector, batch: Vec<Entry>, dispatched: Instant, met
         let internal = entry.permit.is_internal();
         let result = result.map(|keypoints| {
             if !internal {
-                metrics.observe_stages(&keypoints.timings);
+                metrics.observe_stages(model, &keypoints.timings);
             }
             Detection {
                 keypoints,

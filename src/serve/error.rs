@@ -68,6 +68,12 @@ pub enum ServeError {
         field: String,
         source: crate::register::RegisterError,
     },
+    #[error("{field}: no served model is named {got:?}; available: {}", .available.join(", "))]
+    UnknownModel {
+        field: String,
+        got: String,
+        available: Vec<String>,
+    },
     #[error("inference failed: {0}")]
     Internal(String),
 }
@@ -108,6 +114,7 @@ impl ServeError {
             Self::Unavailable(_) => "unavailable",
             Self::DeadlineExceeded { .. } => "deadline_exceeded",
             Self::DeadlineTooShort { .. } => "deadline_too_short",
+            Self::UnknownModel { .. } => "unknown_model",
             Self::Internal(_) => "internal",
         }
     }
@@ -141,6 +148,7 @@ impl ServeError {
             Self::DeadlineExceeded { .. } | Self::DeadlineTooShort { .. } => {
                 StatusCode::GATEWAY_TIMEOUT
             }
+            Self::UnknownModel { .. } => StatusCode::NOT_FOUND,
             Self::Internal(_) => StatusCode::INTERNAL_SERVER_ERROR,
         }
     }
@@ -158,6 +166,7 @@ impl ServeError {
             | Self::DeadlineUnreachable { .. }
             | Self::BodyTooLarge { .. } => tonic::Code::ResourceExhausted,
             Self::Unavailable(_) => tonic::Code::Unavailable,
+            Self::UnknownModel { .. } => tonic::Code::NotFound,
             Self::DeadlineExceeded { .. }
             | Self::DeadlineTooShort { .. }
             | Self::BodyTimeout { .. } => tonic::Code::DeadlineExceeded,

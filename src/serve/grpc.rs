@@ -127,17 +127,43 @@ async fn stream_item(service: &DetectorService, request: pb::DetectRequest) -> p
     let started = Instant::now();
     let state = &service.state;
     let deadline = state.deadline(started, None);
-    let pb::DetectRequest { id, cloud, options } = request;
+    let pb::DetectRequest {
+        id,
+        cloud,
+        options,
+        model,
+    } = request;
     let result = async {
+        let served = state.served(Some(&model), "model")?;
         let permit = state.admission.try_acquire(1, &deadline)?;
-        let job = job_from_proto(&state.limits, &state.model, cloud, options)?;
-        state.engine.detect(permit, job, deadline).await
+        let job = job_from_proto(&state.limits, &served.info, cloud, options)?;
+        let d = served.engine.detect(permit, job, deadline).await?;
+        Ok(to_proto(id.clone(), d, &served.info.version))
     }
     .await;
     service.finish("DetectStream", started, &result);
-    match result {
-        Ok(d) => to_proto(id, d, &state.model.version),
-        Err(e) => error_to_proto(id, &e),
+    result.unwrap_or_else(|e| error_to_proto(id, &e))
+}
+
+/// GetModel's answer for one model's description.
+fn model_to_proto(body: &super::json::ModelBody) -> pb::ModelInfo {
+    let l = &body.limits;
+    pb::ModelInfo {
+        name: body.name.clone(),
+        version: body.version.clone(),
+        config: body.config.to_string(),
+        sha256: body.sha256.clone(),
+        limits: Some(pb::Limits {
+            max_points: l.max_points as u64,
+            min_points: l.min_points as u64,
+            max_keypoints: l.max_keypoints as u32,
+            max_batch: l.max_batch as u32,
+            max_batch_clouds: l.max_batch_clouds as u32,
+            max_batch_points: l.max_batch_points as u64,
+            max_body_bytes: l.max_body_bytes as u64,
+            max_concurrent: l.max_concurrent as u32,
+            max_stream_in_flight: l.max_stream_in_flight as u32,
+        }),
     }
 }
 
@@ -225,10 +251,16 @@ impl KeypointDetector for DetectorService {
         let result = async {
             let gate = admitted(&request)?;
             let (permit, deadline) = (gate.take_permit()?, gate.deadline);
-            let pb::DetectRequest { id, cloud, options } = request.into_inner();
-            let job = job_from_proto(&state.limits, &state.model, cloud, options)?;
-            let d = state.engine.detect(permit, job, deadline).await?;
-            Ok(to_proto(id, d, &state.model.version))
+            let pb::DetectRequest {
+                id,
+                cloud,
+                options,
+                model,
+            } = request.into_inner();
+            let served = state.served(Some(&model), "model")?;
+            let job = job_from_proto(&state.limits, &served.info, cloud, options)?;
+            let d = served.engine.detect(permit, job, deadline).await?;
+            Ok(to_proto(id, d, &served.info.version))
         }
         .await;
         self.finish("Detect", started, &result);
@@ -244,7 +276,8 @@ impl KeypointDetector for DetectorService {
         let result = async {
             let gate = admitted(&request)?;
             let (permit, deadline) = (gate.take_permit()?, gate.deadline);
-            let requests = request.into_inner().requests;
+            let pb::DetectBatchRequest { requests, model } = request.into_inner();
+            let served = state.served(Some(&model), "model")?;
             if requests.len() > state.limits.max_batch {
                 return Err(ServeError::BatchTooLarge {
                     got: requests.len(),
@@ -255,19 +288,20 @@ impl KeypointDetector for DetectorService {
             let mut inputs = Vec::with_capacity(requests.len());
             for r in requests {
                 ids.push(r.id);
-                inputs.push(job_from_proto(
-                    &state.limits,
-                    &state.model,
-                    r.cloud,
-                    r.options,
-                ));
+                inputs.push(
+                    super::request::same_model(&r.model, &served.info.name).and_then(|()| {
+                        job_from_proto(&state.limits, &served.info, r.cloud, r.options)
+                    }),
+                );
             }
-            let outcomes = state.detect_batch(permit, inputs, deadline).await?;
+            let outcomes = state
+                .detect_batch_on(&served.engine, permit, inputs, deadline)
+                .await?;
             let results = ids
                 .into_iter()
                 .zip(outcomes)
                 .map(|(id, outcome)| match outcome {
-                    Ok(d) => to_proto(id, d, &state.model.version),
+                    Ok(d) => to_proto(id, d, &served.info.version),
                     Err(e) => error_to_proto(id, &e),
                 })
                 .collect();
@@ -316,24 +350,32 @@ impl KeypointDetector for DetectorService {
                 source,
                 target,
                 options,
+                model,
             } = request.into_inner();
+            let served = state.served(Some(&model), "model")?;
             let (detect, settings) =
                 RegisterOptionsBody::from_proto(options).settings(&state.limits, true)?;
             let job = |cloud, side: &str| {
-                job_from_proto_cloud(&state.limits, &state.model, cloud, detect)
+                job_from_proto_cloud(&state.limits, &served.info, cloud, detect)
                     .map_err(|e| e.within(&format!("{side}.")))
             };
             let (source, target) = (job(source, "source")?, job(target, "target")?);
-            let (r, s, t, detect_seconds) =
-                register::register_clouds(state, permit, source, target, deadline, settings)
-                    .await?;
+            let (r, s, t, detect_seconds) = register::register_clouds(
+                state,
+                &served.engine,
+                permit,
+                (source, target),
+                deadline,
+                settings,
+            )
+            .await?;
             Ok(register::to_proto(
                 id,
                 &r,
                 detect_seconds,
                 s.timings.describe + t.timings.describe,
                 (s.points.len(), t.points.len()),
-                &state.model.version,
+                &served.info.version,
             ))
         }
         .await;
@@ -481,27 +523,32 @@ impl KeypointDetector for DetectorService {
         request: Request<pb::GetModelRequest>,
     ) -> Result<Response<pb::ModelInfo>, Status> {
         let started = arrival(&request);
-        let body = self.state.model_body();
-        let l = &body.limits;
-        let info = pb::ModelInfo {
-            name: body.name.clone(),
-            version: body.version.clone(),
-            config: body.config.to_string(),
-            sha256: body.sha256.clone(),
-            limits: Some(pb::Limits {
-                max_points: l.max_points as u64,
-                min_points: l.min_points as u64,
-                max_keypoints: l.max_keypoints as u32,
-                max_batch: l.max_batch as u32,
-                max_batch_clouds: l.max_batch_clouds as u32,
-                max_batch_points: l.max_batch_points as u64,
-                max_body_bytes: l.max_body_bytes as u64,
-                max_concurrent: l.max_concurrent as u32,
-                max_stream_in_flight: l.max_stream_in_flight as u32,
-            }),
-        };
-        self.finish("GetModel", started, &Ok::<_, ServeError>(()));
-        Ok(Response::new(info))
+        let name = request.into_inner().name;
+        let result = self
+            .state
+            .served(name.as_deref(), "name")
+            .map(|m| model_to_proto(&self.state.body_of(&m.info)));
+        self.finish("GetModel", started, &result);
+        result.map(Response::new).map_err(Status::from)
+    }
+
+    async fn list_models(
+        &self,
+        request: Request<pb::ListModelsRequest>,
+    ) -> Result<Response<pb::ListModelsResponse>, Status> {
+        let started = arrival(&request);
+        let state = &self.state;
+        let models = state
+            .models
+            .iter()
+            .map(|m| pb::ServedModel {
+                info: Some(model_to_proto(&state.body_of(&m.info))),
+                default: m.info.name == state.models.default_name(),
+                memory_bytes: m.info.memory_bytes,
+            })
+            .collect();
+        self.finish("ListModels", started, &Ok::<_, ServeError>(()));
+        Ok(Response::new(pb::ListModelsResponse { models }))
     }
 }
 
@@ -537,17 +584,18 @@ pub async fn serve(
         })
         .layer(SetRequestIdLayer::x_request_id(MakeRequestUuid))
         .layer(
-            TraceLayer::new_for_grpc().make_span_with(|r: &http::Request<tonic::body::Body>| {
-                let id = r
-                    .headers()
-                    .get("x-request-id")
-                    .and_then(|v| v.to_str().ok())
-                    .unwrap_or("-");
-                tracing::info_span!("grpc", request_id = %id, method = %r.uri().path())
-            })
-            // Its default logs every non-OK code at ERROR without the message; ServeError::log
-            // logs each refusal at its own level, with the message.
-            .on_failure(()),
+            TraceLayer::new_for_grpc()
+                .make_span_with(|r: &http::Request<tonic::body::Body>| {
+                    let id = r
+                        .headers()
+                        .get("x-request-id")
+                        .and_then(|v| v.to_str().ok())
+                        .unwrap_or("-");
+                    tracing::info_span!("grpc", request_id = %id, method = %r.uri().path())
+                })
+                // Its default logs every non-OK code at ERROR without the message; ServeError::log
+                // logs each refusal at its own level, with the message.
+                .on_failure(()),
         )
         .layer(PropagateRequestIdLayer::x_request_id());
     let mut builder = tonic::transport::Server::builder();

@@ -160,9 +160,10 @@ async fn detect_one(
     let limits = &state.limits;
     // `detector=` (binary bodies) puts a classical baseline in the model's place
     let mut detector = DetectorChoice::Usip;
-    let (id, job) = match body_kind(&parts.headers, false)? {
+    let (id, job, served) = match body_kind(&parts.headers, false)? {
         BodyKind::Binary => {
             let params = BinaryParams::from_query(parts.uri.query().unwrap_or(""))?;
+            let served = state.served(params.model.as_deref(), "query.model")?;
             detector = params.detector.unwrap_or_default();
             // Refuse an oversized cloud from its declared length, before reading a byte of it.
             let declared = parts
@@ -194,11 +195,13 @@ async fn detect_one(
             }
             (
                 None,
-                request::job_from_binary(limits, &state.model, &params, &bytes)?,
+                request::job_from_binary(limits, &served.info, &params, &bytes)?,
+                served,
             )
         }
         BodyKind::File(format) => {
             let params = BinaryParams::from_query(parts.uri.query().unwrap_or(""))?;
+            let served = state.served(params.model.as_deref(), "query.model")?;
             detector = params.detector.unwrap_or_default();
             if params.layout.is_some() {
                 return Err(ServeError::Malformed {
@@ -216,7 +219,8 @@ async fn detect_one(
             options.viewpoint = options.viewpoint.or(file_viewpoint);
             (
                 None,
-                request::checked_job(limits, &state.model, cloud, options, "body")?,
+                request::checked_job(limits, &served.info, cloud, options, "body")?,
+                served,
             )
         }
         BodyKind::Json | BodyKind::PointCloud2 => {
@@ -231,24 +235,31 @@ async fn detect_one(
             let bytes = read_body(&parts.headers, body, limits).await?;
             if kind == BodyKind::PointCloud2 {
                 let request: json::PointCloud2Request = parse_json(&bytes)?;
+                let served = state.served(request.model.as_deref(), "model")?;
                 let message = request.cloud.decode()?;
                 let cloud = super::wire::decode_pointcloud2(&message, limits.max_points, "cloud")?;
                 (
                     request.id,
-                    request::checked_job(limits, &state.model, cloud, request.options, "cloud")?,
+                    request::checked_job(limits, &served.info, cloud, request.options, "cloud")?,
+                    served,
                 )
             } else {
                 let request: json::DetectRequest = parse_json(&bytes)?;
+                let served = state.served(request.model.as_deref(), "model")?;
                 let id = request.id.clone();
-                (id, request::job_from_json(limits, &state.model, request)?)
+                (
+                    id,
+                    request::job_from_json(limits, &served.info, request)?,
+                    served,
+                )
             }
         }
     };
     let d: Detection = match detector {
-        DetectorChoice::Usip => state.engine.detect(permit, job, deadline).await?,
+        DetectorChoice::Usip => served.engine.detect(permit, job, deadline).await?,
         classical => super::classical::detect(classical, permit, job, deadline).await?,
     };
-    let mut response = json::DetectResponse::new(id, d, &state.model.version);
+    let mut response = json::DetectResponse::new(id, d, &served.info.version);
     if detector != DetectorChoice::Usip {
         response.detector = Some(detector.name().to_string());
     }
@@ -274,6 +285,7 @@ async fn detect_many(
     let limits = &state.limits;
     let bytes = read_body(&parts.headers, body, limits).await?;
     let batch: json::DetectBatchRequest = parse_json(&bytes)?;
+    let served = state.served(batch.model.as_deref(), "model")?;
     if batch.requests.len() > limits.max_batch {
         return Err(ServeError::BatchTooLarge {
             got: batch.requests.len(),
@@ -284,9 +296,12 @@ async fn detect_many(
     let mut inputs = Vec::with_capacity(batch.requests.len());
     for r in batch.requests {
         ids.push(r.id.clone());
-        inputs.push(request::job_from_json(limits, &state.model, r));
+        let same = request::same_model(r.model.as_deref().unwrap_or(""), &served.info.name);
+        inputs.push(same.and_then(|()| request::job_from_json(limits, &served.info, r)));
     }
-    let outcomes = state.detect_batch(permit, inputs, deadline).await?;
+    let outcomes = state
+        .detect_batch_on(&served.engine, permit, inputs, deadline)
+        .await?;
     let results = ids
         .into_iter()
         .zip(outcomes)
@@ -295,7 +310,7 @@ async fn detect_many(
                 response: Some(json::DetectResponse::new(
                     id.clone(),
                     d,
-                    &state.model.version,
+                    &served.info.version,
                 )),
                 id,
                 error: None,
@@ -342,10 +357,13 @@ async fn register_one(
     };
     let limits = &state.limits;
     let bytes = read_body(&parts.headers, body, limits).await?;
+    // a JSON body may name its model; a multipart one runs on the default model
+    let mut model = None;
     let input = match boundary {
         Some(boundary) => multipart::register_input(bytes, boundary, limits.max_points).await?,
         None => {
             let r: super::register::RegisterRequestBody = parse_json(&bytes)?;
+            model = r.model.clone();
             let too_many = |n: usize, field: &str| ServeError::Cloud {
                 field: field.into(),
                 source: crate::cloud::CloudError::TooManyPoints {
@@ -370,12 +388,20 @@ async fn register_one(
             }
         }
     };
+    let served = state.served(model.as_deref(), "model")?;
     let (detect, settings) = input.options.settings(limits, true)?;
     let [source_field, target_field] = &input.fields;
-    let source = request::checked_job(limits, &state.model, input.source, detect, source_field)?;
-    let target = request::checked_job(limits, &state.model, input.target, detect, target_field)?;
-    let (registration, s, tg, detect_seconds) =
-        super::register::register_clouds(state, permit, source, target, deadline, settings).await?;
+    let source = request::checked_job(limits, &served.info, input.source, detect, source_field)?;
+    let target = request::checked_job(limits, &served.info, input.target, detect, target_field)?;
+    let (registration, s, tg, detect_seconds) = super::register::register_clouds(
+        state,
+        &served.engine,
+        permit,
+        (source, target),
+        deadline,
+        settings,
+    )
+    .await?;
     let counts = (s.points.len(), tg.points.len());
     Ok(super::register::RegisterResponseBody {
         id: input.id,
@@ -384,7 +410,7 @@ async fn register_one(
         source_keypoints: counts.0,
         target_keypoints: counts.1,
         detect_seconds,
-        model_version: state.model.version.clone(),
+        model_version: served.info.version.clone(),
     })
 }
 
@@ -420,8 +446,30 @@ fn routing_error(status: StatusCode, reason: &'static str, error: String) -> Res
         .into_response()
 }
 
-async fn model(State(state): State<Arc<AppState>>) -> Json<json::ModelBody> {
-    Json(state.model_body())
+/// The default model, or the one `?name=` names.
+async fn model(State(state): State<Arc<AppState>>, uri: http::Uri) -> Response {
+    let query = uri.query().unwrap_or("");
+    let name = form_urlencoded::parse(query.as_bytes())
+        .find(|(k, _)| k == "name")
+        .map(|(_, v)| v.into_owned());
+    match state.served(name.as_deref(), "query.name") {
+        Ok(m) => Json(state.body_of(&m.info)).into_response(),
+        Err(e) => e.into_response(),
+    }
+}
+
+/// Every served model, in name order, the default one flagged.
+async fn models(State(state): State<Arc<AppState>>) -> Json<json::ModelsBody> {
+    let models = state
+        .models
+        .iter()
+        .map(|m| json::ServedModelBody {
+            model: state.body_of(&m.info),
+            default: m.info.name == state.models.default_name(),
+            memory_bytes: m.info.memory_bytes,
+        })
+        .collect();
+    Json(json::ModelsBody { models })
 }
 
 async fn live() -> Json<json::HealthBody> {
@@ -500,6 +548,7 @@ pub fn router(state: Arc<AppState>) -> Router {
         .route("/v1/detect/batch", post(detect_batch))
         .route("/v1/register", post(register))
         .route("/v1/model", get(model))
+        .route("/v1/models", get(models))
         .route_layer(middleware::from_fn_with_state(
             state.clone(),
             require_api_key,

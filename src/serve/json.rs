@@ -21,6 +21,10 @@ pub struct DetectRequest {
     pub points: Vec<[f32; 3]>,
     #[serde(default)]
     pub options: DetectOptions,
+    /// The served model to run (`GET /v1/models`); absent = the default model. In a batch,
+    /// the batch's own `model` rules and an item may only repeat it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub model: Option<String>,
 }
 
 /// A cloud as points, x, y, z in metres.
@@ -35,6 +39,9 @@ pub struct PointsBody {
 #[serde(deny_unknown_fields)]
 pub struct DetectBatchRequest {
     pub requests: Vec<DetectRequest>,
+    /// The served model for the whole batch; absent = the default model.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub model: Option<String>,
 }
 
 /// Seconds spent in each stage.
@@ -167,6 +174,23 @@ pub struct LimitsBody {
     pub max_stream_in_flight: usize,
 }
 
+/// One entry of `GET /v1/models`: what `GET /v1/model?name=` says of it, and more.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ServedModelBody {
+    #[serde(flatten)]
+    pub model: ModelBody,
+    /// Whether requests that name no model run on this one.
+    pub default: bool,
+    /// Bytes of its weights (the size of its weights file).
+    pub memory_bytes: u64,
+}
+
+/// `GET /v1/models`: every served model, in name order.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ModelsBody {
+    pub models: Vec<ServedModelBody>,
+}
+
 /// `GET /v1/model`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ModelBody {
@@ -220,6 +244,9 @@ pub struct PointCloud2Request {
     pub cloud: PointCloud2Body,
     #[serde(default)]
     pub options: DetectOptions,
+    /// The served model to run; absent = the default model.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub model: Option<String>,
 }
 
 /// ROS's sensor_msgs/PointCloud2 without its header, `data` as standard base64.

@@ -18,7 +18,7 @@ pub struct Metrics {
     pub request_duration: HistogramVec,
     /// Time from admission to the start of the forward pass.
     pub queue_duration: Histogram,
-    /// Labels stage: preprocess, normals, sampling, grouping, network, select (per cloud) and batch (a whole pass).
+    /// Labels model and stage: preprocess, normals, sampling, grouping, network, select (per cloud) and batch (a whole pass).
     pub inference_duration: HistogramVec,
     /// Clouds per forward pass; its count is the number of passes.
     pub batch_clouds: Histogram,
@@ -30,8 +30,10 @@ pub struct Metrics {
     pub queue_depth: IntGauge,
     /// Labels transport (grpc|http|engine) and reason ([`super::ServeError::reason`], or `cancelled`).
     pub failures: IntCounterVec,
-    /// Constant 1, labelled name, version and sha256 of the served model.
+    /// Constant 1, labelled name, version and sha256: one series per served model.
     pub model_info: IntGaugeVec,
+    /// Bytes of each served model's weights (its weights file), labelled model.
+    pub model_memory: IntGaugeVec,
 }
 
 impl Default for Metrics {
@@ -71,7 +73,7 @@ impl Metrics {
                 "Time per detection stage; stage=batch is one whole forward pass",
             )
             .buckets(seconds),
-            &["stage"],
+            &["model", "stage"],
         )
         .expect("static metric");
         let batch_clouds = Histogram::with_opts(
@@ -101,6 +103,14 @@ impl Metrics {
             &["name", "version", "sha256"],
         )
         .expect("static metric");
+        let model_memory = IntGaugeVec::new(
+            Opts::new(
+                "usip_model_memory_bytes",
+                "Bytes of a served model's weights (the size of its weights file)",
+            ),
+            &["model"],
+        )
+        .expect("static metric");
         let registry = Registry::new();
         for m in [
             Box::new(request_duration.clone()) as Box<dyn prometheus::core::Collector>,
@@ -112,6 +122,7 @@ impl Metrics {
             Box::new(queue_depth.clone()),
             Box::new(failures.clone()),
             Box::new(model_info.clone()),
+            Box::new(model_memory.clone()),
         ] {
             registry.register(m).expect("metric names are unique");
         }
@@ -126,6 +137,7 @@ impl Metrics {
             queue_depth,
             failures,
             model_info,
+            model_memory,
         }
     }
 
@@ -133,6 +145,9 @@ impl Metrics {
         self.model_info
             .with_label_values(&[&model.name, &model.version, &model.sha256])
             .set(1);
+        self.model_memory
+            .with_label_values(&[&model.name])
+            .set(i64::try_from(model.memory_bytes).unwrap_or(i64::MAX));
     }
 
     /// One finished gRPC call, labelled by its canonical code name (`OK`, `INVALID_ARGUMENT`).
@@ -153,8 +168,8 @@ impl Metrics {
         self.failures.with_label_values(&[transport, reason]).inc();
     }
 
-    /// Records one cloud's stage times.
-    pub fn observe_stages(&self, t: &StageTimings) {
+    /// Records one cloud's stage times under its model's name.
+    pub fn observe_stages(&self, model: &str, t: &StageTimings) {
         for (stage, s) in [
             ("preprocess", t.preprocess),
             ("normals", t.normals),
@@ -164,26 +179,26 @@ impl Metrics {
             ("select", t.select),
         ] {
             self.inference_duration
-                .with_label_values(&[stage])
+                .with_label_values(&[model, stage])
                 .observe(s);
         }
         // Only detections that asked for descriptors spent time describing.
         if t.describe > 0.0 {
             self.inference_duration
-                .with_label_values(&["describe"])
+                .with_label_values(&[model, "describe"])
                 .observe(t.describe);
         }
     }
 
     /// Records a registration's stages after the detections.
-    pub fn observe_registration(&self, t: &crate::register::RegisterTimings) {
+    pub fn observe_registration(&self, model: &str, t: &crate::register::RegisterTimings) {
         for (stage, s) in [
             ("matching", t.matching),
             ("ransac", t.ransac),
             ("refine", t.refine),
         ] {
             self.inference_duration
-                .with_label_values(&[stage])
+                .with_label_values(&[model, stage])
                 .observe(s);
         }
     }
@@ -236,15 +251,16 @@ mod tests {
         m.observe_http("/v1/detect", http::StatusCode::PAYLOAD_TOO_LARGE, 0.01);
         m.fail("http", "overloaded");
         m.batch_clouds.observe(3.0);
-        m.observe_stages(&StageTimings::default());
+        m.observe_stages("test-echo", &StageTimings::default());
         let text = m.render();
         for needle in [
             "usip_request_duration_seconds_bucket{grpc_code=\"INVALID_ARGUMENT\",http_status=\"\",method=\"Detect\",transport=\"grpc\"",
             "usip_request_duration_seconds_bucket{grpc_code=\"\",http_status=\"413\",method=\"/v1/detect\",transport=\"http\"",
             "usip_request_failures_total{reason=\"overloaded\",transport=\"http\"} 1",
             "usip_batch_clouds_count 1",
-            "usip_inference_duration_seconds_count{stage=\"network\"} 1",
+            "usip_inference_duration_seconds_count{model=\"test-echo\",stage=\"network\"} 1",
             "usip_model_info{name=\"test-echo\"",
+            "usip_model_memory_bytes{model=\"test-echo\"} 0",
             "usip_requests_in_flight 0",
             "usip_queue_depth 0",
         ] {

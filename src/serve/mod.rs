@@ -20,6 +20,7 @@ pub mod limits;
 pub mod linger;
 pub mod metrics;
 pub mod model_info;
+pub mod models;
 pub mod multipart;
 pub mod odometry;
 pub mod pace;

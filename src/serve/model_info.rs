@@ -1,4 +1,4 @@
-//! What the server tells clients about the model it serves.
+//! What the server tells clients about a model it serves.
 
 use serde::{Deserialize, Serialize};
 
@@ -15,6 +15,9 @@ pub struct ModelInfo {
     pub min_points: usize,
     /// Most keypoints one detection can return (M).
     pub max_keypoints: usize,
+    /// Bytes of its weights: the size of the weights file it was loaded from; 0 = not from a file.
+    #[serde(default)]
+    pub memory_bytes: u64,
 }
 
 #[cfg(test)]
@@ -27,6 +30,7 @@ impl ModelInfo {
             sha256: "0".repeat(64),
             min_points,
             max_keypoints,
+            memory_bytes: 0,
         }
     }
 }

@@ -223,20 +223,20 @@ pub fn register_detections(
     })
 }
 
-/// Both clouds of a registration detected in one pass (each failure naming its side), then
-/// registered off the async threads, the stages recorded in the metrics. Returns the
-/// registration and the seconds of the two detections.
+/// Both clouds of a registration detected in one pass of `engine`'s model (each failure naming
+/// its side), then registered off the async threads, the stages recorded in the metrics.
+/// Returns the registration and the seconds of the two detections.
 pub async fn register_clouds(
     state: &super::state::AppState,
+    engine: &super::engine::Engine,
     permit: super::admission::Permit,
-    source: super::engine::Job,
-    target: super::engine::Job,
+    (source, target): (super::engine::Job, super::engine::Job),
     deadline: super::deadline::Deadline,
     settings: PairSettings,
 ) -> Result<(Registration, Keypoints, Keypoints, f64), ServeError> {
     let t = std::time::Instant::now();
     let mut found = state
-        .detect_batch(permit, vec![Ok(source), Ok(target)], deadline)
+        .detect_batch_on(engine, permit, vec![Ok(source), Ok(target)], deadline)
         .await?
         .into_iter();
     let (Some(s), Some(tg)) = (found.next(), found.next()) else {
@@ -266,7 +266,9 @@ pub async fn register_blocking(
     .await
     .map_err(|e| ServeError::Internal(format!("registration task: {e}")))?;
     let r = r?;
-    state.metrics.observe_registration(&r.timings);
+    state
+        .metrics
+        .observe_registration(&state.model.name, &r.timings);
     Ok((r, source, target))
 }
 
@@ -429,6 +431,9 @@ pub struct RegisterRequestBody {
     pub target: super::json::PointsBody,
     #[serde(default)]
     pub options: RegisterOptionsBody,
+    /// The served model that detects both clouds; absent = the default model.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub model: Option<String>,
 }
 
 /// How candidates rank: RANSAC inliers of a converged registration, 0 otherwise.
@@ -506,7 +511,9 @@ pub async fn register_candidates(
     .await
     .map_err(|e| ServeError::Internal(format!("registration task: {e}")))?;
     for (r, _, _) in results.iter().flatten() {
-        state.metrics.observe_registration(&r.timings);
+        state
+            .metrics
+            .observe_registration(&state.model.name, &r.timings);
     }
     Ok(CandidateOutcomes {
         source,

@@ -27,6 +27,19 @@ pub fn checked_job(
     Ok(Job { cloud, options })
 }
 
+/// An item of a batch may repeat the batch's model or name none, never another one.
+pub fn same_model(item: &str, batch: &str) -> Result<(), ServeError> {
+    if item.is_empty() || item == batch {
+        return Ok(());
+    }
+    Err(ServeError::Malformed {
+        field: "model".into(),
+        detail: format!(
+            "{item:?} differs from the batch's model {batch:?}; a batch runs on one model (send one batch a model)"
+        ),
+    })
+}
+
 /// Options of a protobuf request; absent fields take the defaults, present zeros stay zero.
 pub fn options_from_proto(o: Option<pb::DetectOptions>) -> DetectOptions {
     let d = DetectOptions::default();
@@ -247,6 +260,8 @@ pub struct BinaryParams {
     /// `x,y,z` in metres: where the sensor was, for the normals.
     #[serde(default, deserialize_with = "comma_triple")]
     pub viewpoint: Option<[f32; 3]>,
+    /// The served model to run; absent or empty = the default model.
+    pub model: Option<String>,
 }
 
 /// `x,y,z` as three numbers; the range check is the options' own.
@@ -383,7 +398,11 @@ mod tests {
         let e = parse_json::<json::DetectRequest>(br#"{"points": [], "option": {}}"#).unwrap_err();
         let text = e.to_string();
         assert!(text.contains("unknown field `option`"), "{text}");
-        for broken in [&br#"{"points": [[0,0,0]]"#[..], br#"{"points": []} trailing"#, b""] {
+        for broken in [
+            &br#"{"points": [[0,0,0]]"#[..],
+            br#"{"points": []} trailing"#,
+            b"",
+        ] {
             let e = parse_json::<json::DetectRequest>(broken).unwrap_err();
             let text = e.to_string();
             assert_eq!(field_of(e), "body", "{text}");

@@ -1,4 +1,4 @@
-//! Wiring: builds the shared state, binds both listeners, warms the model, runs until drained.
+//! Wiring: builds the shared state, binds both listeners, warms the models, runs until drained.
 
 use std::net::SocketAddr;
 use std::sync::Arc;
@@ -24,6 +24,7 @@ use super::engine::{Engine, EngineStats, Job};
 use super::health::Readiness;
 use super::metrics::Metrics;
 use super::model_info::ModelInfo;
+use super::models::{Models, ServedModel};
 use super::pace::Pace;
 use super::shutdown::Stop;
 use super::state::AppState;
@@ -41,6 +42,8 @@ pub enum StartError {
     },
     #[error("the model failed its warm-up detection: {0}")]
     WarmUp(ServeError),
+    #[error("models: {0}")]
+    Models(String),
     #[error("{0}")]
     Task(String),
 }
@@ -66,6 +69,17 @@ impl Server {
         detector: Arc<dyn Detector>,
         model: ModelInfo,
     ) -> Result<Self, StartError> {
+        Self::start_models(config, vec![(detector, model)], None).await
+    }
+
+    /// [`Server::start`] for several models, each on an engine of its own (so a batch never
+    /// mixes models) behind the one admission gate; `default` names the model of requests that
+    /// name none (None: the first in name order). Readiness waits for every model's warm-up.
+    pub async fn start_models(
+        config: &ServeConfig,
+        models: Vec<(Arc<dyn Detector>, ModelInfo)>,
+        default: Option<&str>,
+    ) -> Result<Self, StartError> {
         config.validate().map_err(StartError::Config)?;
         let tls = config.tls.load().map_err(StartError::Config)?;
         let http_tls = tls
@@ -74,7 +88,6 @@ impl Server {
             .transpose()
             .map_err(StartError::Config)?;
         let metrics = Metrics::new();
-        metrics.set_model(&model);
         let readiness = Arc::new(Readiness::new().await);
         let pace = Arc::new(Pace::new(config.batching.max_passes));
         let admission = Admission::new(
@@ -83,21 +96,35 @@ impl Server {
             metrics.in_flight.clone(),
             pace.clone(),
         );
-        let (engine, _engine_task) = Engine::start(
-            detector,
-            &config.batching,
-            config.limits.max_concurrent + 1,
-            metrics.clone(),
-            pace,
-        )
-        .map_err(StartError::Task)?;
+        let mut served = Vec::with_capacity(models.len());
+        for (detector, info) in models {
+            metrics.set_model(&info);
+            let (engine, _engine_task) = Engine::start(
+                &info.name,
+                detector,
+                &config.batching,
+                config.limits.max_concurrent + 1,
+                metrics.clone(),
+                pace.clone(),
+            )
+            .map_err(StartError::Task)?;
+            served.push(ServedModel { info, engine });
+        }
+        let first = served.iter().map(|m| m.info.name.clone()).min();
+        let default = default
+            .map(str::to_string)
+            .or(first)
+            .ok_or_else(|| StartError::Models("no model to serve".into()))?;
+        let models = Models::new(served, &default).map_err(StartError::Models)?;
+        let default = models.default_model();
         let state = Arc::new(AppState {
-            engine,
+            engine: default.engine.clone(),
             admission,
             readiness,
             limits: config.limits.clone(),
             batching: config.batching.clone(),
-            model,
+            model: default.info.clone(),
+            models,
             metrics,
             auth: Auth::new(config.api_key.as_ref()),
             stop: Stop::new(),
@@ -123,7 +150,7 @@ impl Server {
             )),
             tokio::spawn(http::serve(state.clone(), http_listener, http_tls)),
         ];
-        tracing::info!(%grpc_addr, %http_addr, tls = tls.is_some(), model = %state.model.name, version = %state.model.version, "listening");
+        tracing::info!(%grpc_addr, %http_addr, tls = tls.is_some(), models = ?state.models.names(), default = %state.model.name, version = %state.model.version, "listening");
         let warm_up = tokio::spawn(warm_up(state.clone()));
         Ok(Self {
             grpc_addr,
@@ -135,7 +162,7 @@ impl Server {
         })
     }
 
-    /// Waits for the warm-up detection; on success the server reports SERVING.
+    /// Waits for every model's warm-up detection; on success the server reports SERVING.
     pub async fn wait_ready(&mut self) -> Result<(), StartError> {
         if let Some(task) = self.warm_up.take() {
             task.await
@@ -213,25 +240,28 @@ fn warm_up_cloud(n: usize) -> PointCloud {
     PointCloud::new(points)
 }
 
+/// Warms every model in turn, then turns readiness SERVING.
 async fn warm_up(state: Arc<AppState>) -> Result<(), ServeError> {
-    let started = Instant::now();
-    let n = WARM_UP_POINTS
-        .max(state.model.min_points)
-        .min(state.limits.max_points);
-    let options = DetectOptions {
-        keypoint_count: DetectOptions::default()
-            .keypoint_count
-            .min(state.model.max_keypoints),
-        ..DetectOptions::default()
-    };
-    let job = Job {
-        cloud: warm_up_cloud(n),
-        options,
-    };
-    let permit = state.admission.acquire_internal()?;
-    let deadline = Deadline::after(started, Duration::from_secs(600));
-    state.engine.detect(permit, job, deadline).await?;
+    for model in state.models.iter() {
+        let started = Instant::now();
+        let n = WARM_UP_POINTS
+            .max(model.info.min_points)
+            .min(state.limits.max_points);
+        let options = DetectOptions {
+            keypoint_count: DetectOptions::default()
+                .keypoint_count
+                .min(model.info.max_keypoints),
+            ..DetectOptions::default()
+        };
+        let job = Job {
+            cloud: warm_up_cloud(n),
+            options,
+        };
+        let permit = state.admission.acquire_internal()?;
+        let deadline = Deadline::after(started, Duration::from_secs(600));
+        model.engine.detect(permit, job, deadline).await?;
+        tracing::info!(model = %model.info.name, seconds = started.elapsed().as_secs_f64(), "model warmed up");
+    }
     state.readiness.set_serving().await;
-    tracing::info!(seconds = started.elapsed().as_secs_f64(), "model warmed up");
     Ok(())
 }

@@ -1,4 +1,4 @@
-//! What both transports share: the engine, the admission gate, limits, model and metrics.
+//! What both transports share: the models and their engines, the admission gate, limits and metrics.
 
 use std::sync::Arc;
 use std::time::Duration;
@@ -19,16 +19,21 @@ use super::json::ModelBody;
 use super::limits::Limits;
 use super::metrics::Metrics;
 use super::model_info::ModelInfo;
+use super::models::{Models, ServedModel};
 use super::shutdown::Stop;
 
 /// The server's shared state; transports only translate to and from it.
 pub struct AppState {
+    /// The default model's engine and description (also in `models`): for the calls that
+    /// always run on the default model (registration).
     pub engine: Engine,
     pub admission: Admission,
     pub readiness: Arc<Readiness>,
     pub limits: Limits,
     pub batching: BatchingConfig,
     pub model: ModelInfo,
+    /// Every served model; admission and the limits are the process's, shared by all.
+    pub models: Models,
     pub metrics: Metrics,
     pub auth: Auth,
     pub stop: Stop,
@@ -50,6 +55,18 @@ impl AppState {
     /// its index. Both transports' batch endpoints go through here.
     pub async fn detect_batch(
         &self,
+        permit: Permit,
+        inputs: Vec<Result<Job, ServeError>>,
+        deadline: Deadline,
+    ) -> Result<Vec<Result<Detection, ServeError>>, ServeError> {
+        self.detect_batch_on(&self.engine, permit, inputs, deadline)
+            .await
+    }
+
+    /// [`AppState::detect_batch`] on one model's engine: a batch never mixes models.
+    pub async fn detect_batch_on(
+        &self,
+        engine: &Engine,
         mut permit: Permit,
         inputs: Vec<Result<Job, ServeError>>,
         deadline: Deadline,
@@ -69,11 +86,7 @@ impl AppState {
         if !jobs.is_empty() {
             self.admission
                 .grow(&mut permit, jobs.len() - 1, &deadline)?;
-            outcomes = self
-                .engine
-                .detect_many(permit, jobs, deadline)
-                .await
-                .into_iter();
+            outcomes = engine.detect_many(permit, jobs, deadline).await.into_iter();
         }
         Ok(refused
             .into_iter()
@@ -94,9 +107,20 @@ impl AppState {
         )
     }
 
+    /// The model a request names (`field` in messages); absent or empty = the default one.
+    pub fn served(&self, name: Option<&str>, field: &str) -> Result<&ServedModel, ServeError> {
+        self.models.get(name, field)
+    }
+
+    /// The default model's description.
     pub fn model_body(&self) -> ModelBody {
+        self.body_of(&self.model)
+    }
+
+    /// What GetModel and `/v1/model` say of `model`: its identity and the limits it runs under.
+    pub fn body_of(&self, model: &ModelInfo) -> ModelBody {
         ModelBody::new(
-            &self.model,
+            model,
             &self.limits,
             self.batching.max_batch_clouds,
             self.batching.max_batch_points,

@@ -152,6 +152,7 @@ async fn python_grpcio_and_curl_get_the_rust_clients_keypoints() {
                 .enumerate()
                 .map(|(i, s)| request(&s.id, s, &options(i)))
                 .collect(),
+            ..Default::default()
         })
         .await
         .expect("DetectBatch succeeds")
@@ -239,6 +240,7 @@ async fn a_reflection_only_client_like_grpcurl_discovers_and_calls_detect() {
             "DetectBatch",
             "DetectStream",
             "GetModel",
+            "ListModels",
             "Register",
             "RegisterFeatures",
             "RegisterCandidates",

@@ -29,6 +29,7 @@ async fn grpc(client: &mut Client, cloud: pb::Cloud) -> Result<Vec<Kp>, tonic::S
             id: String::new(),
             cloud: Some(cloud),
             options: Some(scans::pb_options(&options())),
+            ..Default::default()
         })
         .await?
         .into_inner();
@@ -258,7 +259,9 @@ async fn the_viewpoint_of_a_pcd_or_the_request_turns_the_normals() {
     let server = ServerProcess::start(&[]).await;
     let mut client = server.client().await;
     let records = || file_cloud(pb::CloudFormat::Records, scan.bytes.to_vec()).with_layout();
-    let at_origin = grpc(&mut client, records()).await.expect("the .bin detects");
+    let at_origin = grpc(&mut client, records())
+        .await
+        .expect("the .bin detects");
     // below the road: every ground normal turns over
     let (vx, vy, vz) = (0.0f32, 0.0f32, -40.0f32);
     let moved = {
@@ -273,6 +276,7 @@ async fn the_viewpoint_of_a_pcd_or_the_request_turns_the_normals() {
                 id: String::new(),
                 cloud: Some(records()),
                 options: Some(o),
+                ..Default::default()
             })
             .await
             .expect("a viewpoint option detects")
@@ -289,15 +293,30 @@ async fn the_viewpoint_of_a_pcd_or_the_request_turns_the_normals() {
         &pcd::to_bytes(&scan.cloud, pcd::PcdEncoding::Binary),
         &format!("{vx} {vy} {vz}"),
     );
-    let got = grpc(&mut client, file_cloud(pb::CloudFormat::Pcd, pcd_moved.clone()))
-        .await
-        .expect("the PCD detects");
+    let got = grpc(
+        &mut client,
+        file_cloud(pb::CloudFormat::Pcd, pcd_moved.clone()),
+    )
+    .await
+    .expect("the PCD detects");
     assert_same("PCD VIEWPOINT over gRPC", &got, &moved);
-    let (status, body) = http(&server, "application/x-pcd", "?keypoints=64", pcd_moved.clone()).await;
+    let (status, body) = http(
+        &server,
+        "application/x-pcd",
+        "?keypoints=64",
+        pcd_moved.clone(),
+    )
+    .await;
     assert_eq!(status, 200, "{body}");
     assert_same("PCD VIEWPOINT over HTTP", &keypoints_of(&body), &moved);
     let query = format!("?keypoints=64&viewpoint={vx},{vy},{vz}");
-    let (status, body) = http(&server, "application/octet-stream", &query, scan.bytes.to_vec()).await;
+    let (status, body) = http(
+        &server,
+        "application/octet-stream",
+        &query,
+        scan.bytes.to_vec(),
+    )
+    .await;
     assert_eq!(status, 200, "{body}");
     assert_same("viewpoint query over HTTP", &keypoints_of(&body), &moved);
     // the request's own option wins over the file's header
@@ -331,6 +350,7 @@ async fn the_viewpoint_of_a_pcd_or_the_request_turns_the_normals() {
             id: String::new(),
             cloud: Some(records()),
             options: Some(o),
+            ..Default::default()
         })
         .await
         .unwrap_err();

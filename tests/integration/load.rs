@@ -160,7 +160,7 @@ async fn a_slow_reader_does_not_make_the_server_buffer_without_bound() {
         .expect("gRPC connects");
     let mut client = KeypointDetectorClient::new(channel);
     let max_keypoints = client
-        .get_model(pb::GetModelRequest {})
+        .get_model(pb::GetModelRequest::default())
         .await
         .unwrap()
         .into_inner()

@@ -140,40 +140,21 @@ async fn the_python_client_detects_and_registers_like_the_rust_client_on_both_tr
         .args(&files)
         .output()
         .expect("the Python client check runs");
-    let summary: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap_or_else(|e| {
-        panic!(
-            "the check prints a JSON summary ({e}); {}",
-            stdout_and_stderr(&out)
-        )
-    });
-    assert!(
-        out.status.success() && summary["ok"] == true,
-        "the Python client check failed: {}; {}",
-        summary["failed"],
-        stdout_and_stderr(&out)
+    let summary = passed_checks(
+        &out,
+        "client",
+        &[
+            "model",
+            "detect: same keypoints over gRPC and HTTP",
+            "detect: descriptors over gRPC and HTTP",
+            "detect_many: input order, both transports",
+            "detect_many: a bad cloud fails alone",
+            "register: two real scans converge, same pose on both transports",
+            "errors: UsipError with the server's reason",
+            "auth: a wrong API key is UNAUTHENTICATED",
+            "async client (grpc.aio, and HTTP in threads)",
+        ],
     );
-    let names: Vec<&str> = summary["checks"]
-        .as_array()
-        .expect("checks")
-        .iter()
-        .map(|c| c["name"].as_str().unwrap())
-        .collect();
-    for want in [
-        "model",
-        "detect: same keypoints over gRPC and HTTP",
-        "detect: descriptors over gRPC and HTTP",
-        "detect_many: input order, both transports",
-        "detect_many: a bad cloud fails alone",
-        "register: two real scans converge, same pose on both transports",
-        "errors: UsipError with the server's reason",
-        "auth: a wrong API key is UNAUTHENTICATED",
-        "async client (grpc.aio, and HTTP in threads)",
-    ] {
-        assert!(
-            names.contains(&want),
-            "check {want:?} did not run: {names:?}"
-        );
-    }
     assert_eq!(summary["model"]["name"], "usip-kitti-sim", "{summary}");
     assert_eq!(summary["scans"], files.len());
     // the script checked each reason; the messages say what was wrong
@@ -201,6 +182,7 @@ async fn the_python_client_detects_and_registers_like_the_rust_client_on_both_tr
                 seed: Some(SEED),
                 ..Default::default()
             }),
+            ..Default::default()
         }))
         .await
         .expect("Detect succeeds")
@@ -223,6 +205,7 @@ async fn the_python_client_detects_and_registers_like_the_rust_client_on_both_tr
             source: xyzi(&files[0]),
             target: xyzi(&files[1]),
             options: None,
+            ..Default::default()
         }))
         .await
         .expect("Register succeeds")
@@ -292,38 +275,19 @@ async fn the_python_client_streams_and_registers_many_clouds_over_grpc() {
         cmd.arg("--poses").arg(poses);
     }
     let out = cmd.output().expect("the Python streams check runs");
-    let summary: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap_or_else(|e| {
-        panic!(
-            "the check prints a JSON summary ({e}); {}",
-            stdout_and_stderr(&out)
-        )
-    });
-    assert!(
-        out.status.success() && summary["ok"] == true,
-        "the Python streams check failed: {}; {}",
-        summary["failed"],
-        stdout_and_stderr(&out)
+    let summary = passed_checks(
+        &out,
+        "streams",
+        &[
+            "detect_stream: each answer is detect's, in order",
+            "detect_stream: a refused scan in its place, early stop",
+            "register_candidates: the true neighbour first",
+            "register_features: Register's pose from stored keypoints and descriptors",
+            "register_stream: the poses chain the links",
+            "http: the four calls are gRPC only",
+            "async client: the same answers",
+        ],
     );
-    let names: Vec<&str> = summary["checks"]
-        .as_array()
-        .expect("checks")
-        .iter()
-        .map(|c| c["name"].as_str().unwrap())
-        .collect();
-    for want in [
-        "detect_stream: each answer is detect's, in order",
-        "detect_stream: a refused scan in its place, early stop",
-        "register_candidates: the true neighbour first",
-        "register_features: Register's pose from stored keypoints and descriptors",
-        "register_stream: the poses chain the links",
-        "http: the four calls are gRPC only",
-        "async client: the same answers",
-    ] {
-        assert!(
-            names.contains(&want),
-            "check {want:?} did not run: {names:?}"
-        );
-    }
     // the neighbour (the second scan) at index 3 of noise, scan 3, four points, scan 1, scan 2
     assert_eq!(summary["candidates"]["best"], 3, "{summary}");
     if poses.is_some() {
@@ -349,6 +313,7 @@ async fn the_python_client_streams_and_registers_many_clouds_over_grpc() {
                 descriptor: pb::Descriptor::Fpfh as i32,
                 ..Default::default()
             }),
+            ..Default::default()
         }))
         .await
         .expect("Detect succeeds")
@@ -374,6 +339,7 @@ async fn the_python_client_streams_and_registers_many_clouds_over_grpc() {
                 refine: pb::Refine::None as i32,
                 ..Default::default()
             }),
+            ..Default::default()
         }))
         .await
         .expect("Register succeeds")
@@ -447,4 +413,33 @@ fn the_committed_python_stubs_match_the_proto() {
         stdout_and_stderr(&out)
     );
     print!("{}", String::from_utf8_lossy(&out.stdout));
+}
+
+/// The JSON summary a Python check printed, once it passed and ran every check in `wanted`.
+fn passed_checks(out: &Output, what: &str, wanted: &[&str]) -> serde_json::Value {
+    let summary: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap_or_else(|e| {
+        panic!(
+            "the check prints a JSON summary ({e}); {}",
+            stdout_and_stderr(out)
+        )
+    });
+    assert!(
+        out.status.success() && summary["ok"] == true,
+        "the Python {what} check failed: {}; {}",
+        summary["failed"],
+        stdout_and_stderr(out)
+    );
+    let names: Vec<&str> = summary["checks"]
+        .as_array()
+        .expect("checks")
+        .iter()
+        .map(|c| c["name"].as_str().unwrap())
+        .collect();
+    for want in wanted {
+        assert!(
+            names.contains(want),
+            "check {want:?} did not run: {names:?}"
+        );
+    }
+    summary
 }

@@ -83,6 +83,7 @@ async fn candidates_rank_the_true_neighbour_first_and_a_bad_one_fails_alone() {
             source: Some(cloud(&seq.scans[0].bytes)),
             target: Some(cloud(&seq.scans[1].bytes)),
             options: None,
+            ..Default::default()
         })
         .await
         .unwrap()
@@ -207,6 +208,7 @@ async fn curl_posts_a_multipart_pair_and_gets_the_grpc_pose() {
             source: Some(cloud(&seq.scans[0].bytes)),
             target: Some(cloud(&seq.scans[1].bytes)),
             options: Some(options),
+            ..Default::default()
         })
         .await
         .unwrap()

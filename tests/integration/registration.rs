@@ -76,6 +76,7 @@ async fn register_over_grpc_and_http_gives_the_library_pose_and_the_true_motion(
             source: Some(cloud(source)),
             target: Some(cloud(target)),
             options: None,
+            ..Default::default()
         })
         .await
         .expect("Register answers")
@@ -162,6 +163,7 @@ async fn registration_refusals_name_the_field_and_the_limit() {
         source: Some(cloud.clone()),
         target,
         options: Some(options),
+        ..Default::default()
     };
     let too_many = pb::RegisterOptions {
         max_iterations: Some(501),

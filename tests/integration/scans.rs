@@ -154,6 +154,7 @@ pub fn request(id: &str, scan: &Scan, o: &DetectOptions) -> pb::DetectRequest {
             ..Default::default()
         }),
         options: Some(pb_options(o)),
+        ..Default::default()
     }
 }
 

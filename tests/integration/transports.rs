@@ -46,6 +46,7 @@ async fn detect_batch_and_http_octet_stream_agree() {
                 .enumerate()
                 .map(|(k, s)| request(&s.id, s, &options(k)))
                 .collect(),
+            ..Default::default()
         })
         .await
         .expect("DetectBatch succeeds")
@@ -81,7 +82,7 @@ async fn a_piped_server_log_has_no_colour_codes() {
     let server = ServerProcess::start(&[]).await;
     let mut client = server.client().await;
     client
-        .get_model(pb::GetModelRequest {})
+        .get_model(pb::GetModelRequest::default())
         .await
         .expect("GetModel answers");
     let log = server.output();

@@ -38,10 +38,9 @@ fn browser_binaries() -> Result<(PathBuf, PathBuf), String> {
         "USIP_CHROMIUM",
         &["chromium", "chromium-browser", "google-chrome"],
     )
-    .ok_or("no chromium on PATH (set USIP_CHROMIUM; .ci/run installs Debian's chromium)")?;
-    let driver = find("USIP_CHROMEDRIVER", &["chromedriver"]).ok_or(
-        "no chromedriver on PATH (set USIP_CHROMEDRIVER; .ci/run installs chromium-driver)",
-    )?;
+    .ok_or("no chromium (USIP_CHROMIUM or PATH; .ci/run installs Debian's chromium)")?;
+    let driver = find("USIP_CHROMEDRIVER", &["chromedriver"])
+        .ok_or("no chromedriver (USIP_CHROMEDRIVER or PATH; .ci/run installs chromium-driver)")?;
     Ok((chromium, driver))
 }
 
@@ -106,7 +105,7 @@ impl Browser {
             port,
             session: String::new(),
             http,
-            profile: profile,
+            profile,
         };
         let started = Instant::now();
         loop {
@@ -573,6 +572,28 @@ async fn the_viewer_draws_a_real_scans_keypoints_behind_the_api_key() {
     assert!(stats.colours > 100, "too few colours: {stats:?}");
     assert!(stats.warm > 500, "no keypoint spheres to see: {stats:?}");
 
+    // The bird's-eye view draws the same scene from above.
+    let frames = state["frames"].as_u64().unwrap();
+    browser.click("#view-toggle").await;
+    browser
+        .wait_for(
+            "the bird's-eye view",
+            &format!("s.view === 'bird' && s.frames > {frames}"),
+        )
+        .await;
+    let png = browser.screenshot().await;
+    save("viewer-birdseye.png", &png);
+    let above = canvas_stats(&decode_png(&png), rect);
+    println!("bird's-eye: {above:?}");
+    assert!(
+        above.drawn > 0.03 && above.warm > 300,
+        "bird's-eye: {above:?}"
+    );
+    browser.click("#view-toggle").await;
+    browser
+        .wait_for("the 3D view again", "s.view === '3d'")
+        .await;
+
     // A second scan registered onto the first, shown aligned with its matches.
     browser.type_into("#file2", &next.to_string_lossy()).await;
     let state = browser
@@ -602,6 +623,12 @@ async fn the_viewer_draws_a_real_scans_keypoints_behind_the_api_key() {
         "the second scan is not drawn: {stats:?}"
     );
 
+    assert_eq!(
+        state["problems"],
+        json!([]),
+        "script errors or CSP refusals"
+    );
+
     // Where WebGL is missing, the 2D bird's-eye fallback draws the same keypoints.
     browser.goto(&format!("{base}/?renderer=2d")).await;
     let state = browser.wait_for("ready in 2D", "s.ready").await;
@@ -621,6 +648,11 @@ async fn the_viewer_draws_a_real_scans_keypoints_behind_the_api_key() {
     save("viewer-2d.png", &png);
     let stats = canvas_stats(&decode_png(&png), canvas_rect(&browser, "#flat").await);
     assert!(stats.drawn > 0.03 && stats.warm > 300, "2D: {stats:?}");
+    assert_eq!(
+        state["problems"],
+        json!([]),
+        "script errors or CSP refusals"
+    );
 }
 
 /// A `usip serve` with TLS on both listeners; the harness waits on plain gRPC health, so this
@@ -736,6 +768,11 @@ async fn the_viewer_works_over_tls() {
     let direct = direct_detect(&http, &base, "keypoints=128&nms_radius=0", &scan, None).await;
     assert_eq!(state["keypointsDrawn"], count(&direct), "{state}");
     assert_first_keypoint(&state["usip"], &direct, "USIP over TLS");
+    assert_eq!(
+        state["problems"],
+        json!([]),
+        "script errors or CSP refusals"
+    );
 }
 
 /// The scan as an ASCII PCD file (x y z; `{}` prints each float32 so it parses back exactly).

@@ -33,9 +33,10 @@ class StubsUpToDate(unittest.TestCase):
             shutil.copytree(stubs.DEFAULT_PROTO_ROOT, root)
             proto = root / stubs.PROTO_FILE
             text = proto.read_text()
-            anchor = "message GetModelRequest {}"
+            # a field added to a message every version has
+            anchor = "message Keypoint {"
             self.assertIn(anchor, text)
-            proto.write_text(text.replace(anchor, "message GetModelRequest { bool verbose = 1; }"))
+            proto.write_text(text.replace(anchor, anchor + "\n  bool verbose = 99;"))
             problems = stubs.check(root, stubs.DEFAULT_OUT)
             self.assertTrue(any("descriptor differs" in p for p in problems), problems)
 

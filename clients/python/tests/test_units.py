@@ -57,6 +57,20 @@ class Options(unittest.TestCase):
         # a present zero stays zero (the server then refuses it)
         self.assertTrue(_grpc.detect_options({"keypoint_count": 0}).HasField("keypoint_count"))
 
+    def test_viewpoint_on_every_path(self):
+        o = _options.detect_options(viewpoint=(1.5, -2, 0.1))
+        self.assertEqual(o["viewpoint"], [1.5, -2.0, float(np.float32(0.1))])
+        q = dict(_options.query(o, "xyzi"))
+        self.assertEqual([float(c) for c in q["viewpoint"].split(",")], o["viewpoint"])
+        p = _grpc.detect_options(o)
+        self.assertTrue(p.HasField("viewpoint"))
+        self.assertEqual((p.viewpoint.x, p.viewpoint.y), (1.5, -2.0))
+        self.assertFalse(_grpc.detect_options({}).HasField("viewpoint"))
+        r = _grpc.register_options(_options.register_options({"viewpoint": [0, 0, 2]}))
+        self.assertEqual(r.detect.viewpoint.z, 2.0)
+        with self.assertRaises(ValueError):
+            _options.detect_options(viewpoint=(1, 2))
+
     def test_register_options(self):
         o = _options.register_options({"keypoints": 64, "refine": "NONE", "prior": np.eye(4),
                                        "mutual": True, "ratio": None})

@@ -200,7 +200,10 @@ async fn batch_apis_isolate_bad_clouds_and_agree_across_transports() {
     // The second cloud is bad: its failure must not touch the others.
     requests.insert(1, request("bad", &cloud(3, 0), None));
     let out = c
-        .detect_batch(pb::DetectBatchRequest { requests })
+        .detect_batch(pb::DetectBatchRequest {
+            requests,
+            ..Default::default()
+        })
         .await
         .unwrap()
         .into_inner()

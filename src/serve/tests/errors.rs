@@ -48,6 +48,7 @@ fn raw(layout: pb::Layout, data: Vec<u8>) -> pb::DetectRequest {
             ..Default::default()
         }),
         options: None,
+        ..Default::default()
     }
 }
 
@@ -214,6 +215,7 @@ async fn grpc_error_table() {
         requests: (0..5)
             .map(|i| request(&i.to_string(), &cloud(20, i), None))
             .collect(),
+        ..Default::default()
     };
     let s = c.detect_batch(five).await.unwrap_err();
     check_status(
@@ -351,7 +353,11 @@ async fn http_error_table() {
             "usip_request_failures_total{reason=\"keypoint_count\",transport=\"http\"} 3"
         )
     );
-    assert!(metrics.contains("grpc_code=\"\",http_status=\"413\",method=\"/v1/detect\",transport=\"http\""));
+    assert!(
+        metrics.contains(
+            "grpc_code=\"\",http_status=\"413\",method=\"/v1/detect\",transport=\"http\""
+        )
+    );
 }
 
 /// A refused upload still gets its answer: without the lingering read, the server closing a socket
@@ -410,7 +416,10 @@ async fn api_key_guards_detection_on_both_transports_but_not_health() {
         .metadata_mut()
         .insert("authorization", "Bearer k3y".parse().unwrap());
     assert_eq!(c.detect(right).await.unwrap().into_inner().id, "a");
-    let s = c.get_model(pb::GetModelRequest {}).await.unwrap_err();
+    let s = c
+        .get_model(pb::GetModelRequest::default())
+        .await
+        .unwrap_err();
     assert_eq!(s.code(), Code::Unauthenticated);
     // gRPC health needs no key.
     let channel = tonic::transport::Channel::from_shared(format!("http://{}", f.server.grpc_addr))
@@ -609,7 +618,9 @@ async fn a_deadline_under_the_work_itself_is_a_deadline_error_at_once_not_overlo
         let mut d = tonic::Request::new(request(&format!("d{i}"), &cloud(30, 4 + i), None));
         d.set_timeout(Duration::from_millis(100));
         if let Err(s) = c.clone().detect(d).await
-            && s.metadata().get(ERROR_TYPE_HEADER).and_then(|v| v.to_str().ok())
+            && s.metadata()
+                .get(ERROR_TYPE_HEADER)
+                .and_then(|v| v.to_str().ok())
                 == Some("deadline_too_short")
         {
             refusal = Some(s);

@@ -215,6 +215,7 @@ pub fn request(
             ..Default::default()
         }),
         options,
+        ..Default::default()
     }
 }
 

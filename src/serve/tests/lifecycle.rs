@@ -188,7 +188,7 @@ async fn model_info_request_ids_reflection_and_metrics() {
     let f = Fixture::start(config(), EchoDetector::new(Duration::ZERO)).await;
     let mut c = f.grpc().await;
     let m = c
-        .get_model(pb::GetModelRequest {})
+        .get_model(pb::GetModelRequest::default())
         .await
         .unwrap()
         .into_inner();
@@ -298,8 +298,8 @@ async fn model_info_request_ids_reflection_and_metrics() {
         "usip_request_duration_seconds_bucket{grpc_code=\"OK\",http_status=\"\",method=\"Detect\",transport=\"grpc\"",
         "usip_request_duration_seconds_bucket{grpc_code=\"\",http_status=\"200\",method=\"/v1/model\",transport=\"http\"",
         "usip_queue_duration_seconds_count",
-        "usip_inference_duration_seconds_count{stage=\"batch\"}",
-        "usip_inference_duration_seconds_count{stage=\"network\"}",
+        "usip_inference_duration_seconds_count{model=\"test-echo\",stage=\"batch\"}",
+        "usip_inference_duration_seconds_count{model=\"test-echo\",stage=\"network\"}",
         "usip_batch_clouds_count",
         "usip_cloud_points_count",
         "usip_requests_in_flight 0",
@@ -330,7 +330,7 @@ async fn the_warm_up_cloud_stays_out_of_the_request_metrics() {
             m.cloud_points.get_sample_count(),
             m.queue_duration.get_sample_count(),
             m.inference_duration
-                .with_label_values(&["batch"])
+                .with_label_values(&["test-echo", "batch"])
                 .get_sample_count(),
         )
     };

@@ -4,6 +4,7 @@ mod batching;
 mod errors;
 mod fixture;
 mod lifecycle;
+mod models;
 mod real_model;
 mod slow_clients;
 mod stream;

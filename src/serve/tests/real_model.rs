@@ -45,6 +45,7 @@ async fn usip_network_batched_equals_single_and_in_process() {
         sha256: detector.manifest().weights_sha256.clone(),
         min_points: detector.min_points(),
         max_keypoints: detector.max_keypoints(),
+        memory_bytes: 0,
     };
     let mut config = ServeConfig::local();
     config.batching.max_queue_delay_us = 300_000;
@@ -76,6 +77,7 @@ async fn usip_network_batched_equals_single_and_in_process() {
             seed: Some(i as u64),
             ..Default::default()
         }),
+        ..Default::default()
     };
     let batched = futures::future::join_all(clouds.iter().enumerate().map(|(i, c)| {
         let mut client = client.clone();

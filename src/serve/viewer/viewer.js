@@ -26,8 +26,13 @@ const state = {
   lastError: null,
   registration: null,
   frames: 0,
+  // script errors and Content-Security-Policy refusals since the page loaded
+  problems: [],
 };
 window.usipViewer = state;
+window.addEventListener('error', (e) => state.problems.push(`error: ${e.message}`));
+window.addEventListener('unhandledrejection', (e) => state.problems.push(`rejection: ${e.reason}`));
+document.addEventListener('securitypolicyviolation', (e) => state.problems.push(`csp: ${e.violatedDirective} ${e.blockedURI}`));
 
 const MIME = { bin: 'application/octet-stream', pcd: 'application/x-pcd', ply: 'application/x-ply' };
 const STAGES = ['queue', 'preprocess', 'normals', 'sampling', 'grouping', 'network', 'select', 'describe'];
@@ -224,7 +229,9 @@ async function loadModels() {
     try {
       const { body } = await api('models', '/v1/models', { headers: headers({}) });
       const list = Array.isArray(body) ? body : (body && body.models) || [];
-      models = list.map((m) => ({ name: m.name, version: m.version }));
+      models = list.map((m) => ({ name: m.name, version: m.version, limits: m.limits, default: !!m.default }));
+      // the default model first: it is what a request naming none runs on
+      models.sort((a, b) => Number(b.default) - Number(a.default));
     } catch (e) {
       if (!(e instanceof ApiError) || e.status !== 404) throw e;
     }
@@ -234,7 +241,8 @@ async function loadModels() {
     }
     state.model = models[0];
     select.replaceChildren(...models.map((m) => new Option(`${m.name} ${m.version}`, m.name)));
-    $('model-line').textContent = `model: ${models[0].name} · ${models[0].version}`;
+    $('model-line').textContent = `model: ${models[0].name} · ${models[0].version}`
+      + (models.length > 1 ? ` (+${models.length - 1} more)` : '');
     if (models[0].limits) $('keypoints').max = models[0].limits.max_keypoints;
   } catch (e) {
     $('model-line').textContent = e instanceof ApiError && e.status === 401
@@ -785,6 +793,14 @@ function wire() {
     sessionStorage.setItem('usip-api-key', key.value.trim());
     if (!state.model) loadModels();
     detect();
+  });
+  $('model').addEventListener('change', () => {
+    const m = (state.models || []).find((x) => x.name === $('model').value);
+    if (m) {
+      state.model = m;
+      $('model-line').textContent = `model: ${m.name} · ${m.version}`;
+      if (m.limits) $('keypoints').max = m.limits.max_keypoints;
+    }
   });
   $('view-toggle').addEventListener('click', () => setView(state.view === '3d' ? 'bird' : '3d'));
   $('reset-view').addEventListener('click', frame);

@@ -121,6 +121,9 @@ def detect_options(opts: Dict[str, Any]) -> pb.DetectOptions:
             setattr(o, key, opts[key])
     if "descriptor" in opts:
         o.descriptor = _DESCRIPTORS[opts["descriptor"]]
+    if "viewpoint" in opts:
+        x, y, z = opts["viewpoint"]
+        o.viewpoint.CopyFrom(pb.Viewpoint(x=x, y=y, z=z))
     return o
 
 
@@ -129,7 +132,7 @@ def detect_request(id: str, layout: str, data: bytes, opts: Dict[str, Any]) -> p
 
 
 def register_options(opts: Dict[str, Any]) -> pb.RegisterOptions:
-    keys = ("sigma_threshold", "nms_radius", "seed", "descriptor", "descriptor_radius")
+    keys = ("sigma_threshold", "nms_radius", "seed", "descriptor", "descriptor_radius", "viewpoint")
     d: Dict[str, Any] = {k: opts[k] for k in keys if k in opts}
     if "keypoints" in opts:
         d["keypoint_count"] = opts["keypoints"]

@@ -15,7 +15,7 @@ REGISTER_KEYS = {
     "descriptor": "descriptor", "descriptor_radius": "f32", "inlier_threshold": "f32",
     "max_iterations": "int", "confidence": "f32", "mutual": "bool", "ratio": "f32",
     "refine": "refine", "yaw_only": "bool", "prior": "pose", "prior_max_translation": "f32",
-    "prior_max_rotation_deg": "f32",
+    "prior_max_rotation_deg": "f32", "viewpoint": "vec3",
 }
 
 
@@ -46,6 +46,14 @@ def descriptor(value: Any) -> Optional[str]:
     return name
 
 
+def vec3(value: Any, name: str) -> List[float]:
+    """Three float32 coordinates (the sensor's position for the normals)."""
+    v = np.asarray(value, dtype=np.float64)
+    if v.shape != (3,):
+        raise ValueError(f"{name} must be three numbers x, y, z, got shape {v.shape}")
+    return [f32(c, name) for c in v]
+
+
 def pose(value: Any, name: str = "prior") -> List[List[float]]:
     m = np.asarray(value, dtype=np.float64)
     if m.shape != (4, 4):
@@ -56,7 +64,8 @@ def pose(value: Any, name: str = "prior") -> List[List[float]]:
 def detect_options(keypoints: Optional[int] = None, sigma_threshold: Optional[float] = None,
                    nms_radius: Optional[float] = None, seed: Optional[int] = None,
                    descriptor_: Optional[str] = None,
-                   descriptor_radius: Optional[float] = None) -> Dict[str, Any]:
+                   descriptor_radius: Optional[float] = None,
+                   viewpoint: Optional[Any] = None) -> Dict[str, Any]:
     """The set options, keyed as the JSON DetectOptions; absent ones take the server's defaults."""
     out: Dict[str, Any] = {}
     if keypoints is not None:
@@ -72,6 +81,8 @@ def detect_options(keypoints: Optional[int] = None, sigma_threshold: Optional[fl
         out["descriptor"] = d
     if descriptor_radius is not None:
         out["descriptor_radius"] = f32(descriptor_radius, "descriptor_radius")
+    if viewpoint is not None:
+        out["viewpoint"] = vec3(viewpoint, "viewpoint")
     return out
 
 
@@ -103,12 +114,14 @@ def register_options(options: Dict[str, Any]) -> Dict[str, Any]:
             out[key] = r
         elif kind == "pose":
             out[key] = pose(value, key)
+        elif kind == "vec3":
+            out[key] = vec3(value, key)
     return out
 
 
 #: Register options that shape the detections: stored features were detected already.
 DETECTION_KEYS = ("keypoints", "sigma_threshold", "nms_radius", "seed", "descriptor",
-                  "descriptor_radius")
+                  "descriptor_radius", "viewpoint")
 
 
 def features_options(options: Dict[str, Any]) -> Dict[str, Any]:
@@ -123,6 +136,10 @@ def features_options(options: Dict[str, Any]) -> Dict[str, Any]:
 def query(opts: Dict[str, Any], layout: str) -> List[Tuple[str, str]]:
     """`POST /v1/detect` query parameters (octet-stream) for detect options."""
     names = {"keypoint_count": "keypoints"}
-    q = [(names.get(k, k), repr(v) if isinstance(v, float) else str(v)) for k, v in opts.items()]
+    def text(v: Any) -> str:
+        if isinstance(v, list):
+            return ",".join(repr(c) for c in v)
+        return repr(v) if isinstance(v, float) else str(v)
+    q = [(names.get(k, k), text(v)) for k, v in opts.items()]
     q.append(("layout", layout))
     return q

@@ -233,16 +233,19 @@ class Client(_Common):
     def detect(self, cloud: CloudLike, keypoints: Optional[int] = None,
                sigma_threshold: Optional[float] = None, nms_radius: Optional[float] = None,
                seed: Optional[int] = None, descriptor: Optional[str] = None, *,
-               descriptor_radius: Optional[float] = None, id: str = "",
+               descriptor_radius: Optional[float] = None,
+               viewpoint: Optional[Sequence[float]] = None, id: str = "",
                timeout: Optional[float] = None) -> DetectResult:
         """Keypoints of one cloud: an (N, 3) / (N, 4) float array, or a KITTI `.bin` path/bytes.
 
         keypoints: 1..=max_keypoints (server default 128); sigma_threshold: keep sigma below it;
         nms_radius: metres (0 off); seed: equal inputs and seeds give equal keypoints;
-        descriptor: None, "fpfh" or "shot" (descriptor_radius in metres, default 1.5).
+        descriptor: None, "fpfh" or "shot" (descriptor_radius in metres, default 1.5);
+        viewpoint: the sensor's (x, y, z) in the cloud's frame, which normals face (default the
+        origin).
         """
         opts = _options.detect_options(keypoints, sigma_threshold, nms_radius, seed, descriptor,
-                                       descriptor_radius)
+                                       descriptor_radius, viewpoint)
         layout, data = _cloud.encode(cloud)
         t = self._timeout(timeout)
         if self.transport == "grpc":
@@ -252,7 +255,8 @@ class Client(_Common):
     def detect_many(self, clouds: Iterable[CloudLike], keypoints: Optional[int] = None,
                     sigma_threshold: Optional[float] = None, nms_radius: Optional[float] = None,
                     seed: Optional[int] = None, descriptor: Optional[str] = None, *,
-                    descriptor_radius: Optional[float] = None, ids: Optional[Sequence[str]] = None,
+                    descriptor_radius: Optional[float] = None,
+                    viewpoint: Optional[Sequence[float]] = None, ids: Optional[Sequence[str]] = None,
                     errors: Errors = "raise", timeout: Optional[float] = None) -> List[Any]:
         """Keypoints of several clouds with the same options, in input order, by DetectBatch
         (HTTP: POST /v1/detect/batch, which takes x, y, z: intensities are not sent), split into
@@ -265,7 +269,7 @@ class Client(_Common):
         """
         _check_errors(errors)
         opts = _options.detect_options(keypoints, sigma_threshold, nms_radius, seed, descriptor,
-                                       descriptor_radius)
+                                       descriptor_radius, viewpoint)
         items, sizes = self._prepare(clouds, ids, opts)
         if not items:
             return []
@@ -283,7 +287,7 @@ class Client(_Common):
         sigma_threshold, nms_radius, seed, descriptor ("fpfh" default, "shot"),
         descriptor_radius, inlier_threshold, max_iterations, confidence, mutual, ratio,
         refine ("icp" / "none"), yaw_only, prior (4x4), prior_max_translation,
-        prior_max_rotation_deg.
+        prior_max_rotation_deg, viewpoint (x, y, z).
         """
         opts = _options.register_options(options)
         s, tg = _cloud.encode(source), _cloud.encode(target)
@@ -293,6 +297,7 @@ class Client(_Common):
                       sigma_threshold: Optional[float] = None, nms_radius: Optional[float] = None,
                       seed: Optional[int] = None, descriptor: Optional[str] = None, *,
                       descriptor_radius: Optional[float] = None,
+                      viewpoint: Optional[Sequence[float]] = None,
                       ids: Optional[Iterable[str]] = None, errors: Errors = "raise",
                       timeout: Optional[float] = None) -> Iterator[Outcome]:
         """Keypoints of a sequence of clouds over one DetectStream (gRPC only): an iterator of
@@ -309,7 +314,7 @@ class Client(_Common):
         self._grpc_only("detect_stream", "DetectStream")
         _check_errors(errors)
         opts = _options.detect_options(keypoints, sigma_threshold, nms_radius, seed, descriptor,
-                                       descriptor_radius)
+                                       descriptor_radius, viewpoint)
         requests = self._detect_stream_requests(clouds, ids, opts)
         answers = self._t.stream("DetectStream", requests, self._timeout(timeout))
         return _settle_stream(answers, _grpc.stream_outcome, errors)
@@ -406,10 +411,11 @@ class AsyncClient(_Common):
     async def detect(self, cloud: CloudLike, keypoints: Optional[int] = None,
                      sigma_threshold: Optional[float] = None, nms_radius: Optional[float] = None,
                      seed: Optional[int] = None, descriptor: Optional[str] = None, *,
-                     descriptor_radius: Optional[float] = None, id: str = "",
+                     descriptor_radius: Optional[float] = None,
+                     viewpoint: Optional[Sequence[float]] = None, id: str = "",
                      timeout: Optional[float] = None) -> DetectResult:
         opts = _options.detect_options(keypoints, sigma_threshold, nms_radius, seed, descriptor,
-                                       descriptor_radius)
+                                       descriptor_radius, viewpoint)
         layout, data = _cloud.encode(cloud)
         t = self._timeout(timeout)
         if self.transport == "grpc":
@@ -421,11 +427,12 @@ class AsyncClient(_Common):
                           nms_radius: Optional[float] = None, seed: Optional[int] = None,
                           descriptor: Optional[str] = None, *,
                           descriptor_radius: Optional[float] = None,
+                          viewpoint: Optional[Sequence[float]] = None,
                           ids: Optional[Sequence[str]] = None, errors: Errors = "raise",
                           timeout: Optional[float] = None) -> List[Any]:
         _check_errors(errors)
         opts = _options.detect_options(keypoints, sigma_threshold, nms_radius, seed, descriptor,
-                                       descriptor_radius)
+                                       descriptor_radius, viewpoint)
         items, sizes = self._prepare(clouds, ids, opts)
         if not items:
             return []
@@ -448,6 +455,7 @@ class AsyncClient(_Common):
                       nms_radius: Optional[float] = None, seed: Optional[int] = None,
                       descriptor: Optional[str] = None, *,
                       descriptor_radius: Optional[float] = None,
+                      viewpoint: Optional[Sequence[float]] = None,
                       ids: Optional[Iterable[str]] = None, errors: Errors = "raise",
                       timeout: Optional[float] = None) -> AsyncIterator[Outcome]:
         """`Client.detect_stream` as an async iterator (`async for r in a.detect_stream(...)`);
@@ -455,7 +463,7 @@ class AsyncClient(_Common):
         self._grpc_only("detect_stream", "DetectStream")
         _check_errors(errors)
         opts = _options.detect_options(keypoints, sigma_threshold, nms_radius, seed, descriptor,
-                                       descriptor_radius)
+                                       descriptor_radius, viewpoint)
         requests = self._detect_stream_requests(clouds, ids, opts)
         answers = self._t.stream("DetectStream", requests, self._timeout(timeout))
         return _settle_async_stream(answers, _grpc.stream_outcome, errors)

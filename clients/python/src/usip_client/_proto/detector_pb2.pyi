@@ -132,14 +132,16 @@ class Descriptors(_message.Message):
     def __init__(self, kind: _Optional[_Union[Descriptor, str]] = ..., dim: _Optional[int] = ..., radius: _Optional[float] = ..., data: _Optional[bytes] = ...) -> None: ...
 
 class DetectRequest(_message.Message):
-    __slots__ = ("id", "cloud", "options")
+    __slots__ = ("id", "cloud", "options", "model")
     ID_FIELD_NUMBER: _ClassVar[int]
     CLOUD_FIELD_NUMBER: _ClassVar[int]
     OPTIONS_FIELD_NUMBER: _ClassVar[int]
+    MODEL_FIELD_NUMBER: _ClassVar[int]
     id: str
     cloud: Cloud
     options: DetectOptions
-    def __init__(self, id: _Optional[str] = ..., cloud: _Optional[_Union[Cloud, _Mapping]] = ..., options: _Optional[_Union[DetectOptions, _Mapping]] = ...) -> None: ...
+    model: str
+    def __init__(self, id: _Optional[str] = ..., cloud: _Optional[_Union[Cloud, _Mapping]] = ..., options: _Optional[_Union[DetectOptions, _Mapping]] = ..., model: _Optional[str] = ...) -> None: ...
 
 class Keypoint(_message.Message):
     __slots__ = ("x", "y", "z", "sigma")
@@ -202,10 +204,12 @@ class DetectResponse(_message.Message):
     def __init__(self, id: _Optional[str] = ..., keypoints: _Optional[_Iterable[_Union[Keypoint, _Mapping]]] = ..., proposals: _Optional[int] = ..., timings: _Optional[_Union[Timings, _Mapping]] = ..., model_version: _Optional[str] = ..., error: _Optional[_Union[Error, _Mapping]] = ..., descriptors: _Optional[_Union[Descriptors, _Mapping]] = ...) -> None: ...
 
 class DetectBatchRequest(_message.Message):
-    __slots__ = ("requests",)
+    __slots__ = ("requests", "model")
     REQUESTS_FIELD_NUMBER: _ClassVar[int]
+    MODEL_FIELD_NUMBER: _ClassVar[int]
     requests: _containers.RepeatedCompositeFieldContainer[DetectRequest]
-    def __init__(self, requests: _Optional[_Iterable[_Union[DetectRequest, _Mapping]]] = ...) -> None: ...
+    model: str
+    def __init__(self, requests: _Optional[_Iterable[_Union[DetectRequest, _Mapping]]] = ..., model: _Optional[str] = ...) -> None: ...
 
 class DetectBatchResponse(_message.Message):
     __slots__ = ("results",)
@@ -214,8 +218,30 @@ class DetectBatchResponse(_message.Message):
     def __init__(self, results: _Optional[_Iterable[_Union[DetectResponse, _Mapping]]] = ...) -> None: ...
 
 class GetModelRequest(_message.Message):
+    __slots__ = ("name",)
+    NAME_FIELD_NUMBER: _ClassVar[int]
+    name: str
+    def __init__(self, name: _Optional[str] = ...) -> None: ...
+
+class ListModelsRequest(_message.Message):
     __slots__ = ()
     def __init__(self) -> None: ...
+
+class ListModelsResponse(_message.Message):
+    __slots__ = ("models",)
+    MODELS_FIELD_NUMBER: _ClassVar[int]
+    models: _containers.RepeatedCompositeFieldContainer[ServedModel]
+    def __init__(self, models: _Optional[_Iterable[_Union[ServedModel, _Mapping]]] = ...) -> None: ...
+
+class ServedModel(_message.Message):
+    __slots__ = ("info", "default", "memory_bytes")
+    INFO_FIELD_NUMBER: _ClassVar[int]
+    DEFAULT_FIELD_NUMBER: _ClassVar[int]
+    MEMORY_BYTES_FIELD_NUMBER: _ClassVar[int]
+    info: ModelInfo
+    default: bool
+    memory_bytes: int
+    def __init__(self, info: _Optional[_Union[ModelInfo, _Mapping]] = ..., default: _Optional[bool] = ..., memory_bytes: _Optional[int] = ...) -> None: ...
 
 class Limits(_message.Message):
     __slots__ = ("max_points", "min_points", "max_keypoints", "max_batch", "max_batch_clouds", "max_batch_points", "max_body_bytes", "max_concurrent", "max_stream_in_flight")
@@ -286,16 +312,18 @@ class RegisterOptions(_message.Message):
     def __init__(self, detect: _Optional[_Union[DetectOptions, _Mapping]] = ..., inlier_threshold: _Optional[float] = ..., max_iterations: _Optional[int] = ..., confidence: _Optional[float] = ..., mutual: _Optional[bool] = ..., ratio: _Optional[float] = ..., refine: _Optional[_Union[Refine, str]] = ..., yaw_only: _Optional[bool] = ..., prior: _Optional[_Union[Pose, _Mapping]] = ..., prior_max_translation: _Optional[float] = ..., prior_max_rotation_deg: _Optional[float] = ...) -> None: ...
 
 class RegisterRequest(_message.Message):
-    __slots__ = ("id", "source", "target", "options")
+    __slots__ = ("id", "source", "target", "options", "model")
     ID_FIELD_NUMBER: _ClassVar[int]
     SOURCE_FIELD_NUMBER: _ClassVar[int]
     TARGET_FIELD_NUMBER: _ClassVar[int]
     OPTIONS_FIELD_NUMBER: _ClassVar[int]
+    MODEL_FIELD_NUMBER: _ClassVar[int]
     id: str
     source: Cloud
     target: Cloud
     options: RegisterOptions
-    def __init__(self, id: _Optional[str] = ..., source: _Optional[_Union[Cloud, _Mapping]] = ..., target: _Optional[_Union[Cloud, _Mapping]] = ..., options: _Optional[_Union[RegisterOptions, _Mapping]] = ...) -> None: ...
+    model: str
+    def __init__(self, id: _Optional[str] = ..., source: _Optional[_Union[Cloud, _Mapping]] = ..., target: _Optional[_Union[Cloud, _Mapping]] = ..., options: _Optional[_Union[RegisterOptions, _Mapping]] = ..., model: _Optional[str] = ...) -> None: ...
 
 class Features(_message.Message):
     __slots__ = ("keypoints", "descriptors")

@@ -55,6 +55,11 @@ class KeypointDetectorStub:
                 request_serializer=usip_dot_v1_dot_detector__pb2.GetModelRequest.SerializeToString,
                 response_deserializer=usip_dot_v1_dot_detector__pb2.ModelInfo.FromString,
                 _registered_method=True)
+        self.ListModels = channel.unary_unary(
+                '/usip.v1.KeypointDetector/ListModels',
+                request_serializer=usip_dot_v1_dot_detector__pb2.ListModelsRequest.SerializeToString,
+                response_deserializer=usip_dot_v1_dot_detector__pb2.ListModelsResponse.FromString,
+                _registered_method=True)
         self.Register = channel.unary_unary(
                 '/usip.v1.KeypointDetector/Register',
                 request_serializer=usip_dot_v1_dot_detector__pb2.RegisterRequest.SerializeToString,
@@ -105,7 +110,14 @@ class KeypointDetectorServicer:
         raise NotImplementedError('Method not implemented!')
 
     def GetModel(self, request, context):
-        """Describes the loaded model and the server's limits.
+        """Describes one served model (the default one when no name is given) and the server's limits.
+        """
+        context.set_code(grpc.StatusCode.UNIMPLEMENTED)
+        context.set_details('Method not implemented!')
+        raise NotImplementedError('Method not implemented!')
+
+    def ListModels(self, request, context):
+        """Every served model, in name order, the default one flagged.
         """
         context.set_code(grpc.StatusCode.UNIMPLEMENTED)
         context.set_details('Method not implemented!')
@@ -166,6 +178,11 @@ def add_KeypointDetectorServicer_to_server(servicer, server):
                     servicer.GetModel,
                     request_deserializer=usip_dot_v1_dot_detector__pb2.GetModelRequest.FromString,
                     response_serializer=usip_dot_v1_dot_detector__pb2.ModelInfo.SerializeToString,
+            ),
+            'ListModels': grpc.unary_unary_rpc_method_handler(
+                    servicer.ListModels,
+                    request_deserializer=usip_dot_v1_dot_detector__pb2.ListModelsRequest.FromString,
+                    response_serializer=usip_dot_v1_dot_detector__pb2.ListModelsResponse.SerializeToString,
             ),
             'Register': grpc.unary_unary_rpc_method_handler(
                     servicer.Register,
@@ -297,6 +314,33 @@ class KeypointDetector:
             '/usip.v1.KeypointDetector/GetModel',
             usip_dot_v1_dot_detector__pb2.GetModelRequest.SerializeToString,
             usip_dot_v1_dot_detector__pb2.ModelInfo.FromString,
+            options,
+            channel_credentials,
+            insecure,
+            call_credentials,
+            compression,
+            wait_for_ready,
+            timeout,
+            metadata,
+            _registered_method=True)
+
+    @staticmethod
+    def ListModels(request,
+            target,
+            options=(),
+            channel_credentials=None,
+            call_credentials=None,
+            insecure=False,
+            compression=None,
+            wait_for_ready=None,
+            timeout=None,
+            metadata=None):
+        return grpc.experimental.unary_unary(
+            request,
+            target,
+            '/usip.v1.KeypointDetector/ListModels',
+            usip_dot_v1_dot_detector__pb2.ListModelsRequest.SerializeToString,
+            usip_dot_v1_dot_detector__pb2.ListModelsResponse.FromString,
             options,
             channel_credentials,
             insecure,
