@@ -229,7 +229,7 @@ async fn the_python_client_detects_and_registers_like_the_rust_client_on_both_tr
     }
     println!(
         "Python client: {} checks passed on {} scans ({}), keypoints and pose match the Rust client",
-        names.len(),
+        summary["checks"].as_array().map_or(0, Vec::len),
         files.len(),
         if scans::kitti_dir().is_some() {
             "real KITTI"
@@ -358,7 +358,7 @@ async fn the_python_client_streams_and_registers_many_clouds_over_grpc() {
     );
     println!(
         "Python client streams: {} checks passed on {} scans ({}); candidate scores {}",
-        names.len(),
+        summary["checks"].as_array().map_or(0, Vec::len),
         files.len(),
         if poses.is_some() {
             "real KITTI, reference poses"
