@@ -186,12 +186,13 @@ async fn odometry_item(
     let state = &service.state;
     let deadline = state.deadline(started, None);
     let pb::RegisterStreamRequest { id, cloud, options } = request;
+    let model = state.default_model();
     let result = async {
         let permit = state.admission.try_acquire(1, &deadline)?;
         let (detect, settings) =
             RegisterOptionsBody::from_proto(options).settings(&state.limits, true)?;
-        let job = job_from_proto_cloud(&state.limits, &state.model, cloud, detect)?;
-        let current = state.engine.detect(permit, job, deadline).await?.keypoints;
+        let job = job_from_proto_cloud(&state.limits, &model.info, cloud, detect)?;
+        let current = model.engine.detect(permit, job, deadline).await?.keypoints;
         let detect_seconds = started.elapsed().as_secs_f64();
         let Some(previous) = odometry.take_previous() else {
             return Ok((None, odometry.start(current)));
@@ -199,7 +200,15 @@ async fn odometry_item(
         let describe = current.timings.describe;
         let counts = (current.points.len(), previous.points.len());
         // a clone (the support cloud is shared) so a failed link can put the previous back
-        match register::register_blocking(state, current, previous.clone(), settings).await {
+        match register::register_blocking(
+            state,
+            &model.info.name,
+            current,
+            previous.clone(),
+            settings,
+        )
+        .await
+        {
             Ok((r, current, _)) => {
                 let placed = odometry.advance(current, &r);
                 let reply = register::to_proto(
@@ -208,7 +217,7 @@ async fn odometry_item(
                     detect_seconds,
                     describe,
                     counts,
-                    &state.model.version,
+                    &model.info.version,
                 );
                 Ok((Some(reply), placed))
             }
@@ -362,7 +371,7 @@ impl KeypointDetector for DetectorService {
             let (source, target) = (job(source, "source")?, job(target, "target")?);
             let (r, s, t, detect_seconds) = register::register_clouds(
                 state,
-                &served.engine,
+                served,
                 permit,
                 (source, target),
                 deadline,
@@ -402,7 +411,9 @@ impl KeypointDetector for DetectorService {
                 RegisterOptionsBody::from_proto(options).settings(&state.limits, false)?;
             let s = register::features_from_proto(source, "source")?;
             let t = register::features_from_proto(target, "target")?;
-            let (r, s, t) = register::register_blocking(state, s, t, settings).await?;
+            let model = state.default_model();
+            let (r, s, t) =
+                register::register_blocking(state, &model.info.name, s, t, settings).await?;
             let counts = (s.points.len(), t.points.len());
             Ok(register::to_proto(
                 id,
@@ -410,7 +421,7 @@ impl KeypointDetector for DetectorService {
                 0.0,
                 0.0,
                 counts,
-                &state.model.version,
+                &model.info.version,
             ))
         }
         .await;
@@ -446,7 +457,8 @@ impl KeypointDetector for DetectorService {
             }
             let (detect, settings) =
                 RegisterOptionsBody::from_proto(options).settings(&state.limits, true)?;
-            let job = |cloud| job_from_proto_cloud(&state.limits, &state.model, cloud, detect);
+            let model = state.default_model();
+            let job = |cloud| job_from_proto_cloud(&state.limits, &model.info, cloud, detect);
             let source = job(source).map_err(|e| e.within("source."))?;
             let candidates = candidates.into_iter().map(|c| job(Some(c))).collect();
             let found = register::register_candidates(
@@ -472,7 +484,7 @@ impl KeypointDetector for DetectorService {
                             found.detect_seconds,
                             source_describe + describe,
                             (source_count, *count),
-                            &state.model.version,
+                            &model.info.version,
                         )),
                         error: None,
                         score: register::candidate_score(r),

@@ -395,7 +395,7 @@ async fn register_one(
     let target = request::checked_job(limits, &served.info, input.target, detect, target_field)?;
     let (registration, s, tg, detect_seconds) = super::register::register_clouds(
         state,
-        &served.engine,
+        served,
         permit,
         (source, target),
         deadline,

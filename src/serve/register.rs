@@ -228,7 +228,7 @@ pub fn register_detections(
 /// Returns the registration and the seconds of the two detections.
 pub async fn register_clouds(
     state: &super::state::AppState,
-    engine: &super::engine::Engine,
+    model: &super::models::ServedModel,
     permit: super::admission::Permit,
     (source, target): (super::engine::Job, super::engine::Job),
     deadline: super::deadline::Deadline,
@@ -236,7 +236,12 @@ pub async fn register_clouds(
 ) -> Result<(Registration, Keypoints, Keypoints, f64), ServeError> {
     let t = std::time::Instant::now();
     let mut found = state
-        .detect_batch_on(engine, permit, vec![Ok(source), Ok(target)], deadline)
+        .detect_batch_on(
+            &model.engine,
+            permit,
+            vec![Ok(source), Ok(target)],
+            deadline,
+        )
         .await?
         .into_iter();
     let (Some(s), Some(tg)) = (found.next(), found.next()) else {
@@ -245,13 +250,15 @@ pub async fn register_clouds(
     let s = s.map_err(|e| e.within("source."))?.keypoints;
     let tg = tg.map_err(|e| e.within("target."))?.keypoints;
     let detect_seconds = t.elapsed().as_secs_f64();
-    let (r, s, tg) = register_blocking(state, s, tg, settings).await?;
+    let (r, s, tg) = register_blocking(state, &model.info.name, s, tg, settings).await?;
     Ok((r, s, tg, detect_seconds))
 }
 
-/// [`register_detections`] on tokio's blocking pool, its stages recorded in the metrics.
+/// [`register_detections`] on tokio's blocking pool, its stages recorded in the metrics under
+/// the model that detected them.
 pub async fn register_blocking(
     state: &super::state::AppState,
+    model: &str,
     source: Keypoints,
     target: Keypoints,
     settings: PairSettings,
@@ -266,9 +273,7 @@ pub async fn register_blocking(
     .await
     .map_err(|e| ServeError::Internal(format!("registration task: {e}")))?;
     let r = r?;
-    state
-        .metrics
-        .observe_registration(&state.model.name, &r.timings);
+    state.metrics.observe_registration(model, &r.timings);
     Ok((r, source, target))
 }
 
@@ -480,8 +485,9 @@ pub async fn register_candidates(
     let mut inputs = Vec::with_capacity(candidates.len() + 1);
     inputs.push(Ok(source));
     inputs.extend(candidates);
+    let model = state.default_model();
     let mut found = state
-        .detect_batch(permit, inputs, deadline)
+        .detect_batch_on(&model.engine, permit, inputs, deadline)
         .await?
         .into_iter();
     let source = found
@@ -513,7 +519,7 @@ pub async fn register_candidates(
     for (r, _, _) in results.iter().flatten() {
         state
             .metrics
-            .observe_registration(&state.model.name, &r.timings);
+            .observe_registration(&model.info.name, &r.timings);
     }
     Ok(CandidateOutcomes {
         source,

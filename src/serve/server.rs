@@ -116,14 +116,11 @@ impl Server {
             .or(first)
             .ok_or_else(|| StartError::Models("no model to serve".into()))?;
         let models = Models::new(served, &default).map_err(StartError::Models)?;
-        let default = models.default_model();
         let state = Arc::new(AppState {
-            engine: default.engine.clone(),
             admission,
             readiness,
             limits: config.limits.clone(),
             batching: config.batching.clone(),
-            model: default.info.clone(),
             models,
             metrics,
             auth: Auth::new(config.api_key.as_ref()),
@@ -150,7 +147,7 @@ impl Server {
             )),
             tokio::spawn(http::serve(state.clone(), http_listener, http_tls)),
         ];
-        tracing::info!(%grpc_addr, %http_addr, tls = tls.is_some(), models = ?state.models.names(), default = %state.model.name, version = %state.model.version, "listening");
+        tracing::info!(%grpc_addr, %http_addr, tls = tls.is_some(), models = ?state.models.names(), default = %state.default_model().info.name, version = %state.default_model().info.version, "listening");
         let warm_up = tokio::spawn(warm_up(state.clone()));
         Ok(Self {
             grpc_addr,
@@ -177,7 +174,7 @@ impl Server {
     }
 
     pub async fn engine_stats(&self) -> Option<EngineStats> {
-        self.state.engine.stats().await
+        self.state.default_model().engine.stats().await
     }
 
     /// Drains (NOT_SERVING, refuse new work, finish in-flight work within the drain timeout),

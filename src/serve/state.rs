@@ -24,14 +24,10 @@ use super::shutdown::Stop;
 
 /// The server's shared state; transports only translate to and from it.
 pub struct AppState {
-    /// The default model's engine and description (also in `models`): for the calls that
-    /// always run on the default model (registration).
-    pub engine: Engine,
     pub admission: Admission,
     pub readiness: Arc<Readiness>,
     pub limits: Limits,
     pub batching: BatchingConfig,
-    pub model: ModelInfo,
     /// Every served model; admission and the limits are the process's, shared by all.
     pub models: Models,
     pub metrics: Metrics,
@@ -47,7 +43,8 @@ impl AppState {
         options: DetectOptions,
         cloud_field: &str,
     ) -> Result<Job, ServeError> {
-        super::request::checked_job(&self.limits, &self.model, cloud, options, cloud_field)
+        let model = &self.default_model().info;
+        super::request::checked_job(&self.limits, model, cloud, options, cloud_field)
     }
 
     /// Runs the valid clouds of one batch request under `permit` (grown to cover them) and
@@ -59,7 +56,7 @@ impl AppState {
         inputs: Vec<Result<Job, ServeError>>,
         deadline: Deadline,
     ) -> Result<Vec<Result<Detection, ServeError>>, ServeError> {
-        self.detect_batch_on(&self.engine, permit, inputs, deadline)
+        self.detect_batch_on(&self.default_model().engine, permit, inputs, deadline)
             .await
     }
 
@@ -112,9 +109,15 @@ impl AppState {
         self.models.get(name, field)
     }
 
+    /// The model of requests that name none (RegisterFeatures, RegisterCandidates and
+    /// RegisterStream always run on it).
+    pub fn default_model(&self) -> &ServedModel {
+        self.models.default_model()
+    }
+
     /// The default model's description.
     pub fn model_body(&self) -> ModelBody {
-        self.body_of(&self.model)
+        self.body_of(&self.default_model().info)
     }
 
     /// What GetModel and `/v1/model` say of `model`: its identity and the limits it runs under.
