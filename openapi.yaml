@@ -66,7 +66,7 @@ paths:
         - name: descriptor
           in: query
           description: A descriptor at every keypoint, on the 0.2 m voxel cloud (fpfh 33 floats, shot 352). Binary bodies only.
-          schema: { type: string, enum: [fpfh, shot] }
+          schema: { type: string, enum: [fpfh, shot, learned] }
         - name: descriptor_radius
           in: query
           description: The descriptor's support radius in metres, (0, 5] (else 422 descriptor_radius); default 1.5. Binary bodies only.
@@ -207,6 +207,9 @@ paths:
                   description: Floats a point in both clouds.
                 options:
                   $ref: "#/components/schemas/RegisterOptions"
+                model:
+                  type: string
+                  description: The served model that detects both clouds (GET /v1/models); absent or empty = the default model, an unknown name 404 unknown_model.
                 id:
                   type: string
                   description: Echoed in the answer.
@@ -549,7 +552,7 @@ components:
         descriptor:
           type: string
           nullable: true
-          enum: [fpfh, shot, null]
+          enum: [fpfh, shot, learned, null]
           description: A descriptor at every keypoint (FPFH 33 floats, SHOT 352); null computes none
         descriptor_radius:
           type: number
@@ -625,7 +628,7 @@ components:
             sigma_threshold: { type: number, nullable: true }
             nms_radius: { type: number }
             seed: { type: integer, minimum: 0, maximum: 18446744073709551615 }
-            descriptor: { type: string, nullable: true, enum: [fpfh, shot, null] }
+            descriptor: { type: string, nullable: true, enum: [fpfh, shot, learned, null] }
             descriptor_radius: { type: number, nullable: true }
             viewpoint: { type: array, nullable: true, items: { type: number }, minItems: 3, maxItems: 3 }
         model: { type: string, nullable: true, description: "Absent, or the batch's own model; another name fails this item (malformed)" }
@@ -677,7 +680,7 @@ components:
           description: Present when the options asked for a descriptor; every keypoint then has one
           required: [kind, dim, radius]
           properties:
-            kind: { type: string, enum: [fpfh, shot] }
+            kind: { type: string, enum: [fpfh, shot, learned] }
             dim: { type: integer }
             radius: { type: number }
     PointsCloud:
@@ -699,7 +702,7 @@ components:
         sigma_threshold: { type: number, nullable: true, exclusiveMinimum: true, minimum: 0, maximum: 3.4028234663852886e+38 }
         nms_radius: { type: number, nullable: true, minimum: 0, maximum: 3.4028234663852886e+38, default: 0 }
         seed: { type: integer, nullable: true, minimum: 0, maximum: 18446744073709551615, default: 0 }
-        descriptor: { type: string, nullable: true, enum: [fpfh, shot, null], default: fpfh }
+        descriptor: { type: string, nullable: true, enum: [fpfh, shot, learned, null], default: fpfh }
         descriptor_radius: { type: number, nullable: true, exclusiveMinimum: true, minimum: 0, maximum: 5, description: "(0, 5] metres; default 1.5" }
         viewpoint: { type: array, nullable: true, items: { type: number }, minItems: 3, maxItems: 3, description: "The sensor's position [x, y, z] in each cloud's frame, for the normals; default the origin" }
         inlier_threshold: { type: number, nullable: true, exclusiveMinimum: true, minimum: 0, maximum: 10, description: RANSAC inlier distance in metres; default 1.0 }
@@ -731,7 +734,7 @@ components:
         source: { $ref: "#/components/schemas/PointsCloud" }
         target: { $ref: "#/components/schemas/PointsCloud" }
         options: { $ref: "#/components/schemas/RegisterOptions" }
-        model: { type: string, nullable: true, description: "The served model that detects both clouds (GET /v1/models); absent = the default model, an unknown name 404 unknown_model. A multipart body runs on the default model" }
+        model: { type: string, nullable: true, description: "The served model that detects both clouds (GET /v1/models); absent = the default model, an unknown name 404 unknown_model. A multipart body names it in its `model` part" }
     RegisterResponse:
       type: object
       required: [transform, inliers, inlier_pairs, correspondences, inlier_ratio, iterations, information, converged, reason, timings, source_keypoints, target_keypoints, detect_seconds, model_version]

@@ -144,9 +144,10 @@ impl<S> Gate<S> {
     fn refuse(&self, method: &str, started: Instant, e: &ServeError) -> Response<Body> {
         self.state.metrics.fail("grpc", e.reason());
         e.log("grpc", method);
+        // refused before the message (and so its model) is read: no model label
         self.state
             .metrics
-            .observe_grpc(method, e.grpc_code(), started.elapsed().as_secs_f64());
+            .observe_grpc(method, "", e.grpc_code(), started.elapsed().as_secs_f64());
         Status::from(e.clone()).into_http()
     }
 }

@@ -34,7 +34,15 @@ impl DetectorService {
         Self { state }
     }
 
-    fn finish<T>(&self, method: &str, started: Instant, result: &Result<T, ServeError>) {
+    /// Counts and logs a call's outcome; `model` is the served model it ran on, "" when it
+    /// was refused before one resolved or ran none ([`super::metrics::ModelLabel`]).
+    fn finish<T>(
+        &self,
+        method: &str,
+        model: &str,
+        started: Instant,
+        result: &Result<T, ServeError>,
+    ) {
         let code = match result {
             Ok(_) => tonic::Code::Ok,
             Err(e) => {
@@ -45,7 +53,7 @@ impl DetectorService {
         };
         self.state
             .metrics
-            .observe_grpc(method, code, started.elapsed().as_secs_f64());
+            .observe_grpc(method, model, code, started.elapsed().as_secs_f64());
     }
 
     /// A stream's message the codec refused, in the service's taxonomy and counted
@@ -107,6 +115,7 @@ pub fn descriptors_to_proto(d: &crate::register::Descriptors) -> pb::Descriptors
         kind: match d.kind {
             crate::register::DescriptorKind::Fpfh => pb::Descriptor::Fpfh,
             crate::register::DescriptorKind::Shot => pb::Descriptor::Shot,
+            crate::register::DescriptorKind::Learned => pb::Descriptor::Learned,
         } as i32,
         dim: d.dim as u32,
         radius: d.radius,
@@ -133,15 +142,17 @@ async fn stream_item(service: &DetectorService, request: pb::DetectRequest) -> p
         options,
         model,
     } = request;
+    let mut ran_on = "";
     let result = async {
         let served = state.served(Some(&model), "model")?;
+        ran_on = &served.info.name;
         let permit = state.admission.try_acquire(1, &deadline)?;
         let job = job_from_proto(&state.limits, &served.info, cloud, options)?;
         let d = served.engine.detect(permit, job, deadline).await?;
         Ok(to_proto(id.clone(), d, &served.info.version))
     }
     .await;
-    service.finish("DetectStream", started, &result);
+    service.finish("DetectStream", ran_on, started, &result);
     result.unwrap_or_else(|e| error_to_proto(id, &e))
 }
 
@@ -185,9 +196,18 @@ async fn odometry_item(
     let started = Instant::now();
     let state = &service.state;
     let deadline = state.deadline(started, None);
-    let pb::RegisterStreamRequest { id, cloud, options } = request;
-    let model = state.default_model();
+    let pb::RegisterStreamRequest {
+        id,
+        cloud,
+        options,
+        model,
+    } = request;
+    let mut ran_on = "";
     let result = async {
+        // the cloud's own model, else the stream's; one other than the stream's is refused
+        let model = state.served(Some(odometry.requested(&model)), "model")?;
+        ran_on = &model.info.name;
+        odometry.check_model(&model.info.name)?;
         let permit = state.admission.try_acquire(1, &deadline)?;
         let (detect, settings) =
             RegisterOptionsBody::from_proto(options).settings(&state.limits, true)?;
@@ -195,7 +215,7 @@ async fn odometry_item(
         let current = model.engine.detect(permit, job, deadline).await?.keypoints;
         let detect_seconds = started.elapsed().as_secs_f64();
         let Some(previous) = odometry.take_previous() else {
-            return Ok((None, odometry.start(current)));
+            return Ok((None, odometry.start(current, &model.info.name)));
         };
         let describe = current.timings.describe;
         let counts = (current.points.len(), previous.points.len());
@@ -228,7 +248,7 @@ async fn odometry_item(
         }
     }
     .await;
-    service.finish("RegisterStream", started, &result);
+    service.finish("RegisterStream", ran_on, started, &result);
     match result {
         Ok((registration, placed)) => pb::RegisterStreamResponse {
             id,
@@ -257,6 +277,7 @@ impl KeypointDetector for DetectorService {
     ) -> Result<Response<pb::DetectResponse>, Status> {
         let started = arrival(&request);
         let state = &self.state;
+        let mut ran_on = "";
         let result = async {
             let gate = admitted(&request)?;
             let (permit, deadline) = (gate.take_permit()?, gate.deadline);
@@ -267,12 +288,13 @@ impl KeypointDetector for DetectorService {
                 model,
             } = request.into_inner();
             let served = state.served(Some(&model), "model")?;
+            ran_on = &served.info.name;
             let job = job_from_proto(&state.limits, &served.info, cloud, options)?;
             let d = served.engine.detect(permit, job, deadline).await?;
             Ok(to_proto(id, d, &served.info.version))
         }
         .await;
-        self.finish("Detect", started, &result);
+        self.finish("Detect", ran_on, started, &result);
         result.map(Response::new).map_err(Status::from)
     }
 
@@ -282,11 +304,13 @@ impl KeypointDetector for DetectorService {
     ) -> Result<Response<pb::DetectBatchResponse>, Status> {
         let started = arrival(&request);
         let state = &self.state;
+        let mut ran_on = "";
         let result = async {
             let gate = admitted(&request)?;
             let (permit, deadline) = (gate.take_permit()?, gate.deadline);
             let pb::DetectBatchRequest { requests, model } = request.into_inner();
             let served = state.served(Some(&model), "model")?;
+            ran_on = &served.info.name;
             if requests.len() > state.limits.max_batch {
                 return Err(ServeError::BatchTooLarge {
                     got: requests.len(),
@@ -317,7 +341,7 @@ impl KeypointDetector for DetectorService {
             Ok(pb::DetectBatchResponse { results })
         }
         .await;
-        self.finish("DetectBatch", started, &result);
+        self.finish("DetectBatch", ran_on, started, &result);
         result.map(Response::new).map_err(Status::from)
     }
 
@@ -351,6 +375,7 @@ impl KeypointDetector for DetectorService {
     ) -> Result<Response<pb::RegisterResponse>, Status> {
         let started = arrival(&request);
         let state = &self.state;
+        let mut ran_on = "";
         let result = async {
             let gate = admitted(&request)?;
             let (permit, deadline) = (gate.take_permit()?, gate.deadline);
@@ -362,6 +387,7 @@ impl KeypointDetector for DetectorService {
                 model,
             } = request.into_inner();
             let served = state.served(Some(&model), "model")?;
+            ran_on = &served.info.name;
             let (detect, settings) =
                 RegisterOptionsBody::from_proto(options).settings(&state.limits, true)?;
             let job = |cloud, side: &str| {
@@ -388,7 +414,7 @@ impl KeypointDetector for DetectorService {
             ))
         }
         .await;
-        self.finish("Register", started, &result);
+        self.finish("Register", ran_on, started, &result);
         result.map(Response::new).map_err(Status::from)
     }
 
@@ -425,7 +451,8 @@ impl KeypointDetector for DetectorService {
             ))
         }
         .await;
-        self.finish("RegisterFeatures", started, &result);
+        // stored features run no model: no model label
+        self.finish("RegisterFeatures", "", started, &result);
         result.map(Response::new).map_err(Status::from)
     }
 
@@ -435,6 +462,7 @@ impl KeypointDetector for DetectorService {
     ) -> Result<Response<pb::RegisterCandidatesResponse>, Status> {
         let started = arrival(&request);
         let state = &self.state;
+        let mut ran_on = "";
         let result = async {
             let gate = admitted(&request)?;
             let (permit, deadline) = (gate.take_permit()?, gate.deadline);
@@ -443,7 +471,11 @@ impl KeypointDetector for DetectorService {
                 source,
                 candidates,
                 options,
+                model,
             } = request.into_inner();
+            // before the candidates' count, so an unknown model is NOT_FOUND whatever they are
+            let served = state.served(Some(&model), "model")?;
+            ran_on = &served.info.name;
             // the source shares the pass, so it counts against the batch limit
             let max = state.limits.max_batch.saturating_sub(1);
             if candidates.is_empty() || candidates.len() > max {
@@ -457,12 +489,11 @@ impl KeypointDetector for DetectorService {
             }
             let (detect, settings) =
                 RegisterOptionsBody::from_proto(options).settings(&state.limits, true)?;
-            let model = state.default_model();
-            let job = |cloud| job_from_proto_cloud(&state.limits, &model.info, cloud, detect);
+            let job = |cloud| job_from_proto_cloud(&state.limits, &served.info, cloud, detect);
             let source = job(source).map_err(|e| e.within("source."))?;
             let candidates = candidates.into_iter().map(|c| job(Some(c))).collect();
             let found = register::register_candidates(
-                state, permit, source, candidates, deadline, settings,
+                state, served, permit, source, candidates, deadline, settings,
             )
             .await?;
             let best = register::best_candidate(
@@ -484,7 +515,7 @@ impl KeypointDetector for DetectorService {
                             found.detect_seconds,
                             source_describe + describe,
                             (source_count, *count),
-                            &model.info.version,
+                            &served.info.version,
                         )),
                         error: None,
                         score: register::candidate_score(r),
@@ -503,7 +534,7 @@ impl KeypointDetector for DetectorService {
             })
         }
         .await;
-        self.finish("RegisterCandidates", started, &result);
+        self.finish("RegisterCandidates", ran_on, started, &result);
         result.map(Response::new).map_err(Status::from)
     }
 
@@ -536,11 +567,10 @@ impl KeypointDetector for DetectorService {
     ) -> Result<Response<pb::ModelInfo>, Status> {
         let started = arrival(&request);
         let name = request.into_inner().name;
-        let result = self
-            .state
-            .served(name.as_deref(), "name")
-            .map(|m| model_to_proto(&self.state.body_of(&m.info)));
-        self.finish("GetModel", started, &result);
+        let served = self.state.served(name.as_deref(), "name");
+        let ran_on = served.as_ref().map_or("", |m| m.info.name.as_str());
+        let result = served.map(|m| model_to_proto(&self.state.body_of(&m.info)));
+        self.finish("GetModel", ran_on, started, &result);
         result.map(Response::new).map_err(Status::from)
     }
 
@@ -559,7 +589,7 @@ impl KeypointDetector for DetectorService {
                 memory_bytes: m.info.memory_bytes,
             })
             .collect();
-        self.finish("ListModels", started, &Ok::<_, ServeError>(()));
+        self.finish("ListModels", "", started, &Ok::<_, ServeError>(()));
         Ok(Response::new(pb::ListModelsResponse { models }))
     }
 }

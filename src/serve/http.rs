@@ -30,6 +30,7 @@ use super::error::{ErrorBody, FailureReason};
 use super::health::Phase;
 use super::json;
 use super::linger::linger;
+use super::metrics::ModelLabel;
 use super::multipart;
 use super::request::{self, BinaryParams, parse_json};
 use super::state::AppState;
@@ -154,6 +155,12 @@ async fn detect_one(
     request: Request,
 ) -> Result<json::DetectResponse, ServeError> {
     let arrived = Instant::now();
+    let label = model_label(&request);
+    let served_as = |name: Option<&str>, field: &str| {
+        state
+            .served(name, field)
+            .inspect(|m| label.set(&m.info.name))
+    };
     let deadline = state.deadline(arrived, requested_deadline(request.headers())?);
     let permit = state.admission.try_acquire(1, &deadline)?;
     let (parts, body) = request.into_parts();
@@ -163,7 +170,7 @@ async fn detect_one(
     let (id, job, served) = match body_kind(&parts.headers, false)? {
         BodyKind::Binary => {
             let params = BinaryParams::from_query(parts.uri.query().unwrap_or(""))?;
-            let served = state.served(params.model.as_deref(), "query.model")?;
+            let served = served_as(params.model.as_deref(), "query.model")?;
             detector = params.detector.unwrap_or_default();
             // Refuse an oversized cloud from its declared length, before reading a byte of it.
             let declared = parts
@@ -201,7 +208,7 @@ async fn detect_one(
         }
         BodyKind::File(format) => {
             let params = BinaryParams::from_query(parts.uri.query().unwrap_or(""))?;
-            let served = state.served(params.model.as_deref(), "query.model")?;
+            let served = served_as(params.model.as_deref(), "query.model")?;
             detector = params.detector.unwrap_or_default();
             if params.layout.is_some() {
                 return Err(ServeError::Malformed {
@@ -235,7 +242,7 @@ async fn detect_one(
             let bytes = read_body(&parts.headers, body, limits).await?;
             if kind == BodyKind::PointCloud2 {
                 let request: json::PointCloud2Request = parse_json(&bytes)?;
-                let served = state.served(request.model.as_deref(), "model")?;
+                let served = served_as(request.model.as_deref(), "model")?;
                 let message = request.cloud.decode()?;
                 let cloud = super::wire::decode_pointcloud2(&message, limits.max_points, "cloud")?;
                 (
@@ -245,7 +252,7 @@ async fn detect_one(
                 )
             } else {
                 let request: json::DetectRequest = parse_json(&bytes)?;
-                let served = state.served(request.model.as_deref(), "model")?;
+                let served = served_as(request.model.as_deref(), "model")?;
                 let id = request.id.clone();
                 (
                     id,
@@ -278,6 +285,7 @@ async fn detect_many(
     request: Request,
 ) -> Result<json::DetectBatchResponse, ServeError> {
     let arrived = Instant::now();
+    let label = model_label(&request);
     let deadline = state.deadline(arrived, requested_deadline(request.headers())?);
     let permit = state.admission.try_acquire(1, &deadline)?;
     let (parts, body) = request.into_parts();
@@ -286,6 +294,7 @@ async fn detect_many(
     let bytes = read_body(&parts.headers, body, limits).await?;
     let batch: json::DetectBatchRequest = parse_json(&bytes)?;
     let served = state.served(batch.model.as_deref(), "model")?;
+    label.set(&served.info.name);
     if batch.requests.len() > limits.max_batch {
         return Err(ServeError::BatchTooLarge {
             got: batch.requests.len(),
@@ -337,6 +346,7 @@ async fn register_one(
     request: Request,
 ) -> Result<super::register::RegisterResponseBody, ServeError> {
     let arrived = Instant::now();
+    let label = model_label(&request);
     let deadline = state.deadline(arrived, requested_deadline(request.headers())?);
     let permit = state.admission.try_acquire(1, &deadline)?;
     let (parts, body) = request.into_parts();
@@ -357,13 +367,11 @@ async fn register_one(
     };
     let limits = &state.limits;
     let bytes = read_body(&parts.headers, body, limits).await?;
-    // a JSON body may name its model; a multipart one runs on the default model
-    let mut model = None;
+    // either body kind may name its model: JSON's "model", multipart's `model` part
     let input = match boundary {
         Some(boundary) => multipart::register_input(bytes, boundary, limits.max_points).await?,
         None => {
             let r: super::register::RegisterRequestBody = parse_json(&bytes)?;
-            model = r.model.clone();
             let too_many = |n: usize, field: &str| ServeError::Cloud {
                 field: field.into(),
                 source: crate::cloud::CloudError::TooManyPoints {
@@ -384,11 +392,13 @@ async fn register_one(
                 source: crate::cloud::PointCloud::new(r.source.points),
                 target: crate::cloud::PointCloud::new(r.target.points),
                 options: r.options,
+                model: r.model,
                 fields: ["source.points".into(), "target.points".into()],
             }
         }
     };
-    let served = state.served(model.as_deref(), "model")?;
+    let served = state.served(input.model.as_deref(), "model")?;
+    label.set(&served.info.name);
     let (detect, settings) = input.options.settings(limits, true)?;
     let [source_field, target_field] = &input.fields;
     let source = request::checked_job(limits, &served.info, input.source, detect, source_field)?;
@@ -447,13 +457,17 @@ fn routing_error(status: StatusCode, reason: &'static str, error: String) -> Res
 }
 
 /// The default model, or the one `?name=` names.
-async fn model(State(state): State<Arc<AppState>>, uri: http::Uri) -> Response {
-    let query = uri.query().unwrap_or("");
+async fn model(State(state): State<Arc<AppState>>, request: Request) -> Response {
+    let label = model_label(&request);
+    let query = request.uri().query().unwrap_or("");
     let name = form_urlencoded::parse(query.as_bytes())
         .find(|(k, _)| k == "name")
         .map(|(_, v)| v.into_owned());
     match state.served(name.as_deref(), "query.name") {
-        Ok(m) => Json(state.body_of(&m.info)).into_response(),
+        Ok(m) => {
+            label.set(&m.info.name);
+            Json(state.body_of(&m.info)).into_response()
+        }
         Err(e) => e.into_response(),
     }
 }
@@ -522,21 +536,36 @@ async fn require_api_key(
     }
 }
 
-/// Records every response in the request histogram, and failures by reason.
-async fn track(State(state): State<Arc<AppState>>, request: Request, next: Next) -> Response {
+/// The slot `track` gave this request for the model it runs on (a fresh one outside `track`).
+fn model_label(request: &Request) -> ModelLabel {
+    request
+        .extensions()
+        .get::<ModelLabel>()
+        .cloned()
+        .unwrap_or_default()
+}
+
+/// Records every response in the request histogram, labelled by the model its handler resolved
+/// (`ModelLabel`), and failures by reason.
+async fn track(State(state): State<Arc<AppState>>, mut request: Request, next: Next) -> Response {
     let started = Instant::now();
     let method = request
         .extensions()
         .get::<MatchedPath>()
         .map_or_else(|| "unmatched".to_string(), |p| p.as_str().to_string());
+    let label = ModelLabel::default();
+    request.extensions_mut().insert(label.clone());
     let response = next.run(request).await;
     if let Some(failure) = response.extensions().get::<FailureReason>() {
         state.metrics.fail("http", failure.reason);
         failure.log(&method);
     }
-    state
-        .metrics
-        .observe_http(&method, response.status(), started.elapsed().as_secs_f64());
+    state.metrics.observe_http(
+        &method,
+        label.get(),
+        response.status(),
+        started.elapsed().as_secs_f64(),
+    );
     response
 }
 

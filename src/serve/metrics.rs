@@ -13,8 +13,9 @@ use super::model_info::ModelInfo;
 #[derive(Clone)]
 pub struct Metrics {
     registry: Registry,
-    /// Labels transport (grpc|http), method, grpc_code (canonical name, gRPC only) and
-    /// http_status (number, HTTP only): one vocabulary a label, never both in one.
+    /// Labels transport (grpc|http), method, model, grpc_code (canonical name, gRPC only) and
+    /// http_status (number, HTTP only): one vocabulary a label, never both in one. `model` is
+    /// the served model that ran the request ([`ModelLabel`]), "" for one that ran none.
     pub request_duration: HistogramVec,
     /// Time from admission to the start of the forward pass.
     pub queue_duration: Histogram,
@@ -56,7 +57,7 @@ impl Metrics {
                 "Time from request arrival to response",
             )
             .buckets(seconds.clone()),
-            &["transport", "method", "grpc_code", "http_status"],
+            &["transport", "method", "model", "grpc_code", "http_status"],
         )
         .expect("static metric");
         let queue_duration = Histogram::with_opts(
@@ -150,17 +151,18 @@ impl Metrics {
             .set(i64::try_from(model.memory_bytes).unwrap_or(i64::MAX));
     }
 
-    /// One finished gRPC call, labelled by its canonical code name (`OK`, `INVALID_ARGUMENT`).
-    pub fn observe_grpc(&self, method: &str, code: tonic::Code, seconds: f64) {
+    /// One finished gRPC call, labelled by its served model (see [`ModelLabel`]) and its
+    /// canonical code name (`OK`, `INVALID_ARGUMENT`).
+    pub fn observe_grpc(&self, method: &str, model: &str, code: tonic::Code, seconds: f64) {
         self.request_duration
-            .with_label_values(&["grpc", method, grpc_code_name(code), ""])
+            .with_label_values(&["grpc", method, model, grpc_code_name(code), ""])
             .observe(seconds);
     }
 
-    /// One finished HTTP request, labelled by its status number.
-    pub fn observe_http(&self, route: &str, status: http::StatusCode, seconds: f64) {
+    /// One finished HTTP request, labelled by its served model and its status number.
+    pub fn observe_http(&self, route: &str, model: &str, status: http::StatusCode, seconds: f64) {
         self.request_duration
-            .with_label_values(&["http", route, "", status.as_str()])
+            .with_label_values(&["http", route, model, "", status.as_str()])
             .observe(seconds);
     }
 
@@ -214,6 +216,26 @@ impl Metrics {
     }
 }
 
+/// The served model a request runs on, for the request histogram's `model` label: a handler
+/// sets it as soon as the request's name (or the default) resolves to a served model, so the
+/// label holds served names only and nothing a caller typed (bounded cardinality). A request
+/// refused before that (admission, an unknown name, a body that does not parse) or that runs no
+/// model (health, ListModels, RegisterFeatures) keeps "": labelling it with the default model
+/// would mix refusals that cost microseconds into that model's latencies.
+#[derive(Debug, Clone, Default)]
+pub struct ModelLabel(std::sync::Arc<std::sync::OnceLock<String>>);
+
+impl ModelLabel {
+    /// The first model set wins (a request runs on one).
+    pub fn set(&self, model: &str) {
+        let _ = self.0.set(model.to_string());
+    }
+
+    pub fn get(&self) -> &str {
+        self.0.get().map_or("", String::as_str)
+    }
+}
+
 /// The canonical upper-case name of a gRPC code, as grpc-status documents and other gRPC
 /// servers' metrics spell it (tonic's Debug form is `InvalidArgument`).
 pub fn grpc_code_name(code: tonic::Code) -> &'static str {
@@ -244,18 +266,28 @@ mod tests {
     use super::*;
 
     #[test]
+    fn a_model_label_keeps_the_first_model_and_starts_empty() {
+        let l = ModelLabel::default();
+        assert_eq!(l.get(), "");
+        let shared = l.clone();
+        shared.set("alpha");
+        l.set("beta");
+        assert_eq!(l.get(), "alpha");
+    }
+
+    #[test]
     fn renders_every_family_with_labels() {
         let m = Metrics::new();
         m.set_model(&ModelInfo::for_tests(1, 8));
-        m.observe_grpc("Detect", tonic::Code::InvalidArgument, 0.01);
-        m.observe_http("/v1/detect", http::StatusCode::PAYLOAD_TOO_LARGE, 0.01);
+        m.observe_grpc("Detect", "test-echo", tonic::Code::InvalidArgument, 0.01);
+        m.observe_http("/v1/detect", "", http::StatusCode::PAYLOAD_TOO_LARGE, 0.01);
         m.fail("http", "overloaded");
         m.batch_clouds.observe(3.0);
         m.observe_stages("test-echo", &StageTimings::default());
         let text = m.render();
         for needle in [
-            "usip_request_duration_seconds_bucket{grpc_code=\"INVALID_ARGUMENT\",http_status=\"\",method=\"Detect\",transport=\"grpc\"",
-            "usip_request_duration_seconds_bucket{grpc_code=\"\",http_status=\"413\",method=\"/v1/detect\",transport=\"http\"",
+            "usip_request_duration_seconds_bucket{grpc_code=\"INVALID_ARGUMENT\",http_status=\"\",method=\"Detect\",model=\"test-echo\",transport=\"grpc\"",
+            "usip_request_duration_seconds_bucket{grpc_code=\"\",http_status=\"413\",method=\"/v1/detect\",model=\"\",transport=\"http\"",
             "usip_request_failures_total{reason=\"overloaded\",transport=\"http\"} 1",
             "usip_batch_clouds_count 1",
             "usip_inference_duration_seconds_count{model=\"test-echo\",stage=\"network\"} 1",

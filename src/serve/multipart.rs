@@ -1,6 +1,7 @@
 //! `POST /v1/register` as multipart/form-data: the parts `source` and `target` are clouds as
 //! packed float32 records (a KITTI .bin as is), `layout` names their layout (xyzi by default),
-//! `options` is the JSON object of a JSON request's `options`, and `id` is echoed.
+//! `options` is the JSON object of a JSON request's `options`, `model` names the served model
+//! that detects both (the default when absent or empty), and `id` is echoed.
 
 use crate::cloud::PointCloud;
 
@@ -15,6 +16,8 @@ pub struct RegisterInput {
     pub source: PointCloud,
     pub target: PointCloud,
     pub options: RegisterOptionsBody,
+    /// The served model that detects both clouds; `None` = the default model.
+    pub model: Option<String>,
     /// How the clouds are named in messages (`source.points` in JSON, `source` as a part).
     pub fields: [String; 2],
 }
@@ -44,6 +47,7 @@ pub async fn register_input(
     let stream = futures::stream::once(async move { Ok::<_, std::io::Error>(body) });
     let mut parts = multer::Multipart::new(stream, boundary);
     let mut id = None;
+    let mut model = None;
     let mut layout = Layout::Xyzi;
     let mut options = RegisterOptionsBody::default();
     let (mut source, mut target) = (None, None);
@@ -69,10 +73,11 @@ pub async fn register_input(
             }
             "layout" => layout = Layout::parse(text(&data)?.trim(), "layout")?,
             "id" => id = Some(text(&data)?),
+            "model" => model = Some(text(&data)?.trim().to_string()),
             _ => {
                 return Err(malformed(
                     &name,
-                    "unknown part (expected source, target, layout, options, id)",
+                    "unknown part (expected source, target, layout, options, model, id)",
                 ));
             }
         }
@@ -86,6 +91,7 @@ pub async fn register_input(
         source: cloud(source.as_deref(), "source")?,
         target: cloud(target.as_deref(), "target")?,
         options,
+        model,
         fields: ["source".into(), "target".into()],
     })
 }

@@ -1,8 +1,10 @@
-//! A `RegisterStream`'s state: the last good detection and the chain of relative poses, so each
-//! cloud is registered onto the one before it and placed in the first cloud's frame.
+//! A `RegisterStream`'s state: the last good detection, the model that made it and the chain of
+//! relative poses, so each cloud is registered onto the one before it and placed in the first
+//! cloud's frame.
 
 use nalgebra::Matrix4;
 
+use super::ServeError;
 use crate::detect::Keypoints;
 use crate::register::Registration;
 
@@ -10,6 +12,9 @@ use crate::register::Registration;
 pub struct Odometry {
     /// The last cloud that was detected and placed: the next cloud registers onto it.
     previous: Option<Keypoints>,
+    /// The served model of the chain, fixed by the cloud that started it: keypoints of two
+    /// models need not correspond, so one stream registers with one.
+    model: Option<String>,
     /// The previous cloud's pose in the first cloud's frame.
     pose: Matrix4<f64>,
     /// The last converged relative motion, standing in for a link that did not converge.
@@ -39,6 +44,7 @@ impl Odometry {
     pub fn new() -> Self {
         Self {
             previous: None,
+            model: None,
             pose: Matrix4::identity(),
             motion: Matrix4::identity(),
         }
@@ -55,9 +61,38 @@ impl Odometry {
         self.previous = Some(previous);
     }
 
-    /// The first cloud: the origin of the chain.
-    pub fn start(&mut self, first: Keypoints) -> Placed {
+    /// The stream's model once a cloud started the chain.
+    pub fn model(&self) -> Option<&str> {
+        self.model.as_deref()
+    }
+
+    /// The name a cloud asks for: its own `model` field, else the stream's, else "" (the
+    /// default model).
+    pub fn requested<'a>(&'a self, named: &'a str) -> &'a str {
+        if named.is_empty() {
+            self.model().unwrap_or("")
+        } else {
+            named
+        }
+    }
+
+    /// Refuses a cloud whose (resolved) model is not the stream's, naming the field.
+    pub fn check_model(&self, model: &str) -> Result<(), ServeError> {
+        match self.model() {
+            Some(chain) if chain != model => Err(ServeError::Malformed {
+                field: "model".into(),
+                detail: format!(
+                    "{model:?} differs from this stream's model {chain:?}, set by the cloud that started it; each cloud registers onto the one before it, so a stream keeps one model (open another stream for another model)"
+                ),
+            }),
+            _ => Ok(()),
+        }
+    }
+
+    /// The first cloud, detected by `model`: the origin of the chain.
+    pub fn start(&mut self, first: Keypoints, model: &str) -> Placed {
         self.previous = Some(first);
+        self.model = Some(model.to_string());
         self.pose = Matrix4::identity();
         self.motion = Matrix4::identity();
         Placed {
@@ -113,7 +148,7 @@ mod tests {
     fn poses_chain_and_a_failed_link_takes_the_last_motion() {
         let mut odo = Odometry::new();
         assert!(odo.take_previous().is_none());
-        let p = odo.start(Keypoints::default());
+        let p = odo.start(Keypoints::default(), "alpha");
         assert_eq!(p.pose, rows(&Matrix4::identity()));
         // 1 m forward, then a quarter turn left and 1 m forward in the turned frame
         let _ = odo.take_previous().unwrap();
@@ -141,6 +176,27 @@ mod tests {
             (p.pose[0][0] + 1.0).abs() < 1e-12,
             "half a turn: {:?}",
             p.pose
+        );
+    }
+
+    #[test]
+    fn the_first_cloud_fixes_the_model_and_another_is_refused_by_name() {
+        let mut odo = Odometry::new();
+        // before the chain starts any model goes, and an empty name is the default's
+        assert_eq!(odo.requested(""), "");
+        assert_eq!(odo.requested("beta"), "beta");
+        assert!(odo.check_model("beta").is_ok());
+        odo.start(Keypoints::default(), "alpha");
+        assert_eq!(odo.model(), Some("alpha"));
+        // then an empty name continues on the stream's model, and repeating it is fine
+        assert_eq!(odo.requested(""), "alpha");
+        assert!(odo.check_model("alpha").is_ok());
+        let e = odo.check_model("beta").unwrap_err();
+        assert_eq!(e.reason(), "malformed");
+        assert!(
+            e.to_string()
+                .starts_with("model: \"beta\" differs from this stream's model \"alpha\""),
+            "{e}"
         );
     }
 }

@@ -286,10 +286,11 @@ pub fn features_from_proto(f: Option<pb::Features>, field: &str) -> Result<Keypo
     let kind = match d.kind() {
         pb::Descriptor::Fpfh => DescriptorKind::Fpfh,
         pb::Descriptor::Shot => DescriptorKind::Shot,
+        pb::Descriptor::Learned => DescriptorKind::Learned,
         pb::Descriptor::None => {
             return Err(invalid(
                 &format!("{field}.descriptors.kind"),
-                "must name FPFH or SHOT",
+                "must name FPFH, SHOT or LEARNED",
             ));
         }
     };
@@ -470,10 +471,11 @@ pub struct CandidateOutcomes {
     pub detect_seconds: f64,
 }
 
-/// The source and every candidate detected in one pass, then the source registered onto each
-/// candidate in parallel on the blocking pool; a refused or failed candidate fails alone.
+/// The source and every candidate detected in one pass of `model`, then the source registered
+/// onto each candidate in parallel on the blocking pool; a refused or failed candidate fails alone.
 pub async fn register_candidates(
     state: &super::state::AppState,
+    model: &super::models::ServedModel,
     permit: super::admission::Permit,
     source: super::engine::Job,
     candidates: Vec<Result<super::engine::Job, ServeError>>,
@@ -485,7 +487,6 @@ pub async fn register_candidates(
     let mut inputs = Vec::with_capacity(candidates.len() + 1);
     inputs.push(Ok(source));
     inputs.extend(candidates);
-    let model = state.default_model();
     let mut found = state
         .detect_batch_on(&model.engine, permit, inputs, deadline)
         .await?

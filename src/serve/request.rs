@@ -63,6 +63,7 @@ pub fn descriptor_from_proto(d: pb::Descriptor) -> Option<DescriptorKind> {
         pb::Descriptor::None => None,
         pb::Descriptor::Fpfh => Some(DescriptorKind::Fpfh),
         pb::Descriptor::Shot => Some(DescriptorKind::Shot),
+        pb::Descriptor::Learned => Some(DescriptorKind::Learned),
     }
 }
 

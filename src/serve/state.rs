@@ -109,8 +109,8 @@ impl AppState {
         self.models.get(name, field)
     }
 
-    /// The model of requests that name none (RegisterFeatures, RegisterCandidates and
-    /// RegisterStream always run on it).
+    /// The model of requests that name none (RegisterFeatures, which detects nothing, answers
+    /// with its version).
     pub fn default_model(&self) -> &ServedModel {
         self.models.default_model()
     }

@@ -10,10 +10,15 @@ use usip::serve::proto as pb;
 use super::harness::{ServerProcess, repo};
 use super::scans::{self, request};
 
-/// `dir/shipped` (a link to the shipped model) and `dir/tiny` (a random tiny network saved
-/// as `usip train` saves one), so the two answer differently.
+/// `dir/shipped` (a copy of the shipped model: `--models` skips links, which alias a model)
+/// and `dir/tiny` (a random tiny network saved as `usip train` saves one), so the two answer
+/// differently.
 fn model_dir(dir: &std::path::Path) {
-    std::os::unix::fs::symlink(repo().join("models/default"), dir.join("shipped")).unwrap();
+    let shipped = dir.join("shipped");
+    std::fs::create_dir(&shipped).unwrap();
+    for file in ["manifest.json", "weights.bpk"] {
+        std::fs::copy(repo().join("models/default").join(file), shipped.join(file)).unwrap();
+    }
     let config = FpnConfig::tiny();
     let device = Device::flex();
     device.seed(3);
@@ -155,6 +160,108 @@ async fn models_dir_serves_each_model_by_name_over_both_transports() {
         .await
         .unwrap();
     assert_eq!(r["model_version"], "0.0.1-tiny", "{r}");
+    // the candidates call, the odometry stream and the multipart register name theirs too
+    for (model, version) in [("tiny", "0.0.1-tiny"), ("", shipped_version.as_str())] {
+        let reply = client
+            .register_candidates(pb::RegisterCandidatesRequest {
+                source: Some(cloud()),
+                candidates: vec![cloud()],
+                options: Some(options.clone()),
+                model: model.into(),
+                ..Default::default()
+            })
+            .await
+            .expect("RegisterCandidates answers")
+            .into_inner();
+        let candidate = &reply.results[0];
+        let registration = candidate
+            .registration
+            .as_ref()
+            .unwrap_or_else(|| panic!("model {model:?}: {:?}", candidate.error));
+        assert_eq!(
+            registration.model_version, version,
+            "candidates model {model:?}"
+        );
+        // the first cloud names the model, the second continues on it
+        let answers = odometry(
+            &mut client,
+            vec![
+                stream_request(cloud(), &options, model),
+                stream_request(cloud(), &options, ""),
+            ],
+        )
+        .await;
+        let link = answers[1]
+            .registration
+            .as_ref()
+            .unwrap_or_else(|| panic!("model {model:?}: {:?}", answers[1].error));
+        assert_eq!(link.model_version, version, "stream model {model:?}");
+        let r =
+            multipart_register(&server, &scan.bytes, (!model.is_empty()).then_some(model)).await;
+        assert_eq!(r.status(), 200, "multipart model {model:?}");
+        let r: serde_json::Value = r.json().await.unwrap();
+        assert_eq!(
+            r["model_version"], version,
+            "multipart model {model:?}: {r}"
+        );
+    }
+    // a stream switching model is refused on that cloud, naming the field
+    let answers = odometry(
+        &mut client,
+        vec![
+            stream_request(cloud(), &options, "tiny"),
+            stream_request(cloud(), &options, "shipped"),
+        ],
+    )
+    .await;
+    let e = answers[1].error.as_ref().expect("the switch is refused");
+    assert_eq!(e.reason, "malformed");
+    assert!(
+        e.message
+            .starts_with("model: \"shipped\" differs from this stream's model \"tiny\""),
+        "{}",
+        e.message
+    );
+    // an unknown name on each: NOT_FOUND / 404 unknown_model
+    let s = client
+        .register_candidates(pb::RegisterCandidatesRequest {
+            source: Some(cloud()),
+            candidates: vec![cloud()],
+            model: "nope".into(),
+            ..Default::default()
+        })
+        .await
+        .unwrap_err();
+    assert_eq!(s.code(), tonic::Code::NotFound, "{}", s.message());
+    let answers = odometry(&mut client, vec![stream_request(cloud(), &options, "nope")]).await;
+    let e = answers[0].error.as_ref().expect("nope is refused");
+    assert_eq!(
+        (e.code, e.reason.as_str()),
+        (tonic::Code::NotFound as i32, "unknown_model")
+    );
+    let r = multipart_register(&server, &scan.bytes, Some("nope")).await;
+    assert_eq!(r.status(), 404);
+    let e: serde_json::Value = r.json().await.unwrap();
+    assert_eq!(e["error_type"], "unknown_model", "{e}");
+    // the request histogram has a series a model, and none for the unknown name
+    let text = reqwest::get(server.http_url("/metrics"))
+        .await
+        .unwrap()
+        .text()
+        .await
+        .unwrap();
+    for model in ["tiny", "usip-kitti-sim"] {
+        for needle in [
+            format!("method=\"RegisterCandidates\",model=\"{model}\",transport=\"grpc\""),
+            format!("method=\"RegisterStream\",model=\"{model}\",transport=\"grpc\""),
+            format!(
+                "http_status=\"200\",method=\"/v1/register\",model=\"{model}\",transport=\"http\""
+            ),
+        ] {
+            assert!(text.contains(&needle), "missing {needle}");
+        }
+    }
+    assert!(!text.contains("model=\"nope\""));
     // an unknown name: 404 listing the served models
     let r = reqwest::Client::new()
         .get(server.http_url("/v1/model?name=nope"))
@@ -168,4 +275,74 @@ async fn models_dir_serves_each_model_by_name_over_both_transports() {
         e["error"],
         "query.name: no served model is named \"nope\"; available: shipped, tiny, usip-kitti-sim"
     );
+}
+
+fn stream_request(
+    cloud: pb::Cloud,
+    options: &pb::RegisterOptions,
+    model: &str,
+) -> pb::RegisterStreamRequest {
+    pb::RegisterStreamRequest {
+        cloud: Some(cloud),
+        options: Some(options.clone()),
+        model: model.into(),
+        ..Default::default()
+    }
+}
+
+/// Every answer of one `RegisterStream`.
+async fn odometry(
+    client: &mut pb::keypoint_detector_client::KeypointDetectorClient<tonic::transport::Channel>,
+    requests: Vec<pb::RegisterStreamRequest>,
+) -> Vec<pb::RegisterStreamResponse> {
+    let n = requests.len();
+    let mut out = client
+        .register_stream(futures::stream::iter(requests))
+        .await
+        .unwrap()
+        .into_inner();
+    let mut answers = Vec::new();
+    while let Some(a) = out.message().await.unwrap() {
+        answers.push(a);
+    }
+    assert_eq!(answers.len(), n, "one answer a cloud");
+    answers
+}
+
+/// `POST /v1/register` as multipart/form-data: the scan (KITTI records) onto itself, 32
+/// keypoints, with a `model` part when given.
+async fn multipart_register(
+    server: &ServerProcess,
+    scan: &[u8],
+    model: Option<&str>,
+) -> reqwest::Response {
+    let boundary = "usip-models-boundary";
+    let mut parts: Vec<(&str, &[u8])> = vec![
+        ("source", scan),
+        ("target", scan),
+        ("options", br#"{"keypoints": 32}"#),
+    ];
+    if let Some(m) = model {
+        parts.push(("model", m.as_bytes()));
+    }
+    let mut body = Vec::new();
+    for (name, data) in parts {
+        body.extend_from_slice(
+            format!("--{boundary}\r\ncontent-disposition: form-data; name=\"{name}\"\r\n\r\n")
+                .as_bytes(),
+        );
+        body.extend_from_slice(data);
+        body.extend_from_slice(b"\r\n");
+    }
+    body.extend_from_slice(format!("--{boundary}--\r\n").as_bytes());
+    reqwest::Client::new()
+        .post(server.http_url("/v1/register"))
+        .header(
+            "content-type",
+            format!("multipart/form-data; boundary={boundary}"),
+        )
+        .body(body)
+        .send()
+        .await
+        .unwrap()
 }

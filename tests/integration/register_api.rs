@@ -50,6 +50,7 @@ async fn candidates_rank_the_true_neighbour_first_and_a_bad_one_fails_alone() {
                 cloud(&seq.scans[1].bytes),
             ],
             options: None,
+            ..Default::default()
         })
         .await
         .expect("RegisterCandidates answers")
@@ -126,6 +127,7 @@ async fn a_register_stream_chains_consecutive_scans_onto_their_true_poses() {
             id: s.id.clone(),
             cloud: Some(cloud(&s.bytes)),
             options: None,
+            ..Default::default()
         })
         .collect();
     requests.insert(
@@ -138,6 +140,7 @@ async fn a_register_stream_chains_consecutive_scans_onto_their_true_poses() {
                 ..Default::default()
             }),
             options: None,
+            ..Default::default()
         },
     );
     let answers: Vec<pb::RegisterStreamResponse> = client

@@ -55,6 +55,17 @@ class Requests(unittest.TestCase):
         self.assertEqual(asyncio.run(collect(items())), [(0, "a"), (1, "b")])
         self.assertEqual(asyncio.run(collect(["c"])), [(0, "c")])
 
+    def test_the_model_goes_on_every_registration_message(self):
+        c = Client("localhost:1")  # a gRPC channel connects lazily: nothing is sent here
+        clouds = [np.zeros((3, 3)), np.ones((3, 3))]
+        stream = list(c._register_stream_requests(clouds, None, {}, "tiny"))
+        self.assertEqual([r.model for r in stream], ["tiny", "tiny"])
+        self.assertEqual([r.model for r in c._register_stream_requests(clouds, None, {})],
+                         ["", ""])
+        req = c._candidates_request(clouds[0], clouds, "loop", {}, "tiny")
+        self.assertEqual((req.model, len(req.candidates)), ("tiny", 2))
+        self.assertEqual(_grpc.register_stream_request("s", "xyz", b"", {}, "b").model, "b")
+
 
 class Answers(unittest.TestCase):
     def test_odometry_answers(self):

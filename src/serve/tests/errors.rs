@@ -353,11 +353,7 @@ async fn http_error_table() {
             "usip_request_failures_total{reason=\"keypoint_count\",transport=\"http\"} 3"
         )
     );
-    assert!(
-        metrics.contains(
-            "grpc_code=\"\",http_status=\"413\",method=\"/v1/detect\",transport=\"http\""
-        )
-    );
+    assert!(metrics.contains("grpc_code=\"\",http_status=\"413\",method=\"/v1/detect\",model=\""));
 }
 
 /// A refused upload still gets its answer: without the lingering read, the server closing a socket

@@ -295,8 +295,8 @@ async fn model_info_request_ids_reflection_and_metrics() {
         .await
         .unwrap();
     for family in [
-        "usip_request_duration_seconds_bucket{grpc_code=\"OK\",http_status=\"\",method=\"Detect\",transport=\"grpc\"",
-        "usip_request_duration_seconds_bucket{grpc_code=\"\",http_status=\"200\",method=\"/v1/model\",transport=\"http\"",
+        "usip_request_duration_seconds_bucket{grpc_code=\"OK\",http_status=\"\",method=\"Detect\",model=\"test-echo\",transport=\"grpc\"",
+        "usip_request_duration_seconds_bucket{grpc_code=\"\",http_status=\"200\",method=\"/v1/model\",model=\"test-echo\",transport=\"http\"",
         "usip_queue_duration_seconds_count",
         "usip_inference_duration_seconds_count{model=\"test-echo\",stage=\"batch\"}",
         "usip_inference_duration_seconds_count{model=\"test-echo\",stage=\"network\"}",

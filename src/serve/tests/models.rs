@@ -1,5 +1,6 @@
 //! Several models in one server: each request runs on the model it names (the default when it
-//! names none), over both transports; batches never mix models; an unknown name is NOT_FOUND.
+//! names none), over both transports, registrations included; batches never mix models; an
+//! unknown name is NOT_FOUND; the request histogram is labelled by the model that ran.
 
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
@@ -8,6 +9,7 @@ use tonic::transport::Channel;
 
 use crate::cloud::PointCloud;
 use crate::detect::{DetectError, DetectOptions, Detector, Keypoint, Keypoints, StageTimings};
+use crate::register::Descriptors;
 use crate::serve::json;
 use crate::serve::proto as pb;
 use crate::serve::proto::keypoint_detector_client::KeypointDetectorClient;
@@ -16,19 +18,28 @@ use crate::serve::{ModelInfo, Server};
 
 use super::fixture::{MAX_KEYPOINTS, MIN_POINTS, cloud, config, request};
 
-/// Answers a cloud's first points moved `shift` metres along x, and records the first x of
-/// every cloud of every pass: a cloud's first point marks the model it was sent to.
+/// Answers a cloud's first points (at most `cap` of them) moved `shift` metres along x, and
+/// records the first x of every cloud of every pass: a cloud's first point marks the model it
+/// was sent to. Asked for descriptors, keypoint i gets one that depends on i alone, so two
+/// clouds of equally many points match point by point and register exactly.
 struct Shifted {
     shift: f32,
+    cap: usize,
     passes: Mutex<Vec<Vec<f32>>>,
 }
 
 impl Shifted {
-    fn new(shift: f32) -> Self {
+    fn new(shift: f32, cap: usize) -> Self {
         Self {
             shift,
+            cap,
             passes: Mutex::new(Vec::new()),
         }
+    }
+
+    /// Clouds this model detected after the warm-up pass.
+    fn clouds_after_warm_up(&self) -> usize {
+        self.passes_after_warm_up().iter().map(Vec::len).sum()
     }
 
     /// The first-point markers of each pass after the warm-up one.
@@ -54,20 +65,31 @@ impl Detector for Shifted {
 
     fn detect(&self, cloud: &PointCloud, o: &DetectOptions) -> Result<Keypoints, DetectError> {
         o.validate(MAX_KEYPOINTS)?;
-        let points = cloud
+        let points: Vec<Keypoint> = cloud
             .points
             .iter()
-            .take(o.keypoint_count)
+            .take(o.keypoint_count.min(self.cap))
             .map(|p| Keypoint {
                 position: [p[0] + self.shift, p[1], p[2]],
                 sigma: 0.5,
             })
             .collect();
+        let descriptors = o.descriptor.map(|kind| {
+            let dim = kind.dim();
+            Descriptors {
+                kind,
+                dim,
+                radius: o.descriptor_radius.unwrap_or(1.5),
+                data: (0..points.len())
+                    .flat_map(|i| (0..dim).map(move |d| ((i + 1) as f32 * (d + 1) as f32).sin()))
+                    .collect(),
+            }
+        });
         Ok(Keypoints {
             points,
             proposals: cloud.len(),
             timings: StageTimings::default(),
-            descriptors: None,
+            descriptors,
             support: None,
         })
     }
@@ -93,6 +115,9 @@ impl Detector for Shifted {
 
 const ALPHA_SHIFT: f32 = 0.0;
 const BETA_SHIFT: f32 = 100.0;
+/// Keypoints each model finds at most: a registration's inliers tell the models apart.
+const ALPHA_CAP: usize = 30;
+const BETA_CAP: usize = 20;
 
 fn info(name: &str, version: &str, memory_bytes: u64) -> ModelInfo {
     ModelInfo {
@@ -114,8 +139,8 @@ struct Two {
 /// is not mistaken for "first").
 async fn two() -> Two {
     let (alpha, beta) = (
-        Arc::new(Shifted::new(ALPHA_SHIFT)),
-        Arc::new(Shifted::new(BETA_SHIFT)),
+        Arc::new(Shifted::new(ALPHA_SHIFT, ALPHA_CAP)),
+        Arc::new(Shifted::new(BETA_SHIFT, BETA_CAP)),
     );
     let mut server = Server::start_models(
         &config(),
@@ -155,6 +180,107 @@ impl Two {
     fn url(&self, path: &str) -> String {
         format!("http://{}{path}", self.server.http_addr)
     }
+
+    async fn metrics(&self) -> String {
+        let r = self.http.get(self.url("/metrics")).send().await.unwrap();
+        r.text().await.unwrap()
+    }
+
+    /// `POST /v1/register` as multipart/form-data (XYZ records), with a `model` part when given.
+    async fn multipart_register(
+        &self,
+        source: &PointCloud,
+        target: &PointCloud,
+        model: Option<&str>,
+    ) -> reqwest::Response {
+        let boundary = "usip-models-test-boundary";
+        let mut parts: Vec<(&str, Vec<u8>)> = vec![
+            ("source", encode_cloud(source, Layout::Xyz)),
+            ("target", encode_cloud(target, Layout::Xyz)),
+            ("layout", b"xyz".to_vec()),
+        ];
+        if let Some(m) = model {
+            parts.push(("model", m.as_bytes().to_vec()));
+        }
+        let mut body = Vec::new();
+        for (name, data) in parts {
+            body.extend_from_slice(
+                format!("--{boundary}\r\ncontent-disposition: form-data; name=\"{name}\"\r\n\r\n")
+                    .as_bytes(),
+            );
+            body.extend_from_slice(&data);
+            body.extend_from_slice(b"\r\n");
+        }
+        body.extend_from_slice(format!("--{boundary}--\r\n").as_bytes());
+        self.http
+            .post(self.url("/v1/register"))
+            .header(
+                "content-type",
+                format!("multipart/form-data; boundary={boundary}"),
+            )
+            .body(body)
+            .send()
+            .await
+            .unwrap()
+    }
+}
+
+/// A cloud as XYZ records.
+fn wire(c: &PointCloud) -> pb::Cloud {
+    pb::Cloud {
+        layout: pb::Layout::Xyz as i32,
+        data: encode_cloud(c, Layout::Xyz).into(),
+        ..Default::default()
+    }
+}
+
+/// `base` moved by `t` (source into target: the pose that registers `base` onto it).
+fn moved(base: &PointCloud, t: [f32; 3]) -> PointCloud {
+    PointCloud::new(
+        base.points
+            .iter()
+            .map(|p| [p[0] + t[0], p[1] + t[1], p[2] + t[2]])
+            .collect(),
+    )
+}
+
+fn stream_request(id: &str, c: &PointCloud, model: &str) -> pb::RegisterStreamRequest {
+    pb::RegisterStreamRequest {
+        id: id.into(),
+        cloud: Some(wire(c)),
+        options: None,
+        model: model.into(),
+    }
+}
+
+/// Every answer of one `RegisterStream`.
+async fn odometry(
+    c: &mut KeypointDetectorClient<Channel>,
+    requests: Vec<pb::RegisterStreamRequest>,
+) -> Vec<pb::RegisterStreamResponse> {
+    let n = requests.len();
+    let mut out = c
+        .register_stream(futures::stream::iter(requests))
+        .await
+        .unwrap()
+        .into_inner();
+    let mut answers = Vec::new();
+    while let Some(a) = out.message().await.unwrap() {
+        answers.push(a);
+    }
+    assert_eq!(answers.len(), n, "one answer a cloud");
+    answers
+}
+
+/// Fails unless the translation of a row-major 4x4 pose is `want` (the registrations here are
+/// exact up to float rounding).
+fn assert_translation(pose: &[f64], want: [f32; 3], what: &str) {
+    assert_eq!(pose.len(), 16, "{what}: {pose:?}");
+    let got = [pose[3], pose[7], pose[11]];
+    let off = (0..3)
+        .map(|i| (got[i] - want[i] as f64).abs())
+        .fold(0.0, f64::max);
+    assert!(off < 1e-3, "{what}: translation {got:?}, expected {want:?}");
 }
 
 /// A cloud whose first point is at x = `marker`.
@@ -244,6 +370,187 @@ async fn each_request_gets_the_answer_of_the_model_it_names_over_both_transports
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn every_registration_call_detects_on_the_model_it_names() {
+    let t = two().await;
+    let mut c = t.grpc().await;
+    let base = cloud(40, 7);
+    let (t1, t2) = ([1.5f32, -0.5, 0.25], [-2.0f32, 1.0, 0.0]);
+    let back = [-t1[0], -t1[1], -t1[2]];
+    for (model, version, cap) in [
+        ("alpha", "1.0.0-alpha", ALPHA_CAP),
+        ("beta", "2.0.0-beta", BETA_CAP),
+        ("", "2.0.0-beta", BETA_CAP),
+    ] {
+        let before = [
+            t.alpha.clouds_after_warm_up(),
+            t.beta.clouds_after_warm_up(),
+        ];
+        let cap32 = cap as u32;
+        // one source against two candidates: each registered exactly, on the named model
+        let reply = c
+            .register_candidates(pb::RegisterCandidatesRequest {
+                id: "loop".into(),
+                source: Some(wire(&base)),
+                candidates: vec![wire(&moved(&base, t1)), wire(&moved(&base, t2))],
+                options: None,
+                model: model.into(),
+            })
+            .await
+            .unwrap()
+            .into_inner();
+        assert_eq!(reply.results.len(), 2);
+        for (i, (r, shift)) in reply.results.iter().zip([t1, t2]).enumerate() {
+            let what = format!("candidates, model {model:?}, candidate {i}");
+            let reg = r
+                .registration
+                .as_ref()
+                .unwrap_or_else(|| panic!("{what}: {:?}", r.error));
+            assert_eq!(reg.model_version, version, "{what}");
+            assert!(reg.converged, "{what}: {}", reg.reason);
+            assert_eq!(
+                (reg.source_keypoints, reg.target_keypoints, reg.inliers),
+                (cap32, cap32, cap32),
+                "{what}: every keypoint of this model's count is an inlier"
+            );
+            assert_eq!(r.score, cap as f64, "{what}");
+            assert_translation(&reg.transform, shift, &what);
+        }
+        assert_eq!(reply.best, Some(0), "equal scores: the first");
+        // a stream naming its model on the first cloud (and repeating it on the third)
+        let answers = odometry(
+            &mut c,
+            vec![
+                stream_request("s0", &base, model),
+                stream_request("s1", &moved(&base, t1), ""),
+                stream_request(
+                    "s2",
+                    &moved(&base, [2.0 * t1[0], 2.0 * t1[1], 2.0 * t1[2]]),
+                    model,
+                ),
+            ],
+        )
+        .await;
+        let what = format!("stream, model {model:?}");
+        assert!(
+            answers.iter().all(|a| a.error.is_none()),
+            "{what}: {answers:?}"
+        );
+        assert!(
+            answers[0].registration.is_none(),
+            "{what}: the first starts the chain"
+        );
+        assert_translation(&answers[0].pose, [0.0; 3], &what);
+        for (i, pose) in [
+            (1, back),
+            (2, [2.0 * back[0], 2.0 * back[1], 2.0 * back[2]]),
+        ] {
+            let reg = answers[i]
+                .registration
+                .as_ref()
+                .expect("a later cloud registers");
+            assert_eq!(reg.model_version, version, "{what}, cloud {i}");
+            assert_eq!(reg.inliers, cap32, "{what}, cloud {i}");
+            assert_translation(&reg.transform, back, &format!("{what}, cloud {i}"));
+            assert_translation(&answers[i].pose, pose, &format!("{what}, pose {i}"));
+        }
+        // the multipart register, its `model` part naming the model (absent for the default)
+        let r = t
+            .multipart_register(
+                &base,
+                &moved(&base, t1),
+                (!model.is_empty()).then_some(model),
+            )
+            .await;
+        assert_eq!(r.status(), 200, "multipart, model {model:?}");
+        let body: crate::serve::register::RegisterResponseBody = r.json().await.unwrap();
+        let what = format!("multipart, model {model:?}");
+        assert_eq!(body.model_version, version, "{what}");
+        assert_eq!(
+            (body.source_keypoints, body.registration.inliers),
+            (cap, cap),
+            "{what}"
+        );
+        assert!(
+            body.registration.converged,
+            "{what}: {}",
+            body.registration.reason
+        );
+        let flat: Vec<f64> = body
+            .registration
+            .transform
+            .iter()
+            .flatten()
+            .copied()
+            .collect();
+        assert_translation(&flat, t1, &what);
+        // 3 clouds of candidates, 3 of the stream, 2 of the multipart: all on the named model
+        let after = [
+            t.alpha.clouds_after_warm_up(),
+            t.beta.clouds_after_warm_up(),
+        ];
+        let expected = if version == "1.0.0-alpha" {
+            [8, 0]
+        } else {
+            [0, 8]
+        };
+        assert_eq!(
+            [after[0] - before[0], after[1] - before[1]],
+            expected,
+            "model {model:?}"
+        );
+    }
+    // a stream that names another model mid-way is refused on that cloud, naming the field; the
+    // next cloud registers onto the last good one, on the stream's model
+    let answers = odometry(
+        &mut c,
+        vec![
+            stream_request("s0", &base, "alpha"),
+            stream_request("s1", &moved(&base, t1), "beta"),
+            stream_request("s2", &moved(&base, t1), ""),
+        ],
+    )
+    .await;
+    let e = answers[1].error.as_ref().expect("the switch is refused");
+    assert_eq!(
+        (e.code, e.reason.as_str()),
+        (tonic::Code::InvalidArgument as i32, "malformed")
+    );
+    assert!(
+        e.message
+            .starts_with("model: \"beta\" differs from this stream's model \"alpha\""),
+        "{}",
+        e.message
+    );
+    let reg = answers[2]
+        .registration
+        .as_ref()
+        .expect("the stream goes on");
+    assert_eq!(
+        (reg.model_version.as_str(), reg.inliers),
+        ("1.0.0-alpha", ALPHA_CAP as u32)
+    );
+    assert_translation(&reg.transform, back, "after the refused switch");
+    // the request histogram carries each model's own series
+    let text = t.metrics().await;
+    for m in ["alpha", "beta"] {
+        for method in ["RegisterCandidates", "RegisterStream"] {
+            let needle = format!(
+                "grpc_code=\"OK\",http_status=\"\",method=\"{method}\",model=\"{m}\",transport=\"grpc\""
+            );
+            assert!(text.contains(&needle), "missing {needle}");
+        }
+        let needle = format!(
+            "grpc_code=\"\",http_status=\"200\",method=\"/v1/register\",model=\"{m}\",transport=\"http\""
+        );
+        assert!(text.contains(&needle), "missing {needle}");
+    }
+    // the refused switch is labelled by the (served) model it named
+    assert!(text.contains(
+        "usip_request_duration_seconds_count{grpc_code=\"INVALID_ARGUMENT\",http_status=\"\",method=\"RegisterStream\",model=\"beta\",transport=\"grpc\"} 1"
+    ));
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn an_unknown_model_is_not_found_and_lists_the_served_ones() {
     let t = two().await;
     let mut c = t.grpc().await;
@@ -318,9 +625,58 @@ async fn an_unknown_model_is_not_found_and_lists_the_served_ones() {
         .await
         .unwrap_err();
     assert_eq!(s.code(), tonic::Code::NotFound);
-    // nothing reached either model
+    let gamma = "model: no served model is named \"gamma\"; available: alpha, beta";
+    let s = c
+        .register_candidates(pb::RegisterCandidatesRequest {
+            source: Some(wire(&cl)),
+            candidates: vec![wire(&cl)],
+            model: "gamma".into(),
+            ..Default::default()
+        })
+        .await
+        .unwrap_err();
+    assert_eq!(s.code(), tonic::Code::NotFound);
+    assert_eq!(s.message(), gamma);
+    assert_eq!(
+        s.metadata().get("x-usip-error-type").unwrap(),
+        "unknown_model"
+    );
+    // a stream's cloud naming an unknown model is answered NOT_FOUND and the stream goes on
+    let answers = odometry(
+        &mut c,
+        vec![
+            stream_request("s0", &cl, "gamma"),
+            stream_request("s1", &cl, ""),
+        ],
+    )
+    .await;
+    let e = answers[0].error.as_ref().expect("gamma is refused");
+    assert_eq!(
+        (e.code, e.reason.as_str(), e.message.as_str()),
+        (tonic::Code::NotFound as i32, "unknown_model", gamma)
+    );
+    // the refused cloud started no chain, so the next one is the first (on the default model)
+    assert!(answers[1].error.is_none() && answers[1].registration.is_none());
+    assert_eq!(t.beta.clouds_after_warm_up(), 1);
+    let r = t.multipart_register(&cl, &cl, Some("gamma")).await;
+    assert_eq!(r.status(), 404);
+    let e: crate::serve::error::ErrorBody = r.json().await.unwrap();
+    assert_eq!(
+        (e.error_type.as_str(), e.error.as_str()),
+        ("unknown_model", gamma)
+    );
+    // refusals before a model resolved carry no model label, and a caller's name never becomes one
+    let text = t.metrics().await;
+    for needle in [
+        "grpc_code=\"NOT_FOUND\",http_status=\"\",method=\"RegisterCandidates\",model=\"\",transport=\"grpc\"",
+        "grpc_code=\"NOT_FOUND\",http_status=\"\",method=\"RegisterStream\",model=\"\",transport=\"grpc\"",
+        "grpc_code=\"\",http_status=\"404\",method=\"/v1/register\",model=\"\",transport=\"http\"",
+    ] {
+        assert!(text.contains(needle), "missing {needle}");
+    }
+    assert!(!text.contains("model=\"gamma\""), "{text}");
+    // nothing reached alpha, and beta only the stream's second cloud
     assert!(t.alpha.passes_after_warm_up().is_empty());
-    assert!(t.beta.passes_after_warm_up().is_empty());
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -494,7 +850,7 @@ async fn batches_form_per_model_and_never_mix() {
         ..Default::default()
     };
     let before = t.alpha.passes_after_warm_up().len();
-    // the detector has no descriptors, so the registration itself may fail: the pass is the point
+    // the registration's answer is checked below (every_registration_call_...): the pass is the point
     let _ = c
         .clone()
         .register(pb::RegisterRequest {
@@ -529,7 +885,7 @@ async fn batches_form_per_model_and_never_mix() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_duplicate_name_or_an_unknown_default_refuses_to_start() {
-    let one = || Arc::new(Shifted::new(0.0)) as Arc<dyn Detector>;
+    let one = || Arc::new(Shifted::new(0.0, MAX_KEYPOINTS)) as Arc<dyn Detector>;
     let e = Server::start_models(
         &config(),
         vec![(one(), info("a", "1", 0)), (one(), info("a", "2", 0))],

@@ -148,10 +148,10 @@ def register_options(opts: Dict[str, Any]) -> pb.RegisterOptions:
     return o
 
 
-def register_stream_request(id: str, layout: str, data: bytes, opts: Dict[str, Any]
-                            ) -> pb.RegisterStreamRequest:
+def register_stream_request(id: str, layout: str, data: bytes, opts: Dict[str, Any],
+                            model: str = "") -> pb.RegisterStreamRequest:
     return pb.RegisterStreamRequest(id=id, cloud=cloud(layout, data),
-                                    options=register_options(opts))
+                                    options=register_options(opts), model=model)
 
 
 def features(f: Any, name: str) -> pb.Features:
@@ -375,9 +375,10 @@ class GrpcTransport(_Base):
         return batch_results(r)
 
     def register(self, source: Tuple[str, bytes], target: Tuple[str, bytes],
-                 opts: Dict[str, Any], id: str, timeout: Optional[float]) -> Registration:
+                 opts: Dict[str, Any], id: str, timeout: Optional[float],
+                 model: str = "") -> Registration:
         request = pb.RegisterRequest(id=id, source=cloud(*source), target=cloud(*target),
-                                     options=register_options(opts))
+                                     options=register_options(opts), model=model)
         return registration(self._call(self.stub.Register, request, timeout))
 
     def model(self, timeout: Optional[float]) -> ModelInfo:
@@ -437,9 +438,10 @@ class AsyncGrpcTransport(_Base):
         return batch_results(r)
 
     async def register(self, source: Tuple[str, bytes], target: Tuple[str, bytes],
-                       opts: Dict[str, Any], id: str, timeout: Optional[float]) -> Registration:
+                       opts: Dict[str, Any], id: str, timeout: Optional[float],
+                       model: str = "") -> Registration:
         request = pb.RegisterRequest(id=id, source=cloud(*source), target=cloud(*target),
-                                     options=register_options(opts))
+                                     options=register_options(opts), model=model)
         return registration(await self._call(self.stub.Register, request, timeout))
 
     async def model(self, timeout: Optional[float]) -> ModelInfo:

@@ -259,7 +259,8 @@ class HttpTransport:
         return out
 
     def register(self, source: Tuple[str, bytes], target: Tuple[str, bytes],
-                 opts: Dict[str, Any], id: str, timeout: Optional[float]) -> Registration:
+                 opts: Dict[str, Any], id: str, timeout: Optional[float],
+                 model: str = "") -> Registration:
         (sl, sd), (tl, td) = source, target
         if sl != tl:  # one layout for both parts: x, y, z (the model reads no intensity)
             sl = tl = _cloud.XYZ
@@ -271,6 +272,8 @@ class HttpTransport:
             parts.append(("options", None, "application/json", json.dumps(opts).encode()))
         if id:
             parts.append(("id", None, "text/plain", id.encode()))
+        if model:
+            parts.append(("model", None, "text/plain", model.encode()))
         body, ctype = multipart(parts)
         answer = self.request("POST", "/v1/register", body=body, content_type=ctype,
                               timeout=timeout)

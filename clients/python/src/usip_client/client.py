@@ -144,22 +144,24 @@ class _Common:
         return _grpc.Requests(clouds, build)
 
     def _register_stream_requests(self, clouds: Any, ids: Optional[Iterable[str]],
-                                  opts: Dict[str, Any]) -> _grpc.Requests:
+                                  opts: Dict[str, Any], model: str = "") -> _grpc.Requests:
         names = None if ids is None else iter(ids)
 
+        # the model on every cloud: the server allows repeating it and refuses a change
         def build(i: int, cloud: CloudLike) -> Any:
             layout, data = _cloud.encode(cloud)
-            return _grpc.register_stream_request(_stream_id(names, i), layout, data, opts)
+            return _grpc.register_stream_request(_stream_id(names, i), layout, data, opts,
+                                                 model)
 
         return _grpc.Requests(clouds, build)
 
     @staticmethod
     def _candidates_request(source: CloudLike, candidates: Iterable[CloudLike], id: str,
-                            opts: Dict[str, Any]) -> Any:
+                            opts: Dict[str, Any], model: str = "") -> Any:
         clouds = [_grpc.cloud(*_cloud.encode(c)) for c in candidates]
         return _grpc.pb.RegisterCandidatesRequest(
             id=id, source=_grpc.cloud(*_cloud.encode(source)), candidates=clouds,
-            options=_grpc.register_options(opts))
+            options=_grpc.register_options(opts), model=model)
 
     @staticmethod
     def _features_request(source: Any, target: Any, id: str, options: Dict[str, Any]) -> Any:
@@ -281,17 +283,19 @@ class Client(_Common):
         return _settle([r for r in out if r is not None], errors)
 
     def register(self, source: CloudLike, target: CloudLike, *, id: str = "",
-                 timeout: Optional[float] = None, **options: Any) -> Registration:
+                 model: str = "", timeout: Optional[float] = None,
+                 **options: Any) -> Registration:
         """The pose of `source` in `target`'s frame (both detected in one pass, descriptors
-        matched, RANSAC, point-to-plane ICP). Options (all optional): keypoints (default 256),
-        sigma_threshold, nms_radius, seed, descriptor ("fpfh" default, "shot"),
-        descriptor_radius, inlier_threshold, max_iterations, confidence, mutual, ratio,
-        refine ("icp" / "none"), yaw_only, prior (4x4), prior_max_translation,
-        prior_max_rotation_deg, viewpoint (x, y, z).
+        matched, RANSAC, point-to-plane ICP), both detected by the served `model` ("" = the
+        server's default; an unknown name raises NOT_FOUND `unknown_model`). Options (all
+        optional): keypoints (default 256), sigma_threshold, nms_radius, seed, descriptor
+        ("fpfh" default, "shot"), descriptor_radius, inlier_threshold, max_iterations,
+        confidence, mutual, ratio, refine ("icp" / "none"), yaw_only, prior (4x4),
+        prior_max_translation, prior_max_rotation_deg, viewpoint (x, y, z).
         """
         opts = _options.register_options(options)
         s, tg = _cloud.encode(source), _cloud.encode(target)
-        return self._t.register(s, tg, opts, id, self._timeout(timeout))
+        return self._t.register(s, tg, opts, id, self._timeout(timeout), model)
 
     def detect_stream(self, clouds: Iterable[CloudLike], keypoints: Optional[int] = None,
                       sigma_threshold: Optional[float] = None, nms_radius: Optional[float] = None,
@@ -320,12 +324,13 @@ class Client(_Common):
         return _settle_stream(answers, _grpc.stream_outcome, errors)
 
     def register_stream(self, clouds: Iterable[CloudLike], *, ids: Optional[Iterable[str]] = None,
-                        errors: Errors = "raise", timeout: Optional[float] = None,
-                        **options: Any) -> Iterator[Step]:
+                        model: str = "", errors: Errors = "raise",
+                        timeout: Optional[float] = None, **options: Any) -> Iterator[Step]:
         """Odometry over one RegisterStream (gRPC only): consecutive clouds in, an iterator of
         `OdometryStep` out, one per cloud in order: its `pose` (4x4) in the first cloud's frame
         and its `registration` onto the cloud before it (None for the first). Options are
-        `register`'s, sent with every cloud (the descriptor must not change along a stream).
+        `register`'s, sent with every cloud (the descriptor must not change along a stream);
+        `model` detects every cloud ("" = the server's default; one stream keeps one model).
 
         A refused cloud is skipped by the server (the next registers onto the last good one):
         with errors="raise" its UsipError is raised there, with errors="return" it is yielded
@@ -334,22 +339,22 @@ class Client(_Common):
         self._grpc_only("register_stream", "RegisterStream")
         _check_errors(errors)
         opts = _options.register_options(options)
-        requests = self._register_stream_requests(clouds, ids, opts)
+        requests = self._register_stream_requests(clouds, ids, opts, model)
         answers = self._t.stream("RegisterStream", requests, self._timeout(timeout))
         return _settle_stream(answers, _grpc.odometry_outcome, errors)
 
     def register_candidates(self, source: CloudLike, candidates: Iterable[CloudLike], *,
-                            id: str = "", timeout: Optional[float] = None,
+                            id: str = "", model: str = "", timeout: Optional[float] = None,
                             **options: Any) -> Candidates:
         """`source` registered onto each candidate (loop-closure verification; gRPC only):
         every cloud detected in one pass, one `CandidateResult` per candidate in order (its
         `registration`, or the `error` of a refused candidate, and its `score`: RANSAC inliers
         when converged, else 0), and `best`, the converged candidate with the highest score.
-        At most the server's max_batch - 1 candidates. Options as `register`.
+        At most the server's max_batch - 1 candidates. `model` and options as `register`.
         """
         self._grpc_only("register_candidates", "RegisterCandidates")
         request = self._candidates_request(source, candidates, id,
-                                           _options.register_options(options))
+                                           _options.register_options(options), model)
         return self._t.register_candidates(request, self._timeout(timeout))
 
     def register_features(self, source: Any, target: Any, *, id: str = "",
@@ -445,10 +450,11 @@ class AsyncClient(_Common):
         return _settle([r for r in out if r is not None], errors)
 
     async def register(self, source: CloudLike, target: CloudLike, *, id: str = "",
-                       timeout: Optional[float] = None, **options: Any) -> Registration:
+                       model: str = "", timeout: Optional[float] = None,
+                       **options: Any) -> Registration:
         opts = _options.register_options(options)
         s, tg = _cloud.encode(source), _cloud.encode(target)
-        return await self._run("register", s, tg, opts, id, self._timeout(timeout))
+        return await self._run("register", s, tg, opts, id, self._timeout(timeout), model)
 
     def detect_stream(self, clouds: Union[Iterable[CloudLike], AsyncIterable[CloudLike]],
                       keypoints: Optional[int] = None, sigma_threshold: Optional[float] = None,
@@ -469,22 +475,24 @@ class AsyncClient(_Common):
         return _settle_async_stream(answers, _grpc.stream_outcome, errors)
 
     def register_stream(self, clouds: Union[Iterable[CloudLike], AsyncIterable[CloudLike]], *,
-                        ids: Optional[Iterable[str]] = None, errors: Errors = "raise",
-                        timeout: Optional[float] = None, **options: Any) -> AsyncIterator[Step]:
+                        ids: Optional[Iterable[str]] = None, model: str = "",
+                        errors: Errors = "raise", timeout: Optional[float] = None,
+                        **options: Any) -> AsyncIterator[Step]:
         """`Client.register_stream` as an async iterator; `clouds` may be an async iterable."""
         self._grpc_only("register_stream", "RegisterStream")
         _check_errors(errors)
         opts = _options.register_options(options)
-        requests = self._register_stream_requests(clouds, ids, opts)
+        requests = self._register_stream_requests(clouds, ids, opts, model)
         answers = self._t.stream("RegisterStream", requests, self._timeout(timeout))
         return _settle_async_stream(answers, _grpc.odometry_outcome, errors)
 
     async def register_candidates(self, source: CloudLike, candidates: Iterable[CloudLike], *,
-                                  id: str = "", timeout: Optional[float] = None,
+                                  id: str = "", model: str = "",
+                                  timeout: Optional[float] = None,
                                   **options: Any) -> Candidates:
         self._grpc_only("register_candidates", "RegisterCandidates")
         request = self._candidates_request(source, candidates, id,
-                                           _options.register_options(options))
+                                           _options.register_options(options), model)
         return await self._t.register_candidates(request, self._timeout(timeout))
 
     async def register_features(self, source: Any, target: Any, *, id: str = "",

@@ -26,6 +26,7 @@ class Descriptor(int, metaclass=_enum_type_wrapper.EnumTypeWrapper):
     DESCRIPTOR_NONE: _ClassVar[Descriptor]
     DESCRIPTOR_FPFH: _ClassVar[Descriptor]
     DESCRIPTOR_SHOT: _ClassVar[Descriptor]
+    DESCRIPTOR_LEARNED: _ClassVar[Descriptor]
 
 class Refine(int, metaclass=_enum_type_wrapper.EnumTypeWrapper):
     __slots__ = ()
@@ -43,6 +44,7 @@ CLOUD_FORMAT_POINTCLOUD2: CloudFormat
 DESCRIPTOR_NONE: Descriptor
 DESCRIPTOR_FPFH: Descriptor
 DESCRIPTOR_SHOT: Descriptor
+DESCRIPTOR_LEARNED: Descriptor
 REFINE_DEFAULT: Refine
 REFINE_NONE: Refine
 REFINE_ICP: Refine
@@ -394,16 +396,18 @@ class RegisterResponse(_message.Message):
     def __init__(self, id: _Optional[str] = ..., transform: _Optional[_Iterable[float]] = ..., inliers: _Optional[int] = ..., inlier_ratio: _Optional[float] = ..., correspondences: _Optional[int] = ..., iterations: _Optional[int] = ..., fitness: _Optional[float] = ..., rmse: _Optional[float] = ..., information: _Optional[_Iterable[float]] = ..., converged: _Optional[bool] = ..., reason: _Optional[str] = ..., timings: _Optional[_Union[RegisterTimings, _Mapping]] = ..., model_version: _Optional[str] = ..., source_keypoints: _Optional[int] = ..., target_keypoints: _Optional[int] = ...) -> None: ...
 
 class RegisterCandidatesRequest(_message.Message):
-    __slots__ = ("id", "source", "candidates", "options")
+    __slots__ = ("id", "source", "candidates", "options", "model")
     ID_FIELD_NUMBER: _ClassVar[int]
     SOURCE_FIELD_NUMBER: _ClassVar[int]
     CANDIDATES_FIELD_NUMBER: _ClassVar[int]
     OPTIONS_FIELD_NUMBER: _ClassVar[int]
+    MODEL_FIELD_NUMBER: _ClassVar[int]
     id: str
     source: Cloud
     candidates: _containers.RepeatedCompositeFieldContainer[Cloud]
     options: RegisterOptions
-    def __init__(self, id: _Optional[str] = ..., source: _Optional[_Union[Cloud, _Mapping]] = ..., candidates: _Optional[_Iterable[_Union[Cloud, _Mapping]]] = ..., options: _Optional[_Union[RegisterOptions, _Mapping]] = ...) -> None: ...
+    model: str
+    def __init__(self, id: _Optional[str] = ..., source: _Optional[_Union[Cloud, _Mapping]] = ..., candidates: _Optional[_Iterable[_Union[Cloud, _Mapping]]] = ..., options: _Optional[_Union[RegisterOptions, _Mapping]] = ..., model: _Optional[str] = ...) -> None: ...
 
 class CandidateResult(_message.Message):
     __slots__ = ("registration", "error", "score")
@@ -426,14 +430,16 @@ class RegisterCandidatesResponse(_message.Message):
     def __init__(self, id: _Optional[str] = ..., results: _Optional[_Iterable[_Union[CandidateResult, _Mapping]]] = ..., best: _Optional[int] = ...) -> None: ...
 
 class RegisterStreamRequest(_message.Message):
-    __slots__ = ("id", "cloud", "options")
+    __slots__ = ("id", "cloud", "options", "model")
     ID_FIELD_NUMBER: _ClassVar[int]
     CLOUD_FIELD_NUMBER: _ClassVar[int]
     OPTIONS_FIELD_NUMBER: _ClassVar[int]
+    MODEL_FIELD_NUMBER: _ClassVar[int]
     id: str
     cloud: Cloud
     options: RegisterOptions
-    def __init__(self, id: _Optional[str] = ..., cloud: _Optional[_Union[Cloud, _Mapping]] = ..., options: _Optional[_Union[RegisterOptions, _Mapping]] = ...) -> None: ...
+    model: str
+    def __init__(self, id: _Optional[str] = ..., cloud: _Optional[_Union[Cloud, _Mapping]] = ..., options: _Optional[_Union[RegisterOptions, _Mapping]] = ..., model: _Optional[str] = ...) -> None: ...
 
 class RegisterStreamResponse(_message.Message):
     __slots__ = ("id", "registration", "pose", "extrapolated", "error")
