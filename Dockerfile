@@ -1,5 +1,5 @@
 # syntax=docker/dockerfile:1.7
-# usip serve: build with `docker build -t usip .` from the repository root (models/default must
+# usip serve: build with `docker build -t usip .` from the repository root (models/kitti-hdl64 must
 # hold the shipped model: manifest.json + weights.bpk).
 
 # ---- build: the release binary; no system packages needed (protox compiles the proto in Rust;
@@ -24,8 +24,10 @@ RUN groupadd --system --gid 10001 usip \
     && useradd --system --uid 10001 --gid usip --no-create-home --home-dir /nonexistent \
        --shell /usr/sbin/nologin usip
 COPY --from=build /out/usip /usr/local/bin/usip
-# default_model_dir() looks here when USIP_MODEL is unset.
-COPY models/default /usr/share/usip/models/default
+# The shipped models, one folder each (`--models /usr/share/usip/models`); default_model_dir()
+# looks in models/default, an alias of the default model's folder, when USIP_MODEL is unset.
+COPY models/kitti-hdl64 /usr/share/usip/models/kitti-hdl64
+RUN ln -s kitti-hdl64 /usr/share/usip/models/default
 # Nothing is written at run time: logs go to stdout, so the root filesystem may be read-only;
 # /tmp is the only scratch place (mount an emptyDir there in Kubernetes).
 ENV USIP_GRPC_ADDR=0.0.0.0:50051 \

@@ -65,7 +65,7 @@ fn run(data: &Path, out: &Path, steps: u64, resume: bool) -> TrainRun {
             validate_keypoints: 16,
             validate_epsilon: 0.5,
         },
-        data: data.to_path_buf(),
+        data: vec![data.to_path_buf()],
         validation_sequences: vec!["01".into()],
         out: out.to_path_buf(),
         resume,

@@ -66,7 +66,12 @@ fn model_folders(dir: &Path) -> anyhow::Result<Vec<(String, PathBuf)>> {
         std::fs::read_dir(dir).with_context(|| format!("reading --models {}", dir.display()))?;
     let mut found = Vec::new();
     for entry in entries {
-        let path = entry?.path();
+        let entry = entry?;
+        // an alias such as models/default -> kitti-hdl64 would serve one model twice
+        if entry.file_type()?.is_symlink() {
+            continue;
+        }
+        let path = entry.path();
         if path.join(MANIFEST_FILE).is_file() {
             let name = path
                 .file_name()

@@ -5,14 +5,15 @@ use anyhow::Context;
 use clap::Args;
 
 use usip::model::FpnConfig;
-use usip::train::{Augment, LrSchedule, Rotation, TrainRun, TrainSettings, train};
+use usip::train::{Augment, LrSchedule, Rotation, Thinning, TrainRun, TrainSettings, train};
 
 /// Train the FPN without labels on a KITTI-layout dataset (e.g. from `usip simulate`).
 #[derive(Debug, Args)]
 pub struct TrainArgs {
-    /// KITTI odometry root (sequences/NN/velodyne/*.bin).
-    #[arg(long)]
-    pub data: PathBuf,
+    /// KITTI odometry root (sequences/NN/velodyne/*.bin); repeat it (or separate by commas) to
+    /// train on a mix, one root a sensor profile.
+    #[arg(long, required = true, value_delimiter = ',')]
+    pub data: Vec<PathBuf>,
     /// Network configuration: a built-in name (paper, small, tiny) or a JSON file.
     #[arg(long, default_value = "small")]
     pub config: String,
@@ -43,6 +44,14 @@ pub struct TrainArgs {
     /// Rotations of training pairs.
     #[arg(long, value_enum, default_value_t = Rotation::Yaw)]
     pub rotation: Rotation,
+    /// Density augmentation: each view keeps a fraction of the scan's points drawn from
+    /// [this, 1] (1 = off).
+    #[arg(long, default_value_t = 1.0, value_parser = fraction)]
+    pub min_keep: f32,
+    /// Beam dropout: each view drops every 0.3-degree elevation band with a probability drawn
+    /// from [0, this] (0 = off), as if the lidar had fewer lasers.
+    #[arg(long, default_value_t = 0.0, value_parser = fraction)]
+    pub beam_dropout: f32,
     /// Seed of initialisation and data.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
@@ -83,6 +92,10 @@ impl TrainArgs {
             lambda: self.lambda,
             augment: Augment {
                 rotation: self.rotation,
+                thinning: Thinning {
+                    min_keep: self.min_keep,
+                    beam_dropout: self.beam_dropout,
+                },
                 ..Default::default()
             },
             seed: self.seed,
@@ -104,5 +117,15 @@ impl TrainArgs {
         let manifest = train(&run)?;
         println!("{}", serde_json::to_string_pretty(&manifest)?);
         Ok(())
+    }
+}
+
+/// A fraction in [0, 1].
+fn fraction(s: &str) -> Result<f32, String> {
+    let v: f32 = s.parse().map_err(|e| format!("{e}"))?;
+    if (0.0..=1.0).contains(&v) {
+        Ok(v)
+    } else {
+        Err(format!("{v} is not in [0, 1]"))
     }
 }

@@ -9,6 +9,25 @@ use crate::plot::ensure_font;
 /// Reads `log.jsonl` and writes `loss.png` and `loss.svg` beside it: the loss terms and mean
 /// sigma against the step, and the validation repeatability where it was measured.
 pub fn write_loss_curves(out: &Path) -> anyhow::Result<()> {
+    write_curves(
+        out,
+        &[
+            ("loss", "loss"),
+            ("chamfer", "chamfer"),
+            ("point_to_point", "point to point"),
+            ("mean_sigma", "mean sigma"),
+        ],
+        ("val_repeatability", "validation repeatability"),
+    )
+}
+
+/// [`write_loss_curves`] for any log: up to four `(key, label)` series on the left and one
+/// validation series in [0, 1] on the right.
+pub fn write_curves(
+    out: &Path,
+    keys: &[(&'static str, &'static str)],
+    validation: (&str, &'static str),
+) -> anyhow::Result<()> {
     let text = std::fs::read_to_string(out.join("log.jsonl")).context("reading log.jsonl")?;
     let rows: Vec<serde_json::Value> = text
         .lines()
@@ -22,24 +41,23 @@ pub fn write_loss_curves(out: &Path) -> anyhow::Result<()> {
             .filter_map(|r| Some((r["step"].as_f64()?, r[key].as_f64()?)))
             .collect()
     };
-    let curves = [
-        ("loss", series("loss"), RED),
-        ("chamfer", series("chamfer"), BLUE),
-        ("point to point", series("point_to_point"), GREEN),
-        ("mean sigma", series("mean_sigma"), MAGENTA),
-    ];
-    let val = series("val_repeatability");
+    let curves: Vec<Curve> = keys
+        .iter()
+        .zip([RED, BLUE, GREEN, MAGENTA])
+        .map(|(&(key, label), color)| (label, series(key), color))
+        .collect();
+    let val = series(validation.0);
     let png = out.join("loss.png");
     let svg = out.join("loss.svg");
     draw(
         &BitMapBackend::new(&png, (1000, 500)).into_drawing_area(),
         &curves,
-        &val,
+        (&val, validation.1),
     )?;
     draw(
         &SVGBackend::new(&svg, (1000, 500)).into_drawing_area(),
         &curves,
-        &val,
+        (&val, validation.1),
     )?;
     Ok(())
 }
@@ -49,7 +67,7 @@ type Curve = (&'static str, Vec<(f64, f64)>, RGBColor);
 fn draw<DB: DrawingBackend>(
     area: &DrawingArea<DB, Shift>,
     curves: &[Curve],
-    val: &[(f64, f64)],
+    (val, caption): (&[(f64, f64)], &str),
 ) -> anyhow::Result<()>
 where
     DB::ErrorType: 'static,
@@ -111,7 +129,7 @@ where
     let mut b = ChartBuilder::on(&right);
     b.margin(10);
     if text {
-        b.caption("validation repeatability", ("sans-serif", 20))
+        b.caption(caption, ("sans-serif", 20))
             .x_label_area_size(30)
             .y_label_area_size(45);
     }

@@ -19,6 +19,24 @@ pub struct ScanSet {
 }
 
 impl ScanSet {
+    /// [`ScanSet::open`] over several roots (one a sensor profile, say), concatenated: a step
+    /// draws its scans uniformly from all of them.
+    pub fn open_all(roots: &[PathBuf], validation: &[String]) -> anyhow::Result<Self> {
+        let mut all = Self {
+            train: Vec::new(),
+            validation: Vec::new(),
+        };
+        for root in roots {
+            let set = Self::open(root, validation)?;
+            all.train.extend(set.train);
+            all.validation.extend(set.validation);
+        }
+        if all.train.is_empty() {
+            bail!("no training data: pass --data at least once");
+        }
+        Ok(all)
+    }
+
     /// Every `sequences/NN/velodyne/*.bin` under `root`; sequences named in `validation` are
     /// held out.
     pub fn open(root: &Path, validation: &[String]) -> anyhow::Result<Self> {

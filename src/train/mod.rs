@@ -7,15 +7,17 @@ pub mod loss;
 mod pairs;
 mod schedule;
 mod step;
+mod thinning;
 mod trainer;
 mod validate;
 
 pub use checkpoint::{Checkpoint, CheckpointState};
-pub use curves::write_loss_curves;
+pub use curves::{write_curves, write_loss_curves};
 pub use data::{ScanSet, batch_for_step, prefetch};
 pub use pairs::{Augment, Rotation, TrainPair, make_pair};
 pub use schedule::LrSchedule;
 pub use step::{StepStats, train_step};
+pub use thinning::Thinning;
 pub use trainer::{TrainRun, train};
 pub use validate::{ValidationPair, validation_pairs, validation_repeatability};
 

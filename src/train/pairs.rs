@@ -7,6 +7,8 @@ use crate::geometry::Rigid;
 use crate::model::{FpnConfig, PreparedCloud};
 use crate::pipeline::{SampledCloud, build_graph, sample_cloud};
 
+use super::thinning::Thinning;
+
 /// How training pairs are rotated.
 #[derive(
     Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize, clap::ValueEnum,
@@ -30,6 +32,9 @@ pub struct Augment {
     pub normal_clip: f32,
     pub node_sigma: f32,
     pub node_clip: f32,
+    /// Density and beam dropout of each view (off by default; older manifests lack it).
+    #[serde(default)]
+    pub thinning: Thinning,
 }
 
 impl Default for Augment {
@@ -44,6 +49,7 @@ impl Default for Augment {
             normal_clip: 0.05,
             node_sigma: 0.04,
             node_clip: 0.12,
+            thinning: Thinning::default(),
         }
     }
 }
@@ -79,7 +85,7 @@ impl TrainPair {
     }
 }
 
-/// Builds a pair from one scan: two independent subsamplings (own normals, own FPS); a shared
+/// Builds a pair from one scan: two independent thinnings and subsamplings (own normals, own FPS); a shared
 /// rotation and scale; a further rotation and shift of the second; jitter on points, normals,
 /// curvature and nodes.
 pub fn make_pair(
@@ -88,15 +94,17 @@ pub fn make_pair(
     aug: &Augment,
     rng: &mut impl Rng,
 ) -> TrainPair {
+    let view = aug.thinning.apply(scan, rng);
     let (mut a, _) = sample_cloud(
-        scan,
+        &view,
         config.voxel,
         config.points,
         config.normal_neighbors,
         rng,
     );
+    let view = aug.thinning.apply(scan, rng);
     let (mut b, _) = sample_cloud(
-        scan,
+        &view,
         config.voxel,
         config.points,
         config.normal_neighbors,

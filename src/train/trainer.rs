@@ -21,7 +21,8 @@ use super::{
 #[derive(Debug, Clone)]
 pub struct TrainRun {
     pub settings: TrainSettings,
-    pub data: PathBuf,
+    /// KITTI-layout roots, mixed.
+    pub data: Vec<PathBuf>,
     pub validation_sequences: Vec<String>,
     pub out: PathBuf,
     pub resume: bool,
@@ -36,7 +37,7 @@ pub struct TrainRun {
 /// Trains, checkpointing every few minutes; writes `log.jsonl` and finally the model
 /// (`manifest.json` + `weights.bpk`) into `run.out`.
 pub fn train(run: &TrainRun) -> anyhow::Result<ModelManifest> {
-    let scans = ScanSet::open(&run.data, &run.validation_sequences)?;
+    let scans = ScanSet::open_all(&run.data, &run.validation_sequences)?;
     let device = Device::default().autodiff();
     let checkpoint = Checkpoint::new(&run.out);
     let optim = AdamConfig::new().init();
@@ -199,7 +200,12 @@ pub fn train(run: &TrainRun) -> anyhow::Result<ModelManifest> {
     }
     let provenance = Provenance {
         command: run.command.clone(),
-        data: dataset_description(&run.data),
+        data: run
+            .data
+            .iter()
+            .map(|d| dataset_description(d))
+            .collect::<Vec<_>>()
+            .join("; "),
         data_seed: s.seed,
         steps: s.steps,
         wall_seconds: elapsed,
@@ -229,6 +235,7 @@ fn detector_of(fpn: &Fpn, run: &TrainRun) -> UsipDetector {
         config: run.settings.fpn.clone(),
         provenance: Provenance::default(),
         weights_sha256: String::new(),
+        descriptor: None,
     };
     UsipDetector::from_parts(valid, manifest, device)
 }
