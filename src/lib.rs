@@ -7,6 +7,7 @@ pub mod bench;
 pub mod classical;
 pub mod client;
 pub mod cloud;
+pub mod descriptor;
 pub mod detect;
 pub mod eval;
 pub mod geometry;

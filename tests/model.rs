@@ -393,6 +393,7 @@ fn folded_forward_equals_burn_forward_with_trained_batch_norms() {
             config: config.clone(),
             provenance: Provenance::default(),
             weights_sha256: String::new(),
+            descriptor: None,
         };
         let mut detector = UsipDetector::from_parts(fpn, manifest, device.clone());
         // A batch of three clouds, so block boundaries fall between clouds too.

@@ -16,6 +16,7 @@ mod sim_compare;
 mod simulate;
 mod soak;
 mod train;
+mod train_descriptor;
 mod wire;
 
 use clap::{Parser, Subcommand};
@@ -32,6 +33,7 @@ pub struct Cli {
 pub enum Command {
     Detect(detect::DetectArgs),
     Train(train::TrainArgs),
+    TrainDescriptor(train_descriptor::TrainDescriptorArgs),
     Bench(bench::BenchArgs),
     /// Stream many scans to `usip serve` replicas: balanced, retried, resumable, shardable.
     Client(client::ClientArgs),
@@ -58,6 +60,7 @@ impl Command {
         match self {
             Command::Detect(a) => a.run(),
             Command::Train(a) => a.run(),
+            Command::TrainDescriptor(a) => a.run(),
             Command::Bench(a) => a.run(),
             Command::Client(a) => a.run(),
             Command::Probe(a) => a.run(),

@@ -25,6 +25,11 @@ pub trait Detector: Send + Sync {
     fn detect(&self, cloud: &PointCloud, options: &DetectOptions)
     -> Result<Keypoints, DetectError>;
 
+    /// The learned descriptor the detector's model ships, if any (classical detectors: none).
+    fn learned_descriptor(&self) -> Option<&crate::descriptor::LearnedDescriptor> {
+        None
+    }
+
     /// One result per cloud, in order; one bad cloud does not fail the rest.
     fn detect_batch(
         &self,

@@ -1,3 +1,4 @@
+use std::sync::Arc;
 use std::time::Instant;
 
 use burn::tensor::Device;
@@ -6,6 +7,7 @@ use rand_pcg::Pcg64Mcg;
 use rayon::prelude::*;
 
 use crate::cloud::PointCloud;
+use crate::descriptor::LearnedDescriptor;
 use crate::geometry::greedy_nms;
 use crate::inference::{FoldedFpn, Matmul};
 use crate::model::{
@@ -34,6 +36,8 @@ pub struct UsipDetector {
     tile_difference: Option<f32>,
     manifest: ModelManifest,
     device: Device,
+    /// The model folder's learned descriptor, when it ships one.
+    descriptor: Option<Arc<LearnedDescriptor>>,
 }
 
 impl UsipDetector {
@@ -46,7 +50,10 @@ impl UsipDetector {
     pub fn load_with(dir: &std::path::Path, matmul: Matmul) -> Result<Self, ModelError> {
         let device = Device::default();
         let (fpn, manifest) = ModelFiles::new(dir).load(&device)?;
-        Ok(Self::from_parts_with(fpn, manifest, device, matmul))
+        let descriptor = crate::descriptor::load_descriptor(dir, &manifest)?;
+        let mut detector = Self::from_parts_with(fpn, manifest, device, matmul);
+        detector.descriptor = descriptor.map(Arc::new);
+        Ok(detector)
     }
 
     /// A randomly initialised network (tests, benchmarks); the seed fixes the weights.
@@ -66,6 +73,7 @@ impl UsipDetector {
             config,
             provenance: Provenance::default(),
             weights_sha256: String::new(),
+            descriptor: None,
         };
         Self::from_parts_with(fpn, manifest, device, matmul)
     }
@@ -88,6 +96,7 @@ impl UsipDetector {
             fpn,
             manifest,
             device,
+            descriptor: None,
         };
         detector.set_matmul(matmul);
         detector
@@ -135,6 +144,16 @@ impl UsipDetector {
     /// Layers of the CPU path whose products run on AMX tiles (0: all f32).
     pub fn tiled_layers(&self) -> usize {
         self.folded.tiled_layers
+    }
+
+    /// The learned descriptor shipped with the model, if any.
+    pub fn learned_descriptor(&self) -> Option<&LearnedDescriptor> {
+        self.descriptor.as_deref()
+    }
+
+    /// Sets (or removes) the learned descriptor, as `usip train-descriptor` does while training.
+    pub fn set_learned_descriptor(&mut self, descriptor: Option<Arc<LearnedDescriptor>>) {
+        self.descriptor = descriptor;
     }
 
     pub fn manifest(&self) -> &ModelManifest {
@@ -253,11 +272,13 @@ pub fn describe_keypoints(
     kind: DescriptorKind,
     radius: f32,
     viewpoint: [f32; 3],
+    learned: Option<&LearnedDescriptor>,
 ) -> Result<(), DetectError> {
     let t = Instant::now();
     let support = SupportCloud::new(voxels, viewpoint);
     let at: Vec<[f32; 3]> = keypoints.points.iter().map(|k| k.position).collect();
-    let descriptors = describe(&support, &at, kind, radius).map_err(DetectError::Describe)?;
+    let descriptors =
+        describe(&support, &at, kind, radius, learned).map_err(DetectError::Describe)?;
     keypoints.descriptors = Some(descriptors);
     keypoints.support = Some(std::sync::Arc::new(support));
     keypoints.timings.describe = t.elapsed().as_secs_f64();
@@ -285,6 +306,10 @@ fn read_f32(t: burn::tensor::Tensor<2>) -> Result<Vec<f32>, DetectError> {
 impl Detector for UsipDetector {
     fn name(&self) -> &str {
         "usip"
+    }
+
+    fn learned_descriptor(&self) -> Option<&LearnedDescriptor> {
+        self.descriptor.as_deref()
     }
 
     fn max_keypoints(&self) -> usize {
@@ -355,6 +380,7 @@ impl Detector for UsipDetector {
                         kind,
                         radius,
                         o.viewpoint_or_origin(),
+                        self.descriptor.as_deref(),
                     )?;
                 }
                 Ok(keypoints)

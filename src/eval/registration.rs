@@ -278,13 +278,25 @@ fn describe_pair<'a>(
     source: &'a Scan,
     target: &'a Scan,
     k: usize,
-    kind: DescriptorKind,
-    radius: f32,
+    (kind, radius): (DescriptorKind, f32),
+    learned: Option<&crate::descriptor::LearnedDescriptor>,
 ) -> Result<Described<'a>, EvalError> {
     let t = Instant::now();
     let k = [k.min(source.keypoints.len()), k.min(target.keypoints.len())];
-    let sd = describe(&source.support, &source.keypoints[..k[0]], kind, radius)?;
-    let td = describe(&target.support, &target.keypoints[..k[1]], kind, radius)?;
+    let sd = describe(
+        &source.support,
+        &source.keypoints[..k[0]],
+        kind,
+        radius,
+        learned,
+    )?;
+    let td = describe(
+        &target.support,
+        &target.keypoints[..k[1]],
+        kind,
+        radius,
+        learned,
+    )?;
     Ok(Described {
         source,
         target,
@@ -387,7 +399,13 @@ pub fn evaluate_registration(
             for (e, &kind) in config.descriptors.iter().enumerate() {
                 let radius = config.radius.unwrap_or(kind.default_radius());
                 for (ki, &k) in config.keypoints.iter().enumerate() {
-                    let described = describe_pair(&source, &target, k, kind, radius)?;
+                    let described = describe_pair(
+                        &source,
+                        &target,
+                        k,
+                        (kind, radius),
+                        detector.learned_descriptor(),
+                    )?;
                     for (s, (_, settings)) in config.settings.iter().enumerate() {
                         let mut settings = *settings;
                         settings.ransac.seed = seed;

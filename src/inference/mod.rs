@@ -8,5 +8,7 @@ mod folded;
 mod rows;
 
 pub use amx::available as tiles_available;
-pub use dense::{Dense, DenseChain, Matmul};
+pub use dense::{Dense, DenseChain, Matmul, max_over_groups};
 pub use folded::FoldedFpn;
+pub use rows::bias_act;
+pub(crate) use rows::grown;

@@ -36,6 +36,9 @@ pub struct ModelManifest {
     pub provenance: Provenance,
     /// sha256 of the weights file, hex.
     pub weights_sha256: String,
+    /// The learned descriptor shipped beside the detector (`usip train-descriptor`), if any.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub descriptor: Option<crate::descriptor::DescriptorManifest>,
 }
 
 /// Why a model could not be loaded or saved.
@@ -114,6 +117,7 @@ impl ModelFiles {
             config: config.clone(),
             provenance,
             weights_sha256: hex::encode(Sha256::digest(bytes)),
+            descriptor: None,
         };
         let json = serde_json::to_vec_pretty(&manifest).expect("manifest serialises");
         write_atomic(&self.manifest_path(), &json)?;

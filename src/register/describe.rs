@@ -13,6 +13,7 @@ use serde::{Deserialize, Serialize};
 
 use super::error::RegisterError;
 use super::{fpfh, normals, shot};
+use crate::descriptor::LearnedDescriptor;
 
 /// Which descriptor a detection carries.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, clap::ValueEnum)]
@@ -22,6 +23,8 @@ pub enum DescriptorKind {
     Fpfh,
     /// Signatures of Histograms of Orientations (Tombari 2010), 352 bins, as PCL computes them.
     Shot,
+    /// The model's learned descriptor (docs/descriptor.md), 32 floats, L2-normalised.
+    Learned,
 }
 
 impl DescriptorKind {
@@ -29,6 +32,7 @@ impl DescriptorKind {
         match self {
             DescriptorKind::Fpfh => fpfh::FPFH_BINS,
             DescriptorKind::Shot => shot::SHOT_DIM,
+            DescriptorKind::Learned => crate::descriptor::DESCRIPTOR_DIM,
         }
     }
 
@@ -36,6 +40,7 @@ impl DescriptorKind {
         match self {
             DescriptorKind::Fpfh => "fpfh",
             DescriptorKind::Shot => "shot",
+            DescriptorKind::Learned => "learned",
         }
     }
 
@@ -45,6 +50,7 @@ impl DescriptorKind {
         match self {
             DescriptorKind::Fpfh => DEFAULT_FPFH_RADIUS,
             DescriptorKind::Shot => DEFAULT_SHOT_RADIUS,
+            DescriptorKind::Learned => crate::descriptor::DESCRIPTOR_RADIUS,
         }
     }
 }
@@ -131,6 +137,7 @@ pub fn describe(
     keypoints: &[[f32; 3]],
     kind: DescriptorKind,
     radius: f32,
+    learned: Option<&LearnedDescriptor>,
 ) -> Result<Descriptors, RegisterError> {
     check_radius(radius)?;
     let data = match kind {
@@ -157,6 +164,28 @@ pub fn describe(
                 .into_iter()
                 .flatten()
                 .collect()
+        }
+        DescriptorKind::Learned => {
+            let Some(net) = learned else {
+                return Err(RegisterError::Mismatch {
+                    field: "descriptor",
+                    detail: "this model ships no learned descriptor (fpfh and shot are served \
+                             by every model)"
+                        .into(),
+                });
+            };
+            // the network learned neighbourhoods of one size
+            if (radius - net.radius).abs() > 1e-6 {
+                return Err(RegisterError::Mismatch {
+                    field: "descriptor_radius",
+                    detail: format!(
+                        "{radius} m, but the learned descriptor was trained at {} m: leave it unset",
+                        net.radius
+                    ),
+                });
+            }
+            let tree = super::neighbours::CloudTree::new(&support.points);
+            net.describe(&tree, &support.normals, keypoints)
         }
     };
     Ok(Descriptors {
@@ -211,6 +240,7 @@ mod tests {
             &[on, [1.05, 0.5, -1.0]],
             DescriptorKind::Fpfh,
             1.0,
+            None,
         )
         .unwrap();
         assert_eq!((d.len(), d.dim), (2, 33));
@@ -227,7 +257,7 @@ mod tests {
     fn a_radius_outside_the_limit_is_refused_naming_the_field() {
         let support = SupportCloud::new(plane_with_box(), [0.0; 3]);
         for r in [0.0, -1.0, 5.5, f32::NAN] {
-            let e = describe(&support, &[[0.0; 3]], DescriptorKind::Fpfh, r).unwrap_err();
+            let e = describe(&support, &[[0.0; 3]], DescriptorKind::Fpfh, r, None).unwrap_err();
             assert!(e.to_string().contains("descriptor_radius"), "{e}");
         }
     }

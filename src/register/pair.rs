@@ -61,6 +61,9 @@ pub fn matches(
         SHOT_DIM => {
             super::matching::match_descriptors::<SHOT_DIM>(&source.rows(), &target.rows(), options)
         }
+        crate::descriptor::DESCRIPTOR_DIM => super::matching::match_descriptors::<
+            { crate::descriptor::DESCRIPTOR_DIM },
+        >(&source.rows(), &target.rows(), options),
         _ => Vec::new(),
     };
     pairs.into_iter().map(|c| (c.source, c.target)).collect()
