@@ -809,13 +809,19 @@ components:
         max_stream_in_flight: { type: integer }
     ModelInfo:
       type: object
-      required: [name, version, config, sha256, limits]
+      required: [name, version, config, sha256, limits, descriptors]
       properties:
         name: { type: string }
         version: { type: string }
         config: { type: object, description: The model configuration from its manifest }
         sha256: { type: string, description: SHA-256 of the weights, hex }
         limits: { $ref: "#/components/schemas/Limits" }
+        descriptors:
+          type: array
+          items: { type: string, enum: [fpfh, shot, learned] }
+          description: >-
+            The descriptors requests may ask of this model: fpfh and shot always, learned when
+            its folder ships one (else a request naming it is refused on descriptor)
     Health:
       type: object
       required: [status]

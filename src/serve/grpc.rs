@@ -175,6 +175,7 @@ fn model_to_proto(body: &super::json::ModelBody) -> pb::ModelInfo {
             max_concurrent: l.max_concurrent as u32,
             max_stream_in_flight: l.max_stream_in_flight as u32,
         }),
+        descriptors: body.descriptors.clone(),
     }
 }
 

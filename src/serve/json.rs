@@ -199,6 +199,9 @@ pub struct ModelBody {
     pub config: serde_json::Value,
     pub sha256: String,
     pub limits: LimitsBody,
+    /// The descriptors requests may ask of this model, by name.
+    #[serde(default)]
+    pub descriptors: Vec<String>,
 }
 
 impl ModelBody {
@@ -224,6 +227,7 @@ impl ModelBody {
                 max_concurrent: limits.max_concurrent,
                 max_stream_in_flight: limits.max_stream_in_flight,
             },
+            descriptors: model.descriptors.clone(),
         }
     }
 }

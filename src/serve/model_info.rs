@@ -2,6 +2,9 @@
 
 use serde::{Deserialize, Serialize};
 
+use crate::detect::Detector;
+use crate::register::DescriptorKind;
+
 /// The served model's identity and input limits, filled from its manifest at load time.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ModelInfo {
@@ -18,6 +21,21 @@ pub struct ModelInfo {
     /// Bytes of its weights: the size of the weights file it was loaded from; 0 = not from a file.
     #[serde(default)]
     pub memory_bytes: u64,
+    /// The descriptors requests may ask of it, by name (`fpfh`, `shot`, and `learned` when its
+    /// folder ships one): [`ModelInfo::descriptors_of`].
+    #[serde(default)]
+    pub descriptors: Vec<String>,
+}
+
+impl ModelInfo {
+    /// What `detector` serves: FPFH and SHOT always, its learned descriptor when it has one.
+    pub fn descriptors_of(detector: &dyn Detector) -> Vec<String> {
+        let mut kinds = vec![DescriptorKind::Fpfh, DescriptorKind::Shot];
+        if detector.learned_descriptor().is_some() {
+            kinds.push(DescriptorKind::Learned);
+        }
+        kinds.into_iter().map(|k| k.name().to_string()).collect()
+    }
 }
 
 #[cfg(test)]
@@ -31,6 +49,7 @@ impl ModelInfo {
             min_points,
             max_keypoints,
             memory_bytes: 0,
+            descriptors: vec!["fpfh".into(), "shot".into()],
         }
     }
 }

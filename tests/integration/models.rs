@@ -2,6 +2,7 @@
 //! model it names (the default when it names none), over gRPC and HTTP.
 
 use burn::tensor::Device;
+use usip::descriptor::{DESCRIPTOR_RADIUS, DescriptorNet, save_descriptor};
 use usip::detect::DetectOptions;
 use usip::model::{Fpn, FpnConfig, ModelFiles, Provenance};
 use usip::serve::json;
@@ -11,28 +12,44 @@ use super::harness::{ServerProcess, repo};
 use super::scans::{self, request};
 
 /// `dir/shipped` (a copy of the shipped model: `--models` skips links, which alias a model)
-/// and `dir/tiny` (a random tiny network saved as `usip train` saves one), so the two answer
-/// differently.
+/// and `dir/tiny` ([`tiny_model`]), so the two answer differently.
 fn model_dir(dir: &std::path::Path) {
     let shipped = dir.join("shipped");
     std::fs::create_dir(&shipped).unwrap();
     for file in ["manifest.json", "weights.bpk"] {
         std::fs::copy(repo().join("models/default").join(file), shipped.join(file)).unwrap();
     }
+    tiny_model(dir);
+    // a folder without a manifest is no model
+    std::fs::create_dir(dir.join("notes")).unwrap();
+}
+
+/// The version of [`tiny_model`]'s network.
+pub const TINY_VERSION: &str = "0.0.1-tiny";
+
+/// `dir/tiny`: a random tiny network (M = 64) saved as `usip train` saves one, with a random
+/// learned descriptor saved as `usip train-descriptor` adds one.
+pub fn tiny_model(dir: &std::path::Path) {
     let config = FpnConfig::tiny();
     let device = Device::flex();
     device.seed(3);
-    ModelFiles::new(dir.join("tiny"))
+    let tiny = dir.join("tiny");
+    ModelFiles::new(&tiny)
         .save(
             &Fpn::new(&config, &device),
             "tiny-test",
-            "0.0.1-tiny",
+            TINY_VERSION,
             &config,
             Provenance::default(),
         )
         .unwrap();
-    // a folder without a manifest is no model
-    std::fs::create_dir(dir.join("notes")).unwrap();
+    save_descriptor(
+        &tiny,
+        &DescriptorNet::new(&device),
+        DESCRIPTOR_RADIUS,
+        Provenance::default(),
+    )
+    .unwrap();
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -71,6 +88,33 @@ async fn models_dir_serves_each_model_by_name_over_both_transports() {
         .unwrap()
         .len();
     assert_eq!(list[0].memory_bytes, weights, "shipped: its weights file");
+    // the learned descriptor is listed where the folder ships one, on both transports
+    let plain = ["fpfh", "shot"].map(String::from).to_vec();
+    let learned = ["fpfh", "shot", "learned"].map(String::from).to_vec();
+    let descriptors: Vec<Vec<String>> = list
+        .iter()
+        .map(|m| m.info.clone().unwrap().descriptors)
+        .collect();
+    assert_eq!(descriptors, [plain.clone(), learned.clone(), plain.clone()]);
+    let http: json::ModelsBody = reqwest::get(server.http_url("/v1/models"))
+        .await
+        .unwrap()
+        .json()
+        .await
+        .unwrap();
+    let descriptors: Vec<&[String]> = http
+        .models
+        .iter()
+        .map(|m| m.model.descriptors.as_slice())
+        .collect();
+    assert_eq!(descriptors, [&plain[..], &learned[..], &plain[..]]);
+    let tiny: json::ModelBody = reqwest::get(server.http_url("/v1/model?name=tiny"))
+        .await
+        .unwrap()
+        .json()
+        .await
+        .unwrap();
+    assert_eq!(tiny.descriptors, learned);
     let scan = &scans::simulated(1).scans[0];
     let options = DetectOptions {
         keypoint_count: 16,
@@ -80,7 +124,7 @@ async fn models_dir_serves_each_model_by_name_over_both_transports() {
     for (model, version) in [
         ("", shipped_version.as_str()),
         ("shipped", shipped_version.as_str()),
-        ("tiny", "0.0.1-tiny"),
+        ("tiny", TINY_VERSION),
     ] {
         let r = client
             .detect(pb::DetectRequest {
@@ -130,7 +174,7 @@ async fn models_dir_serves_each_model_by_name_over_both_transports() {
         }),
         ..Default::default()
     };
-    for (model, version) in [("tiny", "0.0.1-tiny"), ("", shipped_version.as_str())] {
+    for (model, version) in [("tiny", TINY_VERSION), ("", shipped_version.as_str())] {
         let reply = client
             .register(pb::RegisterRequest {
                 source: Some(cloud()),
@@ -161,7 +205,7 @@ async fn models_dir_serves_each_model_by_name_over_both_transports() {
         .unwrap();
     assert_eq!(r["model_version"], "0.0.1-tiny", "{r}");
     // the candidates call, the odometry stream and the multipart register name theirs too
-    for (model, version) in [("tiny", "0.0.1-tiny"), ("", shipped_version.as_str())] {
+    for (model, version) in [("tiny", TINY_VERSION), ("", shipped_version.as_str())] {
         let reply = client
             .register_candidates(pb::RegisterCandidatesRequest {
                 source: Some(cloud()),

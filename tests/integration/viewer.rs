@@ -3,7 +3,8 @@
 //! server. It opens a real KITTI scan through the page's file input; the keypoints it draws are
 //! the ones a direct API call with the same options returns, the classical detector beside USIP
 //! too; the canvas is not blank; the API key and TLS paths work; a second scan registers onto
-//! the first with its inlier matches drawn. Skips with the reason where Chromium is missing.
+//! the first with its inlier matches drawn; with two models served, the page offers both and
+//! runs the one picked. Skips with the reason where Chromium is missing.
 
 use std::io::{BufRead, BufReader, Read, Write};
 use std::net::SocketAddr;
@@ -490,6 +491,11 @@ async fn the_viewer_draws_a_real_scans_keypoints_behind_the_api_key() {
     );
     assert_eq!(state["renderer"], "webgl", "{state}");
     assert_eq!(state["webgl"], json!(true), "{state}");
+    // one model served: no choice to offer
+    let hidden = browser
+        .js("return document.getElementById('model-field').hidden;")
+        .await;
+    assert_eq!(hidden, json!(true), "the model selector with one model");
 
     // Without the key: the scan opens, and the page shows the server's 401.
     browser.type_into("#file", &scan.to_string_lossy()).await;
@@ -787,6 +793,122 @@ fn ascii_pcd(scan: &Path) -> String {
         s.push_str(&format!("{} {} {}\n", f(&r[0..]), f(&r[4..]), f(&r[8..])));
     }
     s
+}
+
+/// Two models served (`--models` with a tiny network beside the shipped `--model`): the page
+/// offers both in the server's order with the default chosen, and its detections and
+/// registrations run on the model picked (the answers' model_version, and the keypoints a
+/// direct call naming that model returns).
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_viewer_offers_the_served_models_and_runs_the_chosen_one() {
+    let Some(((chromium, chromedriver), [scan, next])) = prerequisites() else {
+        return;
+    };
+    let dir = tempfile::tempdir().unwrap();
+    super::models::tiny_model(dir.path());
+    let server = ServerProcess::start(&["--models", dir.path().to_str().unwrap()]).await;
+    let base = format!("http://{}", server.http_addr);
+    let http = reqwest::Client::new();
+    let served: Value = http
+        .get(format!("{base}/v1/models"))
+        .send()
+        .await
+        .unwrap()
+        .json()
+        .await
+        .unwrap();
+    let names: Vec<&str> = served["models"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|m| m["name"].as_str().unwrap())
+        .collect();
+    assert_eq!(names, ["tiny", "usip-kitti-sim"]);
+    let shipped = served["models"][1]["version"].as_str().unwrap().to_string();
+
+    let browser = Browser::start(&chromium, &chromedriver, &[]).await;
+    browser.goto(&format!("{base}/")).await;
+    browser.wait_for("ready", "s.ready").await;
+    let selector = browser
+        .js("const s = document.getElementById('model');
+             return { hidden: document.getElementById('model-field').hidden, chosen: s.value,
+                      options: [...s.options].map((o) => o.value) };")
+        .await;
+    assert_eq!(
+        selector,
+        json!({"hidden": false, "chosen": "usip-kitti-sim", "options": ["tiny", "usip-kitti-sim"]}),
+        "the selector offers both, the default chosen"
+    );
+    let line = browser
+        .js("return document.getElementById('model-line').textContent;")
+        .await;
+    assert!(
+        line.as_str().unwrap().contains("descriptors fpfh, shot"),
+        "{line}"
+    );
+
+    // tiny picked, then a scan opened: its detection runs on tiny, within tiny's M of 64
+    browser
+        .js("const s = document.getElementById('model'); s.value = 'tiny'; s.dispatchEvent(new Event('change'));")
+        .await;
+    let line = browser
+        .js("return document.getElementById('model-line').textContent;")
+        .await;
+    assert!(
+        line.as_str()
+            .unwrap()
+            .contains("descriptors fpfh, shot, learned"),
+        "{line}"
+    );
+    browser.type_into("#file", &scan.to_string_lossy()).await;
+    let state = browser
+        .wait_for("tiny's keypoints", "!s.busy && s.keypointsDrawn > 0")
+        .await;
+    assert!(state["lastError"].is_null(), "{state}");
+    assert_eq!(state["usip"]["modelVersion"], super::models::TINY_VERSION);
+    let direct = direct_detect(
+        &http,
+        &base,
+        "keypoints=64&nms_radius=0&model=tiny",
+        &scan,
+        None,
+    )
+    .await;
+    assert_eq!(state["keypointsDrawn"], count(&direct), "{state}");
+    assert_first_keypoint(&state["usip"], &direct, "tiny");
+
+    // a second scan registers on tiny too
+    browser.type_into("#file2", &next.to_string_lossy()).await;
+    let state = browser
+        .wait_for(
+            "the registration on tiny",
+            "!s.busy && (s.registration || s.lastError)",
+        )
+        .await;
+    assert!(state["lastError"].is_null(), "{state}");
+    assert_eq!(
+        state["registration"]["modelVersion"],
+        super::models::TINY_VERSION
+    );
+
+    // back to the default: the next detection runs on it
+    browser
+        .js("const s = document.getElementById('model'); s.value = 'usip-kitti-sim'; s.dispatchEvent(new Event('change'));")
+        .await;
+    browser.click("#run").await;
+    let state = browser
+        .wait_for(
+            "the default model's keypoints",
+            &format!("!s.busy && s.usip && s.usip.modelVersion === {shipped:?}"),
+        )
+        .await;
+    let direct = direct_detect(&http, &base, "keypoints=64&nms_radius=0", &scan, None).await;
+    assert_first_keypoint(&state["usip"], &direct, "the default model");
+    assert_eq!(
+        state["problems"],
+        json!([]),
+        "script errors or CSP refusals"
+    );
 }
 
 /// `detector=` (no browser needed): each classical detector answers exactly k keypoints on a

@@ -907,3 +907,130 @@ async fn a_duplicate_name_or_an_unknown_default_refuses_to_start() {
         "models: --default-model \"b\" is not among the served models (a)"
     );
 }
+
+/// A random tiny USIP detector, described as `usip serve` describes a loaded one; with a learned
+/// descriptor (random weights, 2 m radius) when `learned`.
+fn usip_model(name: &str, learned: bool) -> (Arc<dyn Detector>, ModelInfo) {
+    use crate::descriptor::{DescriptorNet, LearnedDescriptor};
+    use crate::detect::UsipDetector;
+    let mut detector = UsipDetector::random(crate::model::FpnConfig::tiny(), 3);
+    if learned {
+        let device = burn::tensor::Device::default();
+        let net = LearnedDescriptor::from_net(&DescriptorNet::new(&device), 2.0);
+        detector.set_learned_descriptor(Some(Arc::new(net)));
+    }
+    let info = ModelInfo {
+        name: name.into(),
+        version: "0.0.1".into(),
+        config: serde_json::to_value(detector.config()).unwrap(),
+        sha256: detector.manifest().weights_sha256.clone(),
+        min_points: detector.min_points(),
+        max_keypoints: detector.max_keypoints(),
+        memory_bytes: 0,
+        descriptors: ModelInfo::descriptors_of(&detector),
+    };
+    (Arc::new(detector), info)
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn each_model_lists_the_descriptors_it_serves_and_serves_them() {
+    let mut server = Server::start_models(
+        &crate::serve::ServeConfig::local(),
+        vec![usip_model("learned", true), usip_model("plain", false)],
+        Some("plain"),
+    )
+    .await
+    .expect("server starts");
+    server.wait_ready().await.expect("both models warm up");
+    let http = reqwest::Client::new();
+    let url = |path: &str| format!("http://{}{path}", server.http_addr);
+    let channel = Channel::from_shared(format!("http://{}", server.grpc_addr))
+        .unwrap()
+        .connect()
+        .await
+        .unwrap();
+    let mut c = KeypointDetectorClient::new(channel);
+    let with = ["fpfh", "shot", "learned"].map(String::from).to_vec();
+    let without = ["fpfh", "shot"].map(String::from).to_vec();
+    let listed: Vec<(String, Vec<String>)> = c
+        .list_models(pb::ListModelsRequest {})
+        .await
+        .unwrap()
+        .into_inner()
+        .models
+        .into_iter()
+        .map(|m| {
+            let info = m.info.unwrap();
+            (info.name, info.descriptors)
+        })
+        .collect();
+    assert_eq!(
+        listed,
+        [
+            ("learned".to_string(), with.clone()),
+            ("plain".to_string(), without.clone())
+        ]
+    );
+    let models: json::ModelsBody = http
+        .get(url("/v1/models"))
+        .send()
+        .await
+        .unwrap()
+        .json()
+        .await
+        .unwrap();
+    let listed: Vec<(&str, &[String])> = models
+        .models
+        .iter()
+        .map(|m| (m.model.name.as_str(), m.model.descriptors.as_slice()))
+        .collect();
+    assert_eq!(
+        listed,
+        [("learned", with.as_slice()), ("plain", without.as_slice())]
+    );
+    for (name, want) in [(None, &without), (Some("learned"), &with)] {
+        let m = c
+            .get_model(pb::GetModelRequest {
+                name: name.map(str::to_string),
+            })
+            .await
+            .unwrap()
+            .into_inner();
+        assert_eq!(&m.descriptors, want, "GetModel {name:?}");
+        let path = name.map_or("/v1/model".to_string(), |n| format!("/v1/model?name={n}"));
+        let m: json::ModelBody = http
+            .get(url(&path))
+            .send()
+            .await
+            .unwrap()
+            .json()
+            .await
+            .unwrap();
+        assert_eq!(&m.descriptors, want, "{path}");
+    }
+    // the lists tell what a request gets: the learned descriptor on one model, a refusal on the other
+    let cl = cloud(2000, 41);
+    let learned = pb::DetectOptions {
+        keypoint_count: Some(16),
+        descriptor: pb::Descriptor::Learned as i32,
+        ..Default::default()
+    };
+    let d = c
+        .detect(named("learned", request("l", &cl, Some(learned))))
+        .await
+        .unwrap()
+        .into_inner();
+    let descriptors = d.descriptors.expect("the learned descriptor");
+    assert_eq!(descriptors.dim, 32);
+    let s = c
+        .detect(named("plain", request("p", &cl, Some(learned))))
+        .await
+        .unwrap_err();
+    assert_eq!(s.code(), tonic::Code::InvalidArgument);
+    assert!(
+        s.message()
+            .starts_with("options: descriptor: this model ships no learned descriptor"),
+        "{}",
+        s.message()
+    );
+}

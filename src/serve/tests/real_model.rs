@@ -46,6 +46,7 @@ async fn usip_network_batched_equals_single_and_in_process() {
         min_points: detector.min_points(),
         max_keypoints: detector.max_keypoints(),
         memory_bytes: 0,
+        descriptors: ModelInfo::descriptors_of(detector.as_ref()),
     };
     let mut config = ServeConfig::local();
     config.batching.max_queue_delay_us = 300_000;

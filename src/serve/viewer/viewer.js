@@ -221,7 +221,21 @@ function setStatus(text, kind) {
   s.className = `status ${kind || ''}`;
 }
 
-/// The served model(s): `/v1/models` where the server has a catalogue, else `/v1/model`.
+function describeModel(m, count) {
+  $('model-line').textContent = `model: ${m.name} · ${m.version}`
+    + (count > 1 ? ` (of ${count} served)` : '')
+    + (m.descriptors && m.descriptors.length ? ` · descriptors ${m.descriptors.join(', ')}` : '');
+  if (m.limits) {
+    // a smaller model would refuse the count (keypoint_count): keep it within this one's M
+    const k = $('keypoints');
+    k.max = m.limits.max_keypoints;
+    if (Number(k.value) > m.limits.max_keypoints) k.value = m.limits.max_keypoints;
+  }
+}
+
+/// The served model(s): `/v1/models` where the server has a catalogue, else `/v1/model`. The
+/// selector lists them in the server's (name) order with the default chosen, and shows only
+/// where there is a choice.
 async function loadModels() {
   const select = $('model');
   let models = [];
@@ -229,21 +243,22 @@ async function loadModels() {
     try {
       const { body } = await api('models', '/v1/models', { headers: headers({}) });
       const list = Array.isArray(body) ? body : (body && body.models) || [];
-      models = list.map((m) => ({ name: m.name, version: m.version, limits: m.limits, default: !!m.default }));
-      // the default model first: it is what a request naming none runs on
-      models.sort((a, b) => Number(b.default) - Number(a.default));
+      models = list.map((m) => ({
+        name: m.name, version: m.version, limits: m.limits, descriptors: m.descriptors, default: !!m.default,
+      }));
     } catch (e) {
       if (!(e instanceof ApiError) || e.status !== 404) throw e;
     }
     if (models.length === 0) {
       const { body } = await api('model', '/v1/model', { headers: headers({}) });
-      models = [{ name: body.name, version: body.version, limits: body.limits }];
+      models = [{ name: body.name, version: body.version, limits: body.limits, descriptors: body.descriptors, default: true }];
     }
-    state.model = models[0];
-    select.replaceChildren(...models.map((m) => new Option(`${m.name} ${m.version}`, m.name)));
-    $('model-line').textContent = `model: ${models[0].name} · ${models[0].version}`
-      + (models.length > 1 ? ` (+${models.length - 1} more)` : '');
-    if (models[0].limits) $('keypoints').max = models[0].limits.max_keypoints;
+    const chosen = models.find((m) => m.name === select.value) || models.find((m) => m.default) || models[0];
+    state.model = chosen;
+    select.replaceChildren(...models.map((m) => new Option(`${m.name} ${m.version}${m.default ? ' (default)' : ''}`, m.name)));
+    select.value = chosen.name;
+    $('model-field').hidden = models.length < 2;
+    describeModel(chosen, models.length);
   } catch (e) {
     $('model-line').textContent = e instanceof ApiError && e.status === 401
       ? 'model: the server wants an API key'
@@ -261,9 +276,14 @@ function detectParams() {
   if (sigma) p.set('sigma_threshold', sigma);
   const nms = $('nms').value.trim();
   if (nms) p.set('nms_radius', nms);
-  // only a server with a catalogue takes model=; a single model is the default
-  if ((state.models || []).length > 1 && $('model').value) p.set('model', $('model').value);
+  const model = chosenModel();
+  if (model) p.set('model', model);
   return p;
+}
+
+/// The model the selector names, or '' (the server's default) where it offers no choice.
+function chosenModel() {
+  return (state.models || []).length > 1 ? $('model').value : '';
 }
 
 async function detectWith(detector, params) {
@@ -309,12 +329,17 @@ async function register() {
   if (Number.isFinite(sigma)) options.sigma_threshold = sigma;
   const nms = parseFloat($('nms').value);
   if (Number.isFinite(nms)) options.nms_radius = nms;
+  // registration takes 256 keypoints unless told: fewer where the model has a smaller M
+  const limits = state.model && state.model.limits;
+  if (limits && limits.max_keypoints < 256) options.keypoints = limits.max_keypoints;
   const form = new FormData();
   // both clouds as x, y, z float32 records, whatever file they came from
   form.append('source', new Blob([new Float32Array(second.positions)]), second.name);
   form.append('target', new Blob([new Float32Array(cloud.positions)]), cloud.name);
   form.append('layout', 'xyz');
   form.append('options', JSON.stringify(options));
+  const model = chosenModel();
+  if (model) form.append('model', model);
   try {
     const { body, ms } = await api('register', '/v1/register', { method: 'POST', headers: headers({}), body: form });
     registration = { body, ms };
@@ -654,6 +679,7 @@ async function drawRegistration() {
     pairs: pairs.length,
     linesDrawn: lines,
     secondPoints: second.n,
+    modelVersion: r.model_version,
   };
 }
 
@@ -798,8 +824,7 @@ function wire() {
     const m = (state.models || []).find((x) => x.name === $('model').value);
     if (m) {
       state.model = m;
-      $('model-line').textContent = `model: ${m.name} · ${m.version}`;
-      if (m.limits) $('keypoints').max = m.limits.max_keypoints;
+      describeModel(m, state.models.length);
     }
   });
   $('view-toggle').addEventListener('click', () => setView(state.view === '3d' ? 'bird' : '3d'));

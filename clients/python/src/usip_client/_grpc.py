@@ -26,8 +26,9 @@ PUSHBACK_KEY = "grpc-retry-pushback-ms"
 MAX_PUSHBACK_S = 30.0
 
 _LAYOUTS = {"xyz": pb.LAYOUT_XYZ, "xyzi": pb.LAYOUT_XYZI}
-_DESCRIPTORS = {"fpfh": pb.DESCRIPTOR_FPFH, "shot": pb.DESCRIPTOR_SHOT}
-_DESCRIPTOR_NAMES = {pb.DESCRIPTOR_FPFH: "fpfh", pb.DESCRIPTOR_SHOT: "shot"}
+_DESCRIPTORS = {"fpfh": pb.DESCRIPTOR_FPFH, "shot": pb.DESCRIPTOR_SHOT,
+                "learned": pb.DESCRIPTOR_LEARNED}
+_DESCRIPTOR_NAMES = {v: k for k, v in _DESCRIPTORS.items()}
 _REFINES = {"icp": pb.REFINE_ICP, "none": pb.REFINE_NONE}
 
 
@@ -127,8 +128,10 @@ def detect_options(opts: Dict[str, Any]) -> pb.DetectOptions:
     return o
 
 
-def detect_request(id: str, layout: str, data: bytes, opts: Dict[str, Any]) -> pb.DetectRequest:
-    return pb.DetectRequest(id=id, cloud=cloud(layout, data), options=detect_options(opts))
+def detect_request(id: str, layout: str, data: bytes, opts: Dict[str, Any],
+                   model: str = "") -> pb.DetectRequest:
+    return pb.DetectRequest(id=id, cloud=cloud(layout, data), options=detect_options(opts),
+                            model=model)
 
 
 def register_options(opts: Dict[str, Any]) -> pb.RegisterOptions:
@@ -301,7 +304,8 @@ def model_info(m: pb.ModelInfo) -> ModelInfo:
     except ValueError:
         config = {"raw": m.config}
     limits = Limits(**{f.name: int(getattr(m.limits, f.name)) for f in pb.Limits.DESCRIPTOR.fields})
-    return ModelInfo(name=m.name, version=m.version, config=config, sha256=m.sha256, limits=limits)
+    return ModelInfo(name=m.name, version=m.version, config=config, sha256=m.sha256, limits=limits,
+                     descriptors=list(m.descriptors))
 
 
 # ---- transports ----
@@ -369,9 +373,10 @@ class GrpcTransport(_Base):
     def detect(self, request: pb.DetectRequest, timeout: Optional[float]) -> DetectResult:
         return detect_result(self._call(self.stub.Detect, request, timeout))
 
-    def detect_batch(self, requests: List[pb.DetectRequest], timeout: Optional[float]
-                     ) -> List[Union[DetectResult, UsipError]]:
-        r = self._call(self.stub.DetectBatch, pb.DetectBatchRequest(requests=requests), timeout)
+    def detect_batch(self, requests: List[pb.DetectRequest], timeout: Optional[float],
+                     model: str = "") -> List[Union[DetectResult, UsipError]]:
+        r = self._call(self.stub.DetectBatch,
+                       pb.DetectBatchRequest(requests=requests, model=model), timeout)
         return batch_results(r)
 
     def register(self, source: Tuple[str, bytes], target: Tuple[str, bytes],
@@ -381,8 +386,9 @@ class GrpcTransport(_Base):
                                      options=register_options(opts), model=model)
         return registration(self._call(self.stub.Register, request, timeout))
 
-    def model(self, timeout: Optional[float]) -> ModelInfo:
-        return model_info(self._call(self.stub.GetModel, pb.GetModelRequest(), timeout))
+    def model(self, timeout: Optional[float], name: str = "") -> ModelInfo:
+        request = pb.GetModelRequest(name=name) if name else pb.GetModelRequest()
+        return model_info(self._call(self.stub.GetModel, request, timeout))
 
     def register_features(self, request: pb.RegisterFeaturesRequest, timeout: Optional[float]
                           ) -> Registration:
@@ -431,10 +437,10 @@ class AsyncGrpcTransport(_Base):
     async def detect(self, request: pb.DetectRequest, timeout: Optional[float]) -> DetectResult:
         return detect_result(await self._call(self.stub.Detect, request, timeout))
 
-    async def detect_batch(self, requests: List[pb.DetectRequest], timeout: Optional[float]
-                           ) -> List[Union[DetectResult, UsipError]]:
-        r = await self._call(self.stub.DetectBatch, pb.DetectBatchRequest(requests=requests),
-                             timeout)
+    async def detect_batch(self, requests: List[pb.DetectRequest], timeout: Optional[float],
+                           model: str = "") -> List[Union[DetectResult, UsipError]]:
+        r = await self._call(self.stub.DetectBatch,
+                             pb.DetectBatchRequest(requests=requests, model=model), timeout)
         return batch_results(r)
 
     async def register(self, source: Tuple[str, bytes], target: Tuple[str, bytes],
@@ -444,8 +450,9 @@ class AsyncGrpcTransport(_Base):
                                      options=register_options(opts), model=model)
         return registration(await self._call(self.stub.Register, request, timeout))
 
-    async def model(self, timeout: Optional[float]) -> ModelInfo:
-        return model_info(await self._call(self.stub.GetModel, pb.GetModelRequest(), timeout))
+    async def model(self, timeout: Optional[float], name: str = "") -> ModelInfo:
+        request = pb.GetModelRequest(name=name) if name else pb.GetModelRequest()
+        return model_info(await self._call(self.stub.GetModel, request, timeout))
 
     async def register_features(self, request: pb.RegisterFeaturesRequest,
                                 timeout: Optional[float]) -> Registration:

@@ -145,7 +145,7 @@ def model_info(body: Mapping[str, Any]) -> ModelInfo:
     limits = Limits(**{k: int(body["limits"].get(k, 0)) for k in fields})
     return ModelInfo(name=str(body["name"]), version=str(body["version"]),
                      config=dict(body.get("config") or {}), sha256=str(body.get("sha256", "")),
-                     limits=limits)
+                     limits=limits, descriptors=[str(d) for d in body.get("descriptors") or []])
 
 
 class HttpTransport:
@@ -229,9 +229,10 @@ class HttpTransport:
     # ---- API ----
 
     def detect(self, layout: str, data: bytes, opts: Dict[str, Any], id: str,
-               timeout: Optional[float]) -> DetectResult:
+               timeout: Optional[float], model: str = "") -> DetectResult:
+        params = query(opts, layout) + ([("model", model)] if model else [])
         body = self.request("POST", "/v1/detect", body=data, content_type="application/octet-stream",
-                            params=query(opts, layout), timeout=timeout)
+                            params=params, timeout=timeout)
         result = detect_result(body)
         result.id = result.id or id
         return result
@@ -243,9 +244,11 @@ class HttpTransport:
         return json.dumps({"id": id, "points": points, "options": opts},
                           separators=(",", ":")).encode()
 
-    def detect_batch(self, items: List[bytes], timeout: Optional[float]
+    def detect_batch(self, items: List[bytes], timeout: Optional[float], model: str = ""
                      ) -> List[Union[DetectResult, UsipError]]:
-        body = b'{"requests":[' + b",".join(items) + b"]}"
+        # the batch's model rules its items (which name none)
+        named = b',"model":' + json.dumps(model).encode() if model else b""
+        body = b'{"requests":[' + b",".join(items) + b"]" + named + b"}"
         answer = self.request("POST", "/v1/detect/batch", body=body,
                               content_type="application/json", timeout=timeout)
         out: List[Union[DetectResult, UsipError]] = []
@@ -279,8 +282,9 @@ class HttpTransport:
                               timeout=timeout)
         return registration(answer)
 
-    def model(self, timeout: Optional[float]) -> ModelInfo:
-        return model_info(self.request("GET", "/v1/model", timeout=timeout))
+    def model(self, timeout: Optional[float], name: str = "") -> ModelInfo:
+        params = [("name", name)] if name else None
+        return model_info(self.request("GET", "/v1/model", params=params, timeout=timeout))
 
     def close(self) -> None:
         pass

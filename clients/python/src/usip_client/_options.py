@@ -6,7 +6,7 @@ from typing import Any, Dict, List, Optional, Tuple
 
 import numpy as np
 
-DESCRIPTORS = ("fpfh", "shot")
+DESCRIPTORS = ("fpfh", "shot", "learned")
 REFINES = ("icp", "none")
 
 # RegisterOptions of the JSON API (src/serve/register.rs RegisterOptionsBody), and their kinds.

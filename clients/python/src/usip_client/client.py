@@ -134,12 +134,12 @@ class _Common:
                 "use a client with transport='grpc' on the server's gRPC port")
 
     def _detect_stream_requests(self, clouds: Any, ids: Optional[Iterable[str]],
-                                opts: Dict[str, Any]) -> _grpc.Requests:
+                                opts: Dict[str, Any], model: str = "") -> _grpc.Requests:
         names = None if ids is None else iter(ids)
 
         def build(i: int, cloud: CloudLike) -> Any:
             layout, data = _cloud.encode(cloud)
-            return _grpc.detect_request(_stream_id(names, i), layout, data, opts)
+            return _grpc.detect_request(_stream_id(names, i), layout, data, opts, model)
 
         return _grpc.Requests(clouds, build)
 
@@ -226,9 +226,10 @@ class Client(_Common):
     def __exit__(self, *exc: Any) -> None:
         self.close()
 
-    def model(self, *, timeout: Optional[float] = None) -> ModelInfo:
-        """The served model and the server's limits."""
-        info = self._t.model(self._timeout(timeout))
+    def model(self, name: str = "", *, timeout: Optional[float] = None) -> ModelInfo:
+        """A served model (`name`, "" = the server's default), the descriptors it serves and
+        the server's limits."""
+        info = self._t.model(self._timeout(timeout), name)
         self._limits = info.limits
         return info
 
@@ -237,29 +238,32 @@ class Client(_Common):
                seed: Optional[int] = None, descriptor: Optional[str] = None, *,
                descriptor_radius: Optional[float] = None,
                viewpoint: Optional[Sequence[float]] = None, id: str = "",
-               timeout: Optional[float] = None) -> DetectResult:
+               model: str = "", timeout: Optional[float] = None) -> DetectResult:
         """Keypoints of one cloud: an (N, 3) / (N, 4) float array, or a KITTI `.bin` path/bytes.
 
         keypoints: 1..=max_keypoints (server default 128); sigma_threshold: keep sigma below it;
         nms_radius: metres (0 off); seed: equal inputs and seeds give equal keypoints;
-        descriptor: None, "fpfh" or "shot" (descriptor_radius in metres, default 1.5);
-        viewpoint: the sensor's (x, y, z) in the cloud's frame, which normals face (default the
-        origin).
+        descriptor: None, "fpfh", "shot" or "learned" (a model that ships one: `model().
+        descriptors`; descriptor_radius in metres, default 1.5); viewpoint: the sensor's
+        (x, y, z) in the cloud's frame, which normals face (default the origin); model: the
+        served model that detects ("" = the server's default; an unknown name raises NOT_FOUND
+        `unknown_model`).
         """
         opts = _options.detect_options(keypoints, sigma_threshold, nms_radius, seed, descriptor,
                                        descriptor_radius, viewpoint)
         layout, data = _cloud.encode(cloud)
         t = self._timeout(timeout)
         if self.transport == "grpc":
-            return self._t.detect(_grpc.detect_request(id, layout, data, opts), t)
-        return self._t.detect(layout, data, opts, id, t)
+            return self._t.detect(_grpc.detect_request(id, layout, data, opts, model), t)
+        return self._t.detect(layout, data, opts, id, t, model)
 
     def detect_many(self, clouds: Iterable[CloudLike], keypoints: Optional[int] = None,
                     sigma_threshold: Optional[float] = None, nms_radius: Optional[float] = None,
                     seed: Optional[int] = None, descriptor: Optional[str] = None, *,
                     descriptor_radius: Optional[float] = None,
                     viewpoint: Optional[Sequence[float]] = None, ids: Optional[Sequence[str]] = None,
-                    errors: Errors = "raise", timeout: Optional[float] = None) -> List[Any]:
+                    errors: Errors = "raise", model: str = "",
+                    timeout: Optional[float] = None) -> List[Any]:
         """Keypoints of several clouds with the same options, in input order, by DetectBatch
         (HTTP: POST /v1/detect/batch, which takes x, y, z: intensities are not sent), split into
         as many requests as the server's max_batch and max_body_bytes need (`timeout` is each
@@ -267,7 +271,8 @@ class Client(_Common):
 
         One bad cloud does not fail the others: with errors="raise" (default) the first failed
         item raises its UsipError (`.index` is its position); with errors="return" the list
-        holds a UsipError in that item's place. Request-level failures always raise.
+        holds a UsipError in that item's place. Request-level failures always raise. `model`
+        detects every cloud, as in `detect`.
         """
         _check_errors(errors)
         opts = _options.detect_options(keypoints, sigma_threshold, nms_radius, seed, descriptor,
@@ -279,7 +284,7 @@ class Client(_Common):
         limits = self._limits or self.model(timeout=t).limits
         out: List[Optional[Outcome]] = [None] * len(items)
         for chunk in self._chunks(sizes, limits):
-            self._merge(chunk, self._t.detect_batch([items[i] for i in chunk], t), out)
+            self._merge(chunk, self._t.detect_batch([items[i] for i in chunk], t, model), out)
         return _settle([r for r in out if r is not None], errors)
 
     def register(self, source: CloudLike, target: CloudLike, *, id: str = "",
@@ -289,7 +294,7 @@ class Client(_Common):
         matched, RANSAC, point-to-plane ICP), both detected by the served `model` ("" = the
         server's default; an unknown name raises NOT_FOUND `unknown_model`). Options (all
         optional): keypoints (default 256), sigma_threshold, nms_radius, seed, descriptor
-        ("fpfh" default, "shot"), descriptor_radius, inlier_threshold, max_iterations,
+        ("fpfh" default, "shot", "learned"), descriptor_radius, inlier_threshold, max_iterations,
         confidence, mutual, ratio, refine ("icp" / "none"), yaw_only, prior (4x4),
         prior_max_translation, prior_max_rotation_deg, viewpoint (x, y, z).
         """
@@ -303,7 +308,7 @@ class Client(_Common):
                       descriptor_radius: Optional[float] = None,
                       viewpoint: Optional[Sequence[float]] = None,
                       ids: Optional[Iterable[str]] = None, errors: Errors = "raise",
-                      timeout: Optional[float] = None) -> Iterator[Outcome]:
+                      model: str = "", timeout: Optional[float] = None) -> Iterator[Outcome]:
         """Keypoints of a sequence of clouds over one DetectStream (gRPC only): an iterator of
         `DetectResult`, one per cloud in order, each as soon as the server answers it, while
         `clouds` (any iterable, read as the server takes them: at most max_stream_in_flight
@@ -313,13 +318,14 @@ class Client(_Common):
         server refuses does not end the stream: with errors="raise" its UsipError (`.index`)
         is raised there, with errors="return" it is yielded in its place. A cloud that cannot
         be sent (a bad array) ends the stream after the answers before it, then raises.
-        Stopping the iteration early cancels the stream.
+        Stopping the iteration early cancels the stream. `model` detects every cloud, as in
+        `detect`.
         """
         self._grpc_only("detect_stream", "DetectStream")
         _check_errors(errors)
         opts = _options.detect_options(keypoints, sigma_threshold, nms_radius, seed, descriptor,
                                        descriptor_radius, viewpoint)
-        requests = self._detect_stream_requests(clouds, ids, opts)
+        requests = self._detect_stream_requests(clouds, ids, opts, model)
         answers = self._t.stream("DetectStream", requests, self._timeout(timeout))
         return _settle_stream(answers, _grpc.stream_outcome, errors)
 
@@ -408,8 +414,8 @@ class AsyncClient(_Common):
     async def __aexit__(self, *exc: Any) -> None:
         await self.close()
 
-    async def model(self, *, timeout: Optional[float] = None) -> ModelInfo:
-        info = await self._run("model", self._timeout(timeout))
+    async def model(self, name: str = "", *, timeout: Optional[float] = None) -> ModelInfo:
+        info = await self._run("model", self._timeout(timeout), name)
         self._limits = info.limits
         return info
 
@@ -418,14 +424,14 @@ class AsyncClient(_Common):
                      seed: Optional[int] = None, descriptor: Optional[str] = None, *,
                      descriptor_radius: Optional[float] = None,
                      viewpoint: Optional[Sequence[float]] = None, id: str = "",
-                     timeout: Optional[float] = None) -> DetectResult:
+                     model: str = "", timeout: Optional[float] = None) -> DetectResult:
         opts = _options.detect_options(keypoints, sigma_threshold, nms_radius, seed, descriptor,
                                        descriptor_radius, viewpoint)
         layout, data = _cloud.encode(cloud)
         t = self._timeout(timeout)
         if self.transport == "grpc":
-            return await self._t.detect(_grpc.detect_request(id, layout, data, opts), t)
-        return await self._run("detect", layout, data, opts, id, t)
+            return await self._t.detect(_grpc.detect_request(id, layout, data, opts, model), t)
+        return await self._run("detect", layout, data, opts, id, t, model)
 
     async def detect_many(self, clouds: Iterable[CloudLike], keypoints: Optional[int] = None,
                           sigma_threshold: Optional[float] = None,
@@ -434,7 +440,7 @@ class AsyncClient(_Common):
                           descriptor_radius: Optional[float] = None,
                           viewpoint: Optional[Sequence[float]] = None,
                           ids: Optional[Sequence[str]] = None, errors: Errors = "raise",
-                          timeout: Optional[float] = None) -> List[Any]:
+                          model: str = "", timeout: Optional[float] = None) -> List[Any]:
         _check_errors(errors)
         opts = _options.detect_options(keypoints, sigma_threshold, nms_radius, seed, descriptor,
                                        descriptor_radius, viewpoint)
@@ -445,7 +451,7 @@ class AsyncClient(_Common):
         limits = self._limits or (await self.model(timeout=t)).limits
         out: List[Optional[Outcome]] = [None] * len(items)
         for chunk in self._chunks(sizes, limits):
-            got = await self._run("detect_batch", [items[i] for i in chunk], t)
+            got = await self._run("detect_batch", [items[i] for i in chunk], t, model)
             self._merge(chunk, got, out)
         return _settle([r for r in out if r is not None], errors)
 
@@ -463,14 +469,14 @@ class AsyncClient(_Common):
                       descriptor_radius: Optional[float] = None,
                       viewpoint: Optional[Sequence[float]] = None,
                       ids: Optional[Iterable[str]] = None, errors: Errors = "raise",
-                      timeout: Optional[float] = None) -> AsyncIterator[Outcome]:
+                      model: str = "", timeout: Optional[float] = None) -> AsyncIterator[Outcome]:
         """`Client.detect_stream` as an async iterator (`async for r in a.detect_stream(...)`);
         `clouds` may be an async iterable too."""
         self._grpc_only("detect_stream", "DetectStream")
         _check_errors(errors)
         opts = _options.detect_options(keypoints, sigma_threshold, nms_radius, seed, descriptor,
                                        descriptor_radius, viewpoint)
-        requests = self._detect_stream_requests(clouds, ids, opts)
+        requests = self._detect_stream_requests(clouds, ids, opts, model)
         answers = self._t.stream("DetectStream", requests, self._timeout(timeout))
         return _settle_async_stream(answers, _grpc.stream_outcome, errors)
 

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any, Iterator, List, Optional
 
 import numpy as np
@@ -127,6 +127,8 @@ class ModelInfo:
     #: SHA-256 of the weights, hex.
     sha256: str
     limits: Limits
+    #: The descriptors it serves by name: "fpfh", "shot", and "learned" when it ships one.
+    descriptors: List[str] = field(default_factory=list)
 
 
 @dataclass(eq=False)

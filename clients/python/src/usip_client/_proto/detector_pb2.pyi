@@ -268,18 +268,20 @@ class Limits(_message.Message):
     def __init__(self, max_points: _Optional[int] = ..., min_points: _Optional[int] = ..., max_keypoints: _Optional[int] = ..., max_batch: _Optional[int] = ..., max_batch_clouds: _Optional[int] = ..., max_batch_points: _Optional[int] = ..., max_body_bytes: _Optional[int] = ..., max_concurrent: _Optional[int] = ..., max_stream_in_flight: _Optional[int] = ...) -> None: ...
 
 class ModelInfo(_message.Message):
-    __slots__ = ("name", "version", "config", "sha256", "limits")
+    __slots__ = ("name", "version", "config", "sha256", "limits", "descriptors")
     NAME_FIELD_NUMBER: _ClassVar[int]
     VERSION_FIELD_NUMBER: _ClassVar[int]
     CONFIG_FIELD_NUMBER: _ClassVar[int]
     SHA256_FIELD_NUMBER: _ClassVar[int]
     LIMITS_FIELD_NUMBER: _ClassVar[int]
+    DESCRIPTORS_FIELD_NUMBER: _ClassVar[int]
     name: str
     version: str
     config: str
     sha256: str
     limits: Limits
-    def __init__(self, name: _Optional[str] = ..., version: _Optional[str] = ..., config: _Optional[str] = ..., sha256: _Optional[str] = ..., limits: _Optional[_Union[Limits, _Mapping]] = ...) -> None: ...
+    descriptors: _containers.RepeatedScalarFieldContainer[str]
+    def __init__(self, name: _Optional[str] = ..., version: _Optional[str] = ..., config: _Optional[str] = ..., sha256: _Optional[str] = ..., limits: _Optional[_Union[Limits, _Mapping]] = ..., descriptors: _Optional[_Iterable[str]] = ...) -> None: ...
 
 class Pose(_message.Message):
     __slots__ = ("matrix",)
