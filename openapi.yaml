@@ -65,7 +65,7 @@ paths:
           schema: { type: string, enum: [xyz, xyzi], default: xyzi }
         - name: descriptor
           in: query
-          description: A descriptor at every keypoint, on the 0.2 m voxel cloud (fpfh 33 floats, shot 352). Binary bodies only.
+          description: A descriptor at every keypoint, on the 0.2 m voxel cloud (fpfh 33 floats, shot 352, learned 32). Binary bodies only.
           schema: { type: string, enum: [fpfh, shot, learned] }
         - name: descriptor_radius
           in: query
@@ -702,8 +702,8 @@ components:
         sigma_threshold: { type: number, nullable: true, exclusiveMinimum: true, minimum: 0, maximum: 3.4028234663852886e+38 }
         nms_radius: { type: number, nullable: true, minimum: 0, maximum: 3.4028234663852886e+38, default: 0 }
         seed: { type: integer, nullable: true, minimum: 0, maximum: 18446744073709551615, default: 0 }
-        descriptor: { type: string, nullable: true, enum: [fpfh, shot, learned, null], default: fpfh }
-        descriptor_radius: { type: number, nullable: true, exclusiveMinimum: true, minimum: 0, maximum: 5, description: "(0, 5] metres; default 1.5" }
+        descriptor: { type: string, nullable: true, enum: [fpfh, shot, learned, null], description: "default: learned where the model ships one (its descriptors), else fpfh" }
+        descriptor_radius: { type: number, nullable: true, exclusiveMinimum: true, minimum: 0, maximum: 5, description: "(0, 5] metres; default 1.5 (fpfh, shot); learned takes only its own 2" }
         viewpoint: { type: array, nullable: true, items: { type: number }, minItems: 3, maxItems: 3, description: "The sensor's position [x, y, z] in each cloud's frame, for the normals; default the origin" }
         inlier_threshold: { type: number, nullable: true, exclusiveMinimum: true, minimum: 0, maximum: 10, description: RANSAC inlier distance in metres; default 1.0 }
         max_iterations: { type: integer, nullable: true, minimum: 1, maximum: 10000, description: "RANSAC trials at most, up to the server's --max-ransac-iterations (10000 by default)" }

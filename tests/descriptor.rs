@@ -213,9 +213,13 @@ fn matched_keypoints_of_a_simulated_pair_have_nearer_descriptors() {
     };
     let (i, j) = (0, 4);
     let detect = |k: usize| detector.detect(&seq.scan(k).unwrap(), &options).unwrap();
-    let (a, b) = (detect(i), detect(j));
+    let (a_full, b_full) = (detect(i), detect(j));
+    let (a, b) = (&a_full, &b_full);
     let a_to_b = poses[j].inverse().compose(&poses[i]);
-    let (da, db) = (a.descriptors.unwrap(), b.descriptors.unwrap());
+    let (da, db) = (
+        a.descriptors.as_ref().unwrap(),
+        b.descriptors.as_ref().unwrap(),
+    );
     let (mut matched, mut unmatched) = (Vec::new(), Vec::new());
     for (p, ka) in a.points.iter().enumerate() {
         let q = a_to_b.apply(&ka.position);
@@ -239,4 +243,20 @@ fn matched_keypoints_of_a_simulated_pair_have_nearer_descriptors() {
     assert!(matched.len() >= 10, "{} matched keypoints", matched.len());
     let (m, u) = (mean(&matched), mean(&unmatched));
     assert!(m < 0.7 * u, "matched {m:.3} against unmatched {u:.3}");
+
+    // and the pair registers onto its true pose from them, with the service's defaults
+    let r = usip::serve::register::register_detections(
+        &a_full,
+        &b_full,
+        &usip::register::PairSettings::default(),
+    )
+    .unwrap();
+    let t = r.transform;
+    let truth = a_to_b;
+    let dt = (0..3)
+        .map(|i| (t[i][3] - truth.translation[i]).powi(2))
+        .sum::<f64>()
+        .sqrt();
+    assert!(r.converged, "{}", r.reason);
+    assert!(dt < 0.3, "translation off by {dt:.2} m");
 }

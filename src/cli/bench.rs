@@ -252,6 +252,9 @@ impl BenchArgs {
             med(&raw_total) * 1e3
         );
 
+        if let Some(learned) = detector.learned_descriptor() {
+            time_descriptors(&detector, learned, &raw, self.repeat)?;
+        }
         if !self.network_only {
             self.compare(&detector, &reduced, &options, med(&s.total))?;
         }
@@ -642,4 +645,66 @@ fn peak_rss_mb() -> Option<f64> {
 fn reset_peak_rss() -> Option<f64> {
     std::fs::write("/proc/self/clear_refs", "5").ok()?;
     peak_rss_mb()
+}
+
+/// Descriptors of 256 keypoints a raw scan: the voxel cloud's normals (which FPFH, the learned
+/// descriptor and ICP share), then the learned descriptor and FPFH on them; medians over scans.
+fn time_descriptors(
+    detector: &UsipDetector,
+    learned: &usip::descriptor::LearnedDescriptor,
+    raw: &[PointCloud],
+    repeat: usize,
+) -> anyhow::Result<()> {
+    use usip::register::describe::{DescriptorKind, describe};
+    let options = DetectOptions {
+        keypoint_count: 256.min(detector.max_keypoints()),
+        ..Default::default()
+    };
+    let (mut normals, mut net, mut fpfh) = (Vec::new(), Vec::new(), Vec::new());
+    for cloud in raw {
+        let (prepared, _, voxels) = detector.prepare_keeping_voxels(cloud, &options)?;
+        let proposals = detector.propose(&[&prepared])?.pop().expect("one cloud");
+        let at: Vec<[f32; 3]> = select_keypoints(proposals, &options)
+            .iter()
+            .map(|k| k.position)
+            .collect();
+        for round in 0..=repeat.div_ceil(2) {
+            let t = Instant::now();
+            let support = usip::register::SupportCloud::new(voxels.clone(), [0.0; 3]);
+            let t_normals = t.elapsed().as_secs_f64();
+            let t = Instant::now();
+            let radius = learned.radius;
+            describe(
+                &support,
+                &at,
+                DescriptorKind::Learned,
+                radius,
+                Some(learned),
+            )?;
+            let t_net = t.elapsed().as_secs_f64();
+            let t = Instant::now();
+            describe(
+                &support,
+                &at,
+                DescriptorKind::Fpfh,
+                DescriptorKind::Fpfh.default_radius(),
+                None,
+            )?;
+            // round 0 warms the caches and the pool
+            if round > 0 {
+                normals.push(t_normals);
+                net.push(t_net);
+                fpfh.push(t.elapsed().as_secs_f64());
+            }
+        }
+    }
+    let med = |v: &[f64]| median(v).unwrap_or(f64::NAN) * 1e3;
+    println!(
+        "\ndescriptors of {} keypoints a raw scan, medians: the voxel cloud's normals {:.2} ms (shared); learned {:.2} ms; FPFH {:.2} ms",
+        options.keypoint_count,
+        med(&normals),
+        med(&net),
+        med(&fpfh)
+    );
+    Ok(())
 }

@@ -32,10 +32,10 @@ pub struct RegisterArgs {
     /// Keypoints a scan (1..=M).
     #[arg(long, default_value_t = 256)]
     pub keypoints: usize,
-    /// Descriptor at the keypoints.
-    #[arg(long, value_enum, default_value_t = DescriptorKind::Fpfh)]
-    pub descriptor: DescriptorKind,
-    /// Descriptor support radius in metres (default 1.5).
+    /// Descriptor at the keypoints [default: learned where the model ships one, else fpfh].
+    #[arg(long, value_enum)]
+    pub descriptor: Option<DescriptorKind>,
+    /// Descriptor support radius in metres [default: the descriptor's own: 1.5 for FPFH and SHOT, 2 learned].
     #[arg(long)]
     pub descriptor_radius: Option<f32>,
     /// Refinement after RANSAC.
@@ -82,6 +82,13 @@ impl RegisterArgs {
         s
     }
 
+    fn descriptor_of(&self, detector: &UsipDetector) -> DescriptorKind {
+        self.descriptor
+            .unwrap_or(DescriptorKind::registration_default(
+                detector.learned_descriptor().is_some(),
+            ))
+    }
+
     fn detect(
         &self,
         detector: &UsipDetector,
@@ -89,7 +96,7 @@ impl RegisterArgs {
     ) -> anyhow::Result<Vec<Keypoints>> {
         let options = DetectOptions {
             keypoint_count: self.keypoints.min(detector.max_keypoints()),
-            descriptor: Some(self.descriptor),
+            descriptor: Some(self.descriptor_of(detector)),
             descriptor_radius: self.descriptor_radius,
             ..Default::default()
         };
@@ -178,7 +185,7 @@ impl RegisterArgs {
         println!(
             "pair registration, {} keypoints, {}, refine {:?}, {n} rounds, medians (ms): end to end {:.1}; detection of both (one pass) {:.1}; descriptors {:.1}; matching {:.2}; RANSAC {:.2}; refinement {:.1}",
             self.keypoints,
-            self.descriptor.name(),
+            self.descriptor_of(detector).name(),
             self.refine,
             median(0),
             median(1),

@@ -56,6 +56,7 @@ pub fn load_model(
         min_points: detector.min_points(),
         max_keypoints: detector.max_keypoints(),
         memory_bytes,
+        descriptors: ModelInfo::descriptors_of(&detector),
     };
     Ok((Arc::new(detector), info))
 }

@@ -245,6 +245,7 @@ pub fn train_descriptor(run: &DescriptorRun) -> anyhow::Result<ModelManifest> {
             "validation_pairs": val_pairs.len(), "training_pairs": train_pairs.len(),
             "settings": s,
         }),
+        lineage: None,
     };
     Ok(save_descriptor(
         &run.out,

@@ -24,6 +24,9 @@ pub struct Provenance {
     pub wall_seconds: f64,
     /// Final metrics (loss terms, validation repeatability), free-form.
     pub metrics: serde_json::Value,
+    /// How the run's starting point was made, for a chain of fine-tunings.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub lineage: Option<String>,
 }
 
 /// The JSON file beside the weights.

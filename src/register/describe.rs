@@ -44,6 +44,17 @@ impl DescriptorKind {
         }
     }
 
+    /// What a registration describes with when the caller names nothing: the model's learned
+    /// descriptor where it ships one (it registers more pairs, in fewer trials, than FPFH:
+    /// docs/descriptor.md), FPFH otherwise.
+    pub fn registration_default(has_learned: bool) -> Self {
+        if has_learned {
+            DescriptorKind::Learned
+        } else {
+            DescriptorKind::Fpfh
+        }
+    }
+
     /// The support radius in metres when the caller names none (chosen by measurement on
     /// simulated KITTI-style pairs, docs/registration.md).
     pub fn default_radius(self) -> f32 {

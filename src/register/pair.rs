@@ -11,6 +11,7 @@ use super::{
     ConvergenceRule, IcpOptions, MatchOptions, RansacOptions, RefineClouds, RegisterOptions,
     Registration, register_features,
 };
+use crate::descriptor::DESCRIPTOR_DIM as LEARNED_DIM;
 
 /// One side of a registration.
 #[derive(Debug, Clone, Copy)]
@@ -61,9 +62,11 @@ pub fn matches(
         SHOT_DIM => {
             super::matching::match_descriptors::<SHOT_DIM>(&source.rows(), &target.rows(), options)
         }
-        crate::descriptor::DESCRIPTOR_DIM => super::matching::match_descriptors::<
-            { crate::descriptor::DESCRIPTOR_DIM },
-        >(&source.rows(), &target.rows(), options),
+        LEARNED_DIM => super::matching::match_descriptors::<LEARNED_DIM>(
+            &source.rows(),
+            &target.rows(),
+            options,
+        ),
         _ => Vec::new(),
     };
     pairs.into_iter().map(|c| (c.source, c.target)).collect()
@@ -124,9 +127,18 @@ pub fn register_pair(
             &target.descriptors.rows(),
             &options,
         ),
+        LEARNED_DIM => register_features::<LEARNED_DIM>(
+            source.keypoints,
+            &source.descriptors.rows(),
+            target.keypoints,
+            &target.descriptors.rows(),
+            &options,
+        ),
         dim => Err(RegisterError::Mismatch {
             field: "descriptors.dim",
-            detail: format!("{dim} is neither FPFH's {FPFH_BINS} nor SHOT's {SHOT_DIM}"),
+            detail: format!(
+                "{dim} is none of FPFH's {FPFH_BINS}, SHOT's {SHOT_DIM} or the learned {LEARNED_DIM}"
+            ),
         }),
     }
 }

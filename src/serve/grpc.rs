@@ -211,7 +211,7 @@ async fn odometry_item(
         odometry.check_model(&model.info.name)?;
         let permit = state.admission.try_acquire(1, &deadline)?;
         let (detect, settings) =
-            RegisterOptionsBody::from_proto(options).settings(&state.limits, true)?;
+            RegisterOptionsBody::from_proto(options).settings(&state.limits, true, &model.info)?;
         let job = job_from_proto_cloud(&state.limits, &model.info, cloud, detect)?;
         let current = model.engine.detect(permit, job, deadline).await?.keypoints;
         let detect_seconds = started.elapsed().as_secs_f64();
@@ -389,8 +389,11 @@ impl KeypointDetector for DetectorService {
             } = request.into_inner();
             let served = state.served(Some(&model), "model")?;
             ran_on = &served.info.name;
-            let (detect, settings) =
-                RegisterOptionsBody::from_proto(options).settings(&state.limits, true)?;
+            let (detect, settings) = RegisterOptionsBody::from_proto(options).settings(
+                &state.limits,
+                true,
+                &served.info,
+            )?;
             let job = |cloud, side: &str| {
                 job_from_proto_cloud(&state.limits, &served.info, cloud, detect)
                     .map_err(|e| e.within(&format!("{side}.")))
@@ -434,8 +437,11 @@ impl KeypointDetector for DetectorService {
                 target,
                 options,
             } = request.into_inner();
-            let (_, settings) =
-                RegisterOptionsBody::from_proto(options).settings(&state.limits, false)?;
+            let (_, settings) = RegisterOptionsBody::from_proto(options).settings(
+                &state.limits,
+                false,
+                &state.default_model().info,
+            )?;
             let s = register::features_from_proto(source, "source")?;
             let t = register::features_from_proto(target, "target")?;
             let model = state.default_model();
@@ -488,8 +494,11 @@ impl KeypointDetector for DetectorService {
                     ),
                 });
             }
-            let (detect, settings) =
-                RegisterOptionsBody::from_proto(options).settings(&state.limits, true)?;
+            let (detect, settings) = RegisterOptionsBody::from_proto(options).settings(
+                &state.limits,
+                true,
+                &served.info,
+            )?;
             let job = |cloud| job_from_proto_cloud(&state.limits, &served.info, cloud, detect);
             let source = job(source).map_err(|e| e.within("source."))?;
             let candidates = candidates.into_iter().map(|c| job(Some(c))).collect();

@@ -399,7 +399,7 @@ async fn register_one(
     };
     let served = state.served(input.model.as_deref(), "model")?;
     label.set(&served.info.name);
-    let (detect, settings) = input.options.settings(limits, true)?;
+    let (detect, settings) = input.options.settings(limits, true, &served.info)?;
     let [source_field, target_field] = &input.fields;
     let source = request::checked_job(limits, &served.info, input.source, detect, source_field)?;
     let target = request::checked_job(limits, &served.info, input.target, detect, target_field)?;

@@ -5,6 +5,7 @@ use serde::{Deserialize, Serialize};
 
 use super::ServeError;
 use super::limits::Limits;
+use super::model_info::ModelInfo;
 use super::proto as pb;
 use crate::detect::{DetectOptions, Keypoints};
 use crate::register::{
@@ -97,11 +98,13 @@ impl RegisterOptionsBody {
     }
 
     /// The detection options of both clouds and the registration settings, each field checked
-    /// against its limit; `with_clouds` is false for stored features (no ICP).
+    /// against its limit; `with_clouds` is false for stored features (no ICP). Without a named
+    /// descriptor, `model`'s learned one where it ships one, else FPFH.
     pub fn settings(
         &self,
         limits: &Limits,
         with_clouds: bool,
+        model: &ModelInfo,
     ) -> Result<(DetectOptions, PairSettings), ServeError> {
         let d = DetectOptions::default();
         let detect = DetectOptions {
@@ -109,7 +112,9 @@ impl RegisterOptionsBody {
             sigma_threshold: self.sigma_threshold,
             nms_radius: self.nms_radius.unwrap_or(d.nms_radius),
             seed: self.seed.unwrap_or(d.seed),
-            descriptor: Some(self.descriptor.unwrap_or(DescriptorKind::Fpfh)),
+            descriptor: Some(self.descriptor.unwrap_or(DescriptorKind::registration_default(
+                model.descriptors.iter().any(|d| d == "learned"),
+            ))),
             descriptor_radius: self.descriptor_radius,
             viewpoint: self.viewpoint,
         };

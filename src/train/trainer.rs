@@ -214,6 +214,7 @@ pub fn train(run: &TrainRun) -> anyhow::Result<ModelManifest> {
             "final_point_to_point_ema": recent.point_to_point, "final_mean_sigma_ema": recent.mean_sigma,
             "validation_repeatability": last_val, "settings": s,
         }),
+        lineage: None,
     };
     let manifest = ModelFiles::new(&run.out).save(
         &fpn.valid(),
