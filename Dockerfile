@@ -27,6 +27,8 @@ COPY --from=build /out/usip /usr/local/bin/usip
 # The shipped models, one folder each (`--models /usr/share/usip/models`); default_model_dir()
 # looks in models/default, an alias of the default model's folder, when USIP_MODEL is unset.
 COPY models/kitti-hdl64 /usr/share/usip/models/kitti-hdl64
+COPY models/lidar-spinning /usr/share/usip/models/lidar-spinning
+COPY models/oxford-submap /usr/share/usip/models/oxford-submap
 RUN ln -s kitti-hdl64 /usr/share/usip/models/default
 # Nothing is written at run time: logs go to stdout, so the root filesystem may be read-only;
 # /tmp is the only scratch place (mount an emptyDir there in Kubernetes).

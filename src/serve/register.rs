@@ -112,9 +112,12 @@ impl RegisterOptionsBody {
             sigma_threshold: self.sigma_threshold,
             nms_radius: self.nms_radius.unwrap_or(d.nms_radius),
             seed: self.seed.unwrap_or(d.seed),
-            descriptor: Some(self.descriptor.unwrap_or(DescriptorKind::registration_default(
-                model.descriptors.iter().any(|d| d == "learned"),
-            ))),
+            descriptor: Some(
+                self.descriptor
+                    .unwrap_or(DescriptorKind::registration_default(
+                        model.descriptors.iter().any(|d| d == "learned"),
+                    )),
+            ),
             descriptor_radius: self.descriptor_radius,
             viewpoint: self.viewpoint,
         };
