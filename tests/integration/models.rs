@@ -11,14 +11,23 @@ use usip::serve::proto as pb;
 use super::harness::{ServerProcess, repo};
 use super::scans::{self, request};
 
-/// `dir/shipped` (a copy of the shipped model: `--models` skips links, which alias a model)
+/// `dir/shipped` (a copy of the shipped detector without its descriptor: `--models` skips links,
+/// which alias a model)
 /// and `dir/tiny` ([`tiny_model`]), so the two answer differently.
 fn model_dir(dir: &std::path::Path) {
     let shipped = dir.join("shipped");
     std::fs::create_dir(&shipped).unwrap();
-    for file in ["manifest.json", "weights.bpk"] {
-        std::fs::copy(repo().join("models/default").join(file), shipped.join(file)).unwrap();
-    }
+    // the detector alone: its manifest without the descriptor section, so the catalogue holds
+    // a model with a learned descriptor (tiny, and --model's) and one without
+    let source = ModelFiles::new(repo().join("models/kitti-hdl64"));
+    std::fs::copy(source.weights_path(), shipped.join("weights.bpk")).unwrap();
+    let mut manifest = source.read_manifest().unwrap();
+    manifest.descriptor = None;
+    std::fs::write(
+        shipped.join("manifest.json"),
+        serde_json::to_vec_pretty(&manifest).unwrap(),
+    )
+    .unwrap();
     tiny_model(dir);
     // a folder without a manifest is no model
     std::fs::create_dir(dir.join("notes")).unwrap();
@@ -95,7 +104,10 @@ async fn models_dir_serves_each_model_by_name_over_both_transports() {
         .iter()
         .map(|m| m.info.clone().unwrap().descriptors)
         .collect();
-    assert_eq!(descriptors, [plain.clone(), learned.clone(), plain.clone()]);
+    assert_eq!(
+        descriptors,
+        [plain.clone(), learned.clone(), learned.clone()]
+    );
     let http: json::ModelsBody = reqwest::get(server.http_url("/v1/models"))
         .await
         .unwrap()
@@ -107,7 +119,7 @@ async fn models_dir_serves_each_model_by_name_over_both_transports() {
         .iter()
         .map(|m| m.model.descriptors.as_slice())
         .collect();
-    assert_eq!(descriptors, [&plain[..], &learned[..], &plain[..]]);
+    assert_eq!(descriptors, [&plain[..], &learned[..], &learned[..]]);
     let tiny: json::ModelBody = reqwest::get(server.http_url("/v1/model?name=tiny"))
         .await
         .unwrap()

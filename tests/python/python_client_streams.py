@@ -33,7 +33,8 @@ from usip_client import AsyncClient, Client, DetectResult, Features, OdometrySte
 KEYPOINTS = 32
 SEED = 7
 #: Register's detection defaults, so stored features are the ones Register detects itself.
-REGISTER_DETECT = {"keypoints": 256, "descriptor": "fpfh", "seed": 0}
+#: Detections as Register takes them: the shipped model registers with its learned descriptor.
+REGISTER_DETECT = {"keypoints": 256, "descriptor": "learned", "seed": 0}
 #: How far the RANSAC-only pose of stored features may be from Register's ICP-refined one.
 ICP_GAP = {"translation_m": 0.2, "rotation_deg": 1.0}
 #: How far a chained odometry pose may be from the reference (ICP) pose.

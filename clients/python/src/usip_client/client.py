@@ -294,7 +294,7 @@ class Client(_Common):
         matched, RANSAC, point-to-plane ICP), both detected by the served `model` ("" = the
         server's default; an unknown name raises NOT_FOUND `unknown_model`). Options (all
         optional): keypoints (default 256), sigma_threshold, nms_radius, seed, descriptor
-        ("fpfh" default, "shot", "learned"), descriptor_radius, inlier_threshold, max_iterations,
+        (default: the model's learned one where it ships one, else "fpfh"; "shot"), descriptor_radius, inlier_threshold, max_iterations,
         confidence, mutual, ratio, refine ("icp" / "none"), yaw_only, prior (4x4),
         prior_max_translation, prior_max_rotation_deg, viewpoint (x, y, z).
         """
