@@ -3,13 +3,12 @@
 //! cluster, keypoints in blocks over the compute pool.
 
 use burn::nn::Linear;
-use burn::tensor::Tensor;
 use rayon::prelude::*;
 
 use super::DESCRIPTOR_DIM;
 use super::cluster::{CLUSTER_POINTS, POINT_FEATURES, cluster_features};
 use super::network::DescriptorNet;
-use crate::inference::{Dense, bias_act, max_over_groups};
+use crate::inference::{Dense, bias_act, fold_layer, max_over_groups};
 use crate::register::neighbours::CloudTree;
 
 /// Keypoints a block: 16 clusters are 1,024 rows, whose activations stay in L2.
@@ -117,26 +116,19 @@ struct Scratch {
     shared: Vec<f32>,
 }
 
+/// A linear layer as the CPU path runs it (nothing to fold: the network has no batch norm).
 fn dense(linear: &Linear, relu: bool) -> Dense {
-    let [d_in, d_out] = linear.weight.dims();
-    let bias = match &linear.bias {
-        Some(b) => values(b.val()),
-        None => vec![0.0; d_out],
-    };
-    Dense::new(d_in, d_out, values(linear.weight.val()), bias, relu)
-}
-
-fn values<const D: usize>(t: Tensor<D>) -> Vec<f32> {
-    t.into_data()
-        .convert::<f32>()
-        .try_into_vec::<f32>()
-        .expect("f32 weights")
+    Dense {
+        relu,
+        ..fold_layer(linear, None)
+    }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use burn::tensor::{Device, TensorData};
+    use crate::inference::values;
+    use burn::tensor::{Device, Tensor, TensorData};
     use rand::{Rng, SeedableRng};
     use rand_pcg::Pcg64Mcg;
 

@@ -9,7 +9,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 use rayon::prelude::*;
 
 use super::cluster::{CLUSTER_POINTS, POINT_FEATURES, cluster_features};
-use crate::detect::{DetectOptions, UsipDetector};
+use crate::detect::{DetectOptions, UsipDetector, select_keypoints};
 use crate::geometry::Rigid;
 use crate::kitti::OdometryRoot;
 use crate::register::SupportCloud;
@@ -108,11 +108,13 @@ pub fn detect_scan(
         ..Default::default()
     };
     let (prepared, _, voxels) = detector.prepare_keeping_voxels(cloud, &options)?;
-    let mut proposals = detector
-        .propose(&[&prepared])?
-        .pop()
-        .expect("one proposal set");
-    proposals.sort_by(|a, b| a.sigma.total_cmp(&b.sigma));
+    let proposals = select_keypoints(
+        detector
+            .propose(&[&prepared])?
+            .pop()
+            .expect("one proposal set"),
+        &options,
+    );
     let support = SupportCloud::new(voxels, [0.0; 3]);
     let positions: Vec<[f32; 3]> = proposals.iter().map(|k| k.position).collect();
     let mut features = Vec::with_capacity(positions.len() * CLUSTER_POINTS * POINT_FEATURES);

@@ -11,7 +11,9 @@ use sha2::{Digest, Sha256};
 use super::cluster::{CLUSTER_POINTS, POINT_FEATURES};
 use super::network::{DescriptorNet, MIX_WIDTHS, POINT_WIDTHS};
 use super::{DESCRIPTOR_DIM, LearnedDescriptor};
-use crate::model::{MANIFEST_FILE, ModelError, ModelFiles, ModelManifest, Provenance};
+use crate::model::{
+    MANIFEST_FILE, ModelError, ModelFiles, ModelManifest, Provenance, read_verified,
+};
 
 pub const DESCRIPTOR_FILE: &str = "descriptor.bpk";
 
@@ -97,15 +99,7 @@ pub fn load_descriptor_net(
             ),
         });
     }
-    let bytes = std::fs::read(&path).map_err(|e| io_error(&path, e.to_string()))?;
-    let actual = hex::encode(Sha256::digest(&bytes));
-    if actual != section.sha256 {
-        return Err(ModelError::Checksum {
-            path,
-            expected: section.sha256.clone(),
-            actual,
-        });
-    }
+    let bytes = read_verified(&path, &section.sha256)?;
     let record = burn::store::ModuleRecord::from_bytes(burn::tensor::Bytes::from_bytes_vec(bytes))
         .map_err(|e| mismatch(&path, e.to_string()))?;
     DescriptorNet::new(device)

@@ -21,6 +21,8 @@ use super::network::DescriptorNet;
 use super::{DESCRIPTOR_DIM, DESCRIPTOR_RADIUS, LearnedDescriptor, save_descriptor};
 use crate::detect::UsipDetector;
 use crate::model::{ModelFiles, ModelManifest, Provenance};
+use crate::register::MatchOptions;
+use crate::register::matching::match_descriptors;
 use crate::train::LrSchedule;
 
 /// Everything that defines a descriptor training run (checked again on resume).
@@ -309,35 +311,25 @@ pub fn inlier_ratio(
     if pairs.is_empty() {
         return 0.0;
     }
-    let describe = |scan: &super::dataset::DetectedScan| {
-        descriptor.forward_features(&scan.features, scan.positions.len())
+    let rows = |scan: &super::dataset::DetectedScan| -> Vec<[f32; DESCRIPTOR_DIM]> {
+        descriptor
+            .forward_features(&scan.features, scan.positions.len())
+            .chunks_exact(DESCRIPTOR_DIM)
+            .map(|r| r.try_into().expect("a row"))
+            .collect()
     };
     let mut sum = 0.0;
     for p in pairs {
         let seq = &seqs[p.sequence];
         let (a, b) = (&seq.scans[p.first], &seq.scans[p.second]);
-        let (fa, fb) = (describe(a), describe(b));
         let a_in_b = seq
             .first_to_second(p.first, p.second)
             .apply_all(&a.positions);
-        let mut inliers = 0;
-        for (i, qa) in fa.chunks_exact(DESCRIPTOR_DIM).enumerate() {
-            let j = fb
-                .chunks_exact(DESCRIPTOR_DIM)
-                .map(|qb| {
-                    qa.iter()
-                        .zip(qb)
-                        .map(|(x, y)| (x - y) * (x - y))
-                        .sum::<f32>()
-                })
-                .enumerate()
-                .min_by(|x, y| x.1.total_cmp(&y.1))
-                .map(|(j, _)| j)
-                .expect("a described scan");
-            if crate::geometry::dist2(&a_in_b[i], &b.positions[j]) < 1.0 {
-                inliers += 1;
-            }
-        }
+        // the evaluation's matching: one-way nearest neighbour, no ratio test
+        let inliers = match_descriptors(&rows(a), &rows(b), &MatchOptions::default())
+            .iter()
+            .filter(|c| crate::geometry::dist2(&a_in_b[c.source], &b.positions[c.target]) < 1.0)
+            .count();
         sum += inliers as f64 / a.positions.len().max(1) as f64;
     }
     sum / pairs.len() as f64

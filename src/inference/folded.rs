@@ -119,7 +119,7 @@ fn fold_mlp(mlp: &Mlp) -> Vec<Dense> {
         .collect()
 }
 
-fn fold_layer(linear: &Linear, norm: Option<&BatchNorm>) -> Dense {
+pub(crate) fn fold_layer(linear: &Linear, norm: Option<&BatchNorm>) -> Dense {
     let [d_in, d_out] = linear.weight.dims();
     let mut weight = values(linear.weight.val());
     let mut bias = match &linear.bias {
@@ -146,7 +146,7 @@ fn fold_layer(linear: &Linear, norm: Option<&BatchNorm>) -> Dense {
     Dense::new(d_in, d_out, weight, bias, norm.is_some())
 }
 
-fn values<const D: usize>(t: Tensor<D>) -> Vec<f32> {
+pub(crate) fn values<const D: usize>(t: Tensor<D>) -> Vec<f32> {
     t.into_data()
         .convert::<f32>()
         .try_into_vec::<f32>()

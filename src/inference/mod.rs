@@ -10,5 +10,8 @@ mod rows;
 pub use amx::available as tiles_available;
 pub use dense::{Dense, DenseChain, Matmul, max_over_groups};
 pub use folded::FoldedFpn;
+pub(crate) use folded::fold_layer;
+#[cfg(test)]
+pub(crate) use folded::values;
 pub use rows::bias_act;
 pub(crate) use rows::grown;

@@ -154,15 +154,7 @@ impl ModelFiles {
     pub fn load(&self, device: &Device) -> Result<(Fpn, ModelManifest), ModelError> {
         let manifest = self.read_manifest()?;
         let path = self.weights_path();
-        let bytes = std::fs::read(&path).map_err(|e| io(&path, e))?;
-        let actual = hex::encode(Sha256::digest(&bytes));
-        if actual != manifest.weights_sha256 {
-            return Err(ModelError::Checksum {
-                path,
-                expected: manifest.weights_sha256.clone(),
-                actual,
-            });
-        }
+        let bytes = read_verified(&path, &manifest.weights_sha256)?;
         let mismatch = |reason: String| ModelError::Mismatch {
             path: path.clone(),
             config: manifest.config.name.clone(),
@@ -201,6 +193,20 @@ pub fn default_model_dir() -> PathBuf {
         .find(|c| c.join(MANIFEST_FILE).is_file())
         .cloned()
         .unwrap_or_else(|| candidates[candidates.len() - 2].clone())
+}
+
+/// A file's bytes, refused unless their SHA-256 is `expected` (hex).
+pub fn read_verified(path: &Path, expected: &str) -> Result<Vec<u8>, ModelError> {
+    let bytes = std::fs::read(path).map_err(|e| io(path, e))?;
+    let actual = hex::encode(Sha256::digest(&bytes));
+    if actual != expected {
+        return Err(ModelError::Checksum {
+            path: path.to_path_buf(),
+            expected: expected.to_string(),
+            actual,
+        });
+    }
+    Ok(bytes)
 }
 
 fn io(path: &Path, e: std::io::Error) -> ModelError {

@@ -11,7 +11,7 @@ mod segment;
 pub use config::{ConfigShapeError, FpnConfig};
 pub use file::{
     MANIFEST_FILE, MANIFEST_FORMAT, ModelError, ModelFiles, ModelManifest, Provenance,
-    WEIGHTS_FILE, default_model_dir,
+    WEIGHTS_FILE, default_model_dir, read_verified,
 };
 pub use fpn::{Fpn, FpnOutput, SIGMA_FLOOR};
 pub use input::{FpnBatch, PreparedCloud};

@@ -115,7 +115,10 @@ impl RegisterOptionsBody {
             descriptor: Some(
                 self.descriptor
                     .unwrap_or(DescriptorKind::registration_default(
-                        model.descriptors.iter().any(|d| d == "learned"),
+                        model
+                            .descriptors
+                            .iter()
+                            .any(|d| d == DescriptorKind::Learned.name()),
                     )),
             ),
             descriptor_radius: self.descriptor_radius,
