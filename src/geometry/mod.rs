@@ -13,6 +13,7 @@ pub use all_knn::{all_knn, map_knn, map_knn_leaves};
 pub use fps::farthest_point_sampling;
 pub use grouping::{Grouping, group_points};
 pub use knn::knn_indices;
+pub use nearest_site::{SiteTree, spatial_order};
 pub use nms::greedy_nms;
 pub use transform::Rigid;
 

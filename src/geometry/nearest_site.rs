@@ -1,8 +1,10 @@
-//! The nearest of a set of sites (the FPN's nodes) for every point of a cloud.
+//! The nearest of a set of sites (the FPN's nodes, or an ICP target cloud) for every point of
+//! a cloud.
 //!
 //! Hand-written rather than kiddo: kiddo's `nearest_one`, one query at a time, was a fifth of
-//! USIP's preparation CPU; here a block of consecutive points (scan neighbours, as a lidar
-//! cloud is ordered) shares one traversal of the sites' tree and scans each site leaf at once.
+//! USIP's preparation CPU and most of ICP's; here a block of consecutive points (scan
+//! neighbours, as a lidar cloud is ordered) shares one traversal of the sites' tree and scans
+//! each site leaf at once.
 
 use rayon::prelude::*;
 
@@ -14,28 +16,79 @@ const BLOCK: usize = 16;
 const TASK: usize = 32 * BLOCK;
 /// Below this many query points one thread answers them all: rayon's split costs more.
 const PARALLEL_MIN: usize = 2048;
+/// A block's "no site yet" position.
+const NONE: u32 = u32::MAX;
 
 /// The input index of the nearest site of every point; an exact tie goes to the site met first
 /// (the same whatever the thread count), and a non-finite point gets an arbitrary site.
 pub fn nearest_sites(points: &[[f32; 3]], sites: &[[f32; 3]]) -> Vec<u32> {
     assert!(!sites.is_empty(), "no sites to be nearest to");
-    let tree = Tree::new(sites);
-    let mut out = vec![0u32; points.len()];
-    let answer = |(queries, out): (&[[f32; 3]], &mut [u32])| {
-        let mut stack = Vec::new();
-        for (block, out) in queries.chunks(BLOCK).zip(out.chunks_mut(BLOCK)) {
-            nearest_of_block(&tree, block, &mut stack, out);
-        }
-    };
-    if points.len() >= PARALLEL_MIN {
-        points
-            .par_chunks(TASK)
-            .zip(out.par_chunks_mut(TASK))
-            .for_each(answer);
-    } else {
-        answer((points, &mut out));
+    SiteTree::new(sites)
+        .search(points, f32::INFINITY)
+        .into_iter()
+        // Position 0 is a real site, so even a point no distance beats has one.
+        .map(|s| s.map_or(0, |(i, _)| i))
+        .collect()
+}
+
+/// The input indices of `points` in kd-tree order: every run of [`BLOCK`] is a leaf of nearby
+/// points, the order in which a block search over them visits the fewest site leaves.
+pub fn spatial_order(points: &[[f32; 3]]) -> Vec<u32> {
+    if points.is_empty() {
+        return Vec::new();
     }
-    out
+    Tree::new(points).ids
+}
+
+/// A tree over sites built once and searched many times (ICP searches one target per
+/// iteration).
+pub struct SiteTree {
+    tree: Tree,
+}
+
+impl SiteTree {
+    pub fn new(sites: &[[f32; 3]]) -> Self {
+        Self {
+            tree: Tree::new(sites),
+        }
+    }
+
+    pub fn len(&self) -> usize {
+        self.tree.ids.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.tree.ids.is_empty()
+    }
+
+    /// Each point's nearest site with squared distance strictly below `max_distance2`, as
+    /// (site input index, squared distance in f32); ties go to the site met first.
+    pub fn nearest_within(&self, points: &[[f32; 3]], max_distance2: f32) -> Vec<Option<(u32, f32)>> {
+        self.search(points, max_distance2)
+    }
+
+    fn search(&self, points: &[[f32; 3]], max_distance2: f32) -> Vec<Option<(u32, f32)>> {
+        let mut out = vec![None; points.len()];
+        if self.is_empty() {
+            return out;
+        }
+        let tree = &self.tree;
+        let answer = |(queries, out): (&[[f32; 3]], &mut [Option<(u32, f32)>])| {
+            let mut stack = Vec::new();
+            for (block, out) in queries.chunks(BLOCK).zip(out.chunks_mut(BLOCK)) {
+                nearest_of_block(tree, block, max_distance2, &mut stack, out);
+            }
+        };
+        if points.len() >= PARALLEL_MIN {
+            points
+                .par_chunks(TASK)
+                .zip(out.par_chunks_mut(TASK))
+                .for_each(answer);
+        } else {
+            answer((points, &mut out));
+        }
+        out
+    }
 }
 
 /// One block's queries by axis, padded to [`BLOCK`] with copies of its last point (a copy
@@ -50,15 +103,15 @@ struct Block {
 fn nearest_of_block(
     tree: &Tree,
     queries: &[[f32; 3]],
+    max_distance2: f32,
     stack: &mut Vec<(u32, f32)>,
-    out: &mut [u32],
+    out: &mut [Option<(u32, f32)>],
 ) {
     let last = *queries.last().expect("a block has a point");
     let mut block = Block {
         coords: [[0.0; BLOCK]; 3],
-        best: [f32::INFINITY; BLOCK],
-        // Position 0 is a real site, so even a point no distance beats has one.
-        at: [0; BLOCK],
+        best: [max_distance2; BLOCK],
+        at: [NONE; BLOCK],
     };
     let mut bounds = Node {
         lo: [f32::INFINITY; 3],
@@ -77,7 +130,7 @@ fn nearest_of_block(
         }
     }
     // No site farther than every query's best so far can be nearer to any of them.
-    let mut bound = f32::INFINITY;
+    let mut bound = max_distance2;
     stack.clear();
     stack.push((0, 0.0));
     while let Some((n, lower)) = stack.pop() {
@@ -92,8 +145,8 @@ fn nearest_of_block(
         }
         tree.push_children(stack, &bounds, node);
     }
-    for (o, &at) in out.iter_mut().zip(&block.at) {
-        *o = tree.ids[at as usize];
+    for ((o, &at), &d) in out.iter_mut().zip(&block.at).zip(&block.best) {
+        *o = (at != NONE).then(|| (tree.ids[at as usize], d));
     }
 }
 
@@ -260,6 +313,41 @@ mod tests {
         let portable = crate::kernels::test_override::portable(|| nearest_sites(&pts, &sites));
         assert_eq!(vector, portable);
         check(&pts, &sites);
+    }
+
+    #[test]
+    fn a_bounded_search_finds_the_brute_force_nearest_inside_the_bound_and_none_beyond() {
+        let mut rng = Pcg64Mcg::seed_from_u64(21);
+        let sites = lidar_like(&mut rng, 3000);
+        let tree = SiteTree::new(&sites);
+        // serial and parallel query counts; a bound that leaves some points without a site
+        for n in [40usize, 5000] {
+            let pts = lidar_like(&mut rng, n);
+            for max2 in [0.05f32, 1.0, f32::INFINITY] {
+                let got = tree.nearest_within(&pts, max2);
+                let mut none = 0;
+                for (i, (p, g)) in pts.iter().zip(&got).enumerate() {
+                    let best = sites
+                        .iter()
+                        .map(|q| dist2(p, q))
+                        .fold(f32::INFINITY, f32::min);
+                    match g {
+                        Some((s, d)) => {
+                            assert_eq!(*d, best, "point {i}");
+                            assert_eq!(dist2(p, &sites[*s as usize]), best, "point {i}");
+                            assert!(best < max2);
+                        }
+                        None => {
+                            assert!(best >= max2, "point {i}: {best} under {max2} but none");
+                            none += 1;
+                        }
+                    }
+                }
+                if max2 == 0.05 {
+                    assert!(none > 0 && none < n, "{none} of {n} without a site");
+                }
+            }
+        }
     }
 
     #[test]

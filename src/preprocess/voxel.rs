@@ -58,22 +58,31 @@ fn shard_cells(cloud: &PointCloud, inv: f32, shard: usize, shards: usize) -> Vec
     let mut slots: HashMap<[i32; 3], usize, RandomState> =
         HashMap::with_capacity_and_hasher(cloud.len() / 2 / shards, RandomState::new());
     let mut cells: Vec<Cell> = Vec::new();
+    // Scan neighbours mostly share a cell: the last one found skips most hash lookups.
+    let mut last: Option<([i32; 3], usize)> = None;
     for (i, p) in cloud.points.iter().enumerate() {
         let key = [
             (p[0] * inv).floor() as i32,
             (p[1] * inv).floor() as i32,
             (p[2] * inv).floor() as i32,
         ];
-        if shards > 1 && shard_of(key, shards) != shard {
-            continue;
-        }
-        let slot = *slots.entry(key).or_insert_with(|| {
-            cells.push(Cell {
-                first: i,
-                sums: [0.0; 5],
-            });
-            cells.len() - 1
-        });
+        let slot = match last {
+            Some((k, slot)) if k == key => slot,
+            _ => {
+                if shards > 1 && shard_of(key, shards) != shard {
+                    continue;
+                }
+                let slot = *slots.entry(key).or_insert_with(|| {
+                    cells.push(Cell {
+                        first: i,
+                        sums: [0.0; 5],
+                    });
+                    cells.len() - 1
+                });
+                last = Some((key, slot));
+                slot
+            }
+        };
         let s = &mut cells[slot].sums;
         s[0] += p[0] as f64;
         s[1] += p[1] as f64;
@@ -132,6 +141,54 @@ mod tests {
         assert!((out.points[0][0] - 0.1).abs() < 1e-6);
         assert_eq!(out.intensity.as_ref().unwrap()[0], 2.0);
         assert_eq!(out.points[1], [1.05, 0.0, 0.0]);
+    }
+
+    #[test]
+    fn a_scan_ordered_cloud_gives_the_plain_per_point_grid() {
+        // rings of closely spaced points, so consecutive points mostly share a cell (the
+        // shortcut), returning to cells seen before (the hash path), on 1 and 3 threads
+        let mut points = Vec::new();
+        for ring in 0..24 {
+            let (r, z) = (4.0 + ring as f32 * 0.37, -1.7 + ring as f32 * 0.11);
+            for j in 0..1500 {
+                let a = j as f32 * 0.0042;
+                points.push([r * a.cos(), r * a.sin(), z]);
+            }
+        }
+        points.extend_from_within(0..3000);
+        let intensity = (0..points.len()).map(|i| (i % 13) as f32).collect();
+        let cloud = PointCloud::with_intensity(points, intensity).unwrap();
+        // the definition: every point looked up on its own, cells in first-occurrence order
+        let mut order: Vec<[i32; 3]> = Vec::new();
+        let mut sums: std::collections::HashMap<[i32; 3], [f64; 5]> = Default::default();
+        for (p, &v) in cloud.points.iter().zip(cloud.intensity.as_ref().unwrap()) {
+            let key = p.map(|c| (c * (1.0 / 0.2f32)).floor() as i32);
+            let e = sums.entry(key).or_insert_with(|| {
+                order.push(key);
+                [0.0; 5]
+            });
+            for a in 0..3 {
+                e[a] += p[a] as f64;
+            }
+            e[3] += v as f64;
+            e[4] += 1.0;
+        }
+        let want: Vec<[f32; 3]> = order
+            .iter()
+            .map(|k| {
+                let s = sums[k];
+                [0, 1, 2].map(|a| (s[a] / s[4]) as f32)
+            })
+            .collect();
+        for threads in [1, 3] {
+            let got = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .unwrap()
+                .install(|| voxel_downsample(&cloud, 0.2));
+            assert_eq!(got.points, want, "{threads} threads");
+            assert!(want.len() < cloud.len() / 4, "{} cells", want.len());
+        }
     }
 
     #[test]

@@ -5,7 +5,7 @@ use nalgebra::{Matrix4, Matrix6, Rotation3, Vector3, Vector6};
 use serde::{Deserialize, Serialize};
 
 use super::error::{RegisterError, at_least, positive, same_len};
-use super::neighbours::CloudTree;
+use crate::geometry::SiteTree;
 
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct IcpOptions {
@@ -58,21 +58,28 @@ fn f64x3(p: &[f32; 3]) -> Vector3<f64> {
 }
 
 /// (source index, target index, squared distance) of each source point's nearest target
-/// point within `max_distance` after `transform`, as Open3D's `SearchHybrid(d, 1)`.
+/// point within `max_distance` after `transform`, as Open3D's `SearchHybrid(d, 1)`: the
+/// tree's block search (several times kiddo's one query at a time here), cut exactly in f64.
 fn correspondences(
     source: &[[f32; 3]],
-    tree: &CloudTree,
+    tree: &SiteTree,
+    target: &[[f32; 3]],
     transform: &Matrix4<f64>,
     max_distance: f64,
 ) -> Vec<(usize, usize, f64)> {
     use rayon::prelude::*;
-    source
-        .par_iter()
+    let moved: Vec<Vector3<f64>> = source.par_iter().map(|p| transformed(transform, p)).collect();
+    let queries: Vec<[f32; 3]> = moved.iter().map(f32x3).collect();
+    // f32 search with a slightly loose bound, then the exact cut on the f64 distance
+    let loose = (max_distance * (1.0 + 1e-5) + 1e-6) as f32;
+    let r2 = max_distance * max_distance;
+    tree.nearest_within(&queries, loose * loose)
+        .into_iter()
         .enumerate()
-        .filter_map(|(i, p)| {
-            let q = transformed(transform, p);
-            tree.nearest_within(&f32x3(&q), max_distance)
-                .map(|(j, _)| (i, j, (q - f64x3(&tree.points()[j])).norm_squared()))
+        .filter_map(|(i, found)| {
+            let j = found?.0 as usize;
+            let d = (moved[i] - f64x3(&target[j])).norm_squared();
+            (d < r2).then_some((i, j, d))
         })
         .collect()
 }
@@ -84,8 +91,8 @@ pub fn evaluate(
     transform: &Matrix4<f64>,
     max_distance: f64,
 ) -> (f64, f64) {
-    let tree = CloudTree::new(target);
-    let corr = correspondences(source, &tree, transform, max_distance);
+    let tree = SiteTree::new(target);
+    let corr = correspondences(source, &tree, target, transform, max_distance);
     fitness_rmse(source.len(), &corr)
 }
 
@@ -131,10 +138,22 @@ pub fn icp_point_to_plane(
         "max_correspondence_distance",
         options.max_correspondence_distance,
     )?;
-    let tree = CloudTree::new(target);
+    let tree = SiteTree::new(target);
+    // Nearby source points in turn: each block of the search then shares one short descent.
+    let source: Vec<[f32; 3]> = crate::geometry::spatial_order(source)
+        .into_iter()
+        .map(|i| source[i as usize])
+        .collect();
+    let source = source.as_slice();
     let mut t = *init;
     let mut iterations = 0;
-    let mut corr = correspondences(source, &tree, &t, options.max_correspondence_distance);
+    let mut corr = correspondences(
+        source,
+        &tree,
+        target,
+        &t,
+        options.max_correspondence_distance,
+    );
     let mut last = fitness_rmse(source.len(), &corr);
     while iterations < options.max_iterations {
         iterations += 1;
@@ -155,7 +174,13 @@ pub fn icp_point_to_plane(
             break;
         };
         t = twist_to_matrix(&x) * t;
-        corr = correspondences(source, &tree, &t, options.max_correspondence_distance);
+        corr = correspondences(
+            source,
+            &tree,
+            target,
+            &t,
+            options.max_correspondence_distance,
+        );
         let now = fitness_rmse(source.len(), &corr);
         let small = x.fixed_rows::<3>(0).norm() < options.min_update
             && x.fixed_rows::<3>(3).norm() < options.min_update;
@@ -184,8 +209,8 @@ pub fn information_matrix(
     transform: &Matrix4<f64>,
     max_distance: f64,
 ) -> Matrix6<f64> {
-    let tree = CloudTree::new(target);
-    let corr = correspondences(source, &tree, transform, max_distance);
+    let tree = SiteTree::new(target);
+    let corr = correspondences(source, &tree, target, transform, max_distance);
     information_at(corr.iter().map(|c| &target[c.1]))
 }
 
