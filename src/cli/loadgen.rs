@@ -13,7 +13,7 @@ use serde::Serialize;
 use usip::detect::Detector;
 
 use super::outcome::percentile;
-use super::proc_stats::rss_mib;
+use super::proc_stats::{cpu_seconds, rss_mib};
 use super::wire::{GrpcClient, Wire, WireArgs};
 
 /// What drives the load.
@@ -60,7 +60,8 @@ pub struct LoadgenArgs {
     /// Random network of this built-in configuration for the baseline, as `usip serve --random-config`.
     #[arg(long, conflicts_with = "model")]
     pub random_config: Option<String>,
-    /// Pid of a server on this machine whose resident memory to sample from /proc.
+    /// Pid of a server on this machine whose resident memory to sample, and whose CPU time per
+    /// request to report beside this process's own, from /proc.
     #[arg(long)]
     pub server_pid: Option<u32>,
     /// Also write the results as JSON to this file.
@@ -82,6 +83,11 @@ pub struct RunStats {
     pub p50_ms: f64,
     pub p95_ms: f64,
     pub p99_ms: f64,
+    /// This process's CPU milliseconds per request over the run (the detection itself in
+    /// process; the client's encoding, decoding and I/O otherwise).
+    pub client_cpu_ms: Option<f64>,
+    /// The server's CPU milliseconds per request over the run, with `--server-pid`.
+    pub server_cpu_ms: Option<f64>,
 }
 
 /// Hands out request indices and collects latencies; shared by the workers of one run.
@@ -149,6 +155,8 @@ impl Recorder {
             p50_ms: q(0.50),
             p95_ms: q(0.95),
             p99_ms: q(0.99),
+            client_cpu_ms: None,
+            server_cpu_ms: None,
         }
     }
 }
@@ -215,7 +223,33 @@ impl Target {
     }
 }
 
-async fn run_mode(target: &Arc<Target>, mode: Mode, concurrency: usize, total: usize) -> RunStats {
+/// One timed run, with the CPU this process and the server spent on it.
+async fn run_mode(
+    target: &Arc<Target>,
+    mode: Mode,
+    concurrency: usize,
+    total: usize,
+    server_pid: Option<u32>,
+) -> RunStats {
+    let own = std::process::id();
+    let cpu_before = (cpu_seconds(own), server_pid.and_then(cpu_seconds));
+    let mut s = run_requests(target, mode, concurrency, total).await;
+    let per_request = |before: Option<f64>, after: Option<f64>| {
+        Some(1e3 * (after? - before?) / s.requests.max(1) as f64)
+    };
+    s.client_cpu_ms = per_request(cpu_before.0, cpu_seconds(own));
+    if mode != Mode::InProcess {
+        s.server_cpu_ms = per_request(cpu_before.1, server_pid.and_then(cpu_seconds));
+    }
+    s
+}
+
+async fn run_requests(
+    target: &Arc<Target>,
+    mode: Mode,
+    concurrency: usize,
+    total: usize,
+) -> RunStats {
     let rec = Arc::new(Recorder::new(total));
     let started = Instant::now();
     if mode == Mode::InProcess {
@@ -268,6 +302,21 @@ pub struct Summary {
     pub p50_ms: f64,
     pub share_of_in_process: Option<f64>,
     pub p50_overhead_ms: Option<f64>,
+    pub client_cpu_ms: Option<f64>,
+    pub server_cpu_ms: Option<f64>,
+    /// The server's CPU per request less in-process detection's (the baseline's own CPU per
+    /// request), each round against its own baseline.
+    pub server_cpu_over_in_process_ms: Option<f64>,
+}
+
+fn ms_or_dash(v: Option<f64>) -> String {
+    v.map_or("-".into(), |v| format!("{v:.2}"))
+}
+
+/// The median of the values present, if any are.
+fn median_of(v: impl Iterator<Item = Option<f64>>) -> Option<f64> {
+    let v: Vec<f64> = v.flatten().collect();
+    (!v.is_empty()).then(|| median(v))
 }
 
 fn median(mut v: Vec<f64>) -> f64 {
@@ -320,6 +369,13 @@ fn summarize(runs: &[RunStats]) -> Vec<Summary> {
             }),
             p50_overhead_ms: (!paired.is_empty())
                 .then(|| median(paired.iter().map(|(x, b)| x.p50_ms - b.p50_ms).collect())),
+            client_cpu_ms: median_of(same.iter().map(|x| x.client_cpu_ms)),
+            server_cpu_ms: median_of(same.iter().map(|x| x.server_cpu_ms)),
+            server_cpu_over_in_process_ms: median_of(
+                paired
+                    .iter()
+                    .map(|(x, b)| Some(x.server_cpu_ms? - b.client_cpu_ms?)),
+            ),
         });
     }
     out
@@ -386,7 +442,7 @@ pub fn run(args: LoadgenArgs) -> anyhow::Result<()> {
             args.requests
         );
         println!(
-            "{:<12} {:>5} {:>8} {:>7} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9}",
+            "{:<12} {:>5} {:>8} {:>7} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9}",
             "mode",
             "conc",
             "requests",
@@ -396,7 +452,9 @@ pub fn run(args: LoadgenArgs) -> anyhow::Result<()> {
             "p95 ms",
             "p99 ms",
             "vs local",
-            "p50 +ms"
+            "p50 +ms",
+            "cli cpu",
+            "srv cpu"
         );
         let mut runs = Vec::new();
         for &c in &args.concurrency {
@@ -404,9 +462,9 @@ pub fn run(args: LoadgenArgs) -> anyhow::Result<()> {
                 let mut baseline: Option<RunStats> = None;
                 for &mode in &args.modes {
                     if args.warmup > 0 && round == 0 {
-                        run_mode(&target, mode, c.min(args.warmup), args.warmup).await;
+                        run_requests(&target, mode, c.min(args.warmup), args.warmup).await;
                     }
-                    let mut s = run_mode(&target, mode, c, args.requests).await;
+                    let mut s = run_mode(&target, mode, c, args.requests, args.server_pid).await;
                     s.round = round;
                     let (ratio, delta) = match &baseline {
                         Some(b) if mode != Mode::InProcess => (
@@ -416,7 +474,7 @@ pub fn run(args: LoadgenArgs) -> anyhow::Result<()> {
                         _ => ("-".into(), "-".into()),
                     };
                     println!(
-                        "{:<12} {:>5} {:>8} {:>7} {:>9.2} {:>9.2} {:>9.2} {:>9.2} {:>9} {:>9}",
+                        "{:<12} {:>5} {:>8} {:>7} {:>9.2} {:>9.2} {:>9.2} {:>9.2} {:>9} {:>9} {:>9} {:>9}",
                         format!("{mode:?}"),
                         c,
                         s.requests,
@@ -426,7 +484,9 @@ pub fn run(args: LoadgenArgs) -> anyhow::Result<()> {
                         s.p95_ms,
                         s.p99_ms,
                         ratio,
-                        delta
+                        delta,
+                        ms_or_dash(s.client_cpu_ms),
+                        ms_or_dash(s.server_cpu_ms)
                     );
                     if let Some(e) = &s.first_error {
                         println!("    first error: {e}");
@@ -445,12 +505,20 @@ pub fn run(args: LoadgenArgs) -> anyhow::Result<()> {
                 args.rounds
             );
             println!(
-                "{:<12} {:>5} {:>9} {:>9} {:>9} {:>9}",
-                "mode", "conc", "req/s", "p50 ms", "vs local", "p50 +ms"
+                "{:<12} {:>5} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9}",
+                "mode",
+                "conc",
+                "req/s",
+                "p50 ms",
+                "vs local",
+                "p50 +ms",
+                "cli cpu",
+                "srv cpu",
+                "srv +cpu"
             );
             for s in &summary {
                 println!(
-                    "{:<12} {:>5} {:>9.2} {:>9.2} {:>9} {:>9}",
+                    "{:<12} {:>5} {:>9.2} {:>9.2} {:>9} {:>9} {:>9} {:>9} {:>9}",
                     format!("{:?}", s.mode),
                     s.concurrency,
                     s.throughput,
@@ -458,8 +526,16 @@ pub fn run(args: LoadgenArgs) -> anyhow::Result<()> {
                     s.share_of_in_process
                         .map_or("-".into(), |r| format!("{:.1}%", 100.0 * r)),
                     s.p50_overhead_ms.map_or("-".into(), |d| format!("{d:+.2}")),
+                    ms_or_dash(s.client_cpu_ms),
+                    ms_or_dash(s.server_cpu_ms),
+                    s.server_cpu_over_in_process_ms
+                        .map_or("-".into(), |d| format!("{d:+.2}")),
                 );
             }
+            println!(
+                "cpu: milliseconds of CPU per request (user + system, all threads, from /proc at \
+                 10 ms resolution); srv +cpu: the server's less in-process detection's"
+            );
         }
         sampling.store(false, Ordering::Relaxed);
         if let Some(t) = sampler {
@@ -518,7 +594,36 @@ mod tests {
             p50_ms,
             p95_ms: p50_ms,
             p99_ms: p50_ms,
+            client_cpu_ms: None,
+            server_cpu_ms: None,
         }
+    }
+
+    #[test]
+    fn the_server_cpu_over_in_process_pairs_each_round_with_its_own_baseline() {
+        let cpu = |mut r: RunStats, client: f64, server: Option<f64>| {
+            r.client_cpu_ms = Some(client);
+            r.server_cpu_ms = server;
+            r
+        };
+        // in-process detection costs 9, 18 (a slow round) and 9 ms of CPU a request; the
+        // server 10, 21 and 9.5: its own cost over detection is 1, 3 and 0.5, median 1
+        let runs = vec![
+            cpu(run(Mode::InProcess, 0, 40.0, 100.0), 9.0, None),
+            cpu(run(Mode::Http, 0, 36.0, 110.0), 2.0, Some(10.0)),
+            cpu(run(Mode::InProcess, 1, 20.0, 200.0), 18.0, None),
+            cpu(run(Mode::Http, 1, 18.0, 230.0), 4.0, Some(21.0)),
+            cpu(run(Mode::InProcess, 2, 40.0, 100.0), 9.0, None),
+            cpu(run(Mode::Http, 2, 36.0, 104.0), 1.0, Some(9.5)),
+        ];
+        let s = summarize(&runs);
+        let http = s.iter().find(|s| s.mode == Mode::Http).unwrap();
+        assert_eq!(http.server_cpu_over_in_process_ms, Some(1.0));
+        assert_eq!(http.server_cpu_ms, Some(10.0));
+        assert_eq!(http.client_cpu_ms, Some(2.0));
+        let local = s.iter().find(|s| s.mode == Mode::InProcess).unwrap();
+        assert_eq!((local.server_cpu_ms, local.client_cpu_ms), (None, Some(9.0)));
+        assert_eq!(local.server_cpu_over_in_process_ms, None);
     }
 
     #[test]

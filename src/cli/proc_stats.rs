@@ -22,6 +22,24 @@ pub fn rss_mib(pid: u32) -> Option<(f64, f64)> {
     Some((field("VmRSS:")?, field("VmHWM:")?))
 }
 
+/// CPU seconds (user + system, all threads, live and exited) a process has used, from
+/// /proc/PID/stat: clock ticks, so a reading is good to 1/CLK_TCK (10 ms at the usual 100 Hz).
+pub fn cpu_seconds(pid: u32) -> Option<f64> {
+    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
+    let (user, system) = stat_cpu_ticks(&stat)?;
+    // SAFETY: sysconf reads a constant of the running system; no memory is passed.
+    let hz = unsafe { libc::sysconf(libc::_SC_CLK_TCK) };
+    (hz > 0).then(|| (user + system) as f64 / hz as f64)
+}
+
+/// utime and stime (fields 14 and 15) of a /proc/PID/stat line. The command name (field 2) is
+/// in parentheses and may itself hold spaces and parentheses, so fields count from the last ')'.
+fn stat_cpu_ticks(stat: &str) -> Option<(u64, u64)> {
+    let rest = &stat[stat.rfind(')')? + 1..];
+    let mut fields = rest.split_whitespace().skip(11);
+    Some((fields.next()?.parse().ok()?, fields.next()?.parse().ok()?))
+}
+
 /// Open file descriptors of a process (entries of /proc/PID/fd).
 pub fn open_fds(pid: u32) -> Option<usize> {
     Some(std::fs::read_dir(format!("/proc/{pid}/fd")).ok()?.count())
@@ -119,6 +137,29 @@ impl Drift {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn stat_cpu_fields_count_from_the_last_parenthesis() {
+        // field 3 onwards: state ppid pgrp session tty tpgid flags minflt cminflt majflt
+        // cmajflt utime stime
+        let line = "4242 (usip (worker) 2) S 1 4242 4242 0 -1 4194560 900 0 3 0 1234 56 0 0 20";
+        assert_eq!(stat_cpu_ticks(line), Some((1234, 56)));
+        assert_eq!(stat_cpu_ticks("4242 (usip) S 1"), None);
+    }
+
+    #[test]
+    fn this_process_cpu_time_grows_with_its_work() {
+        let pid = std::process::id();
+        let before = cpu_seconds(pid).expect("/proc/self/stat is readable on Linux");
+        let spin = Instant::now();
+        let mut x = 1u64;
+        while spin.elapsed() < Duration::from_millis(300) {
+            x = std::hint::black_box(x.wrapping_mul(6364136223846793005).wrapping_add(1));
+        }
+        let used = cpu_seconds(pid).unwrap() - before;
+        // 300 ms of spinning on this thread, read at 10 ms resolution; other test threads add
+        assert!(used >= 0.2, "{used} s of CPU after 300 ms spinning");
+    }
 
     #[test]
     fn reads_rss_and_descriptors_of_this_process() {
