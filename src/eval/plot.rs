@@ -59,9 +59,11 @@ struct Figure<'a> {
     stem: &'a str,
     title: &'a str,
     x_label: &'a str,
+    y_label: &'a str,
     curves: Vec<Series>,
-    /// Plot x on a log2 axis (keypoint counts 4 ... 512).
-    log2_x: bool,
+    /// Plot x on a logarithmic axis of this base (2 for keypoint counts 4 ... 512, 10 for
+    /// RANSAC caps 100 ... 10,000).
+    log_x: Option<f64>,
 }
 
 const SIZE: (u32, u32) = (800, 560);
@@ -130,22 +132,25 @@ fn write_figures(
             stem: "repeatability_vs_keypoints",
             title: &k_title,
             x_label: "number of keypoints",
+            y_label: REPEATABILITY,
             curves: by_keypoints,
-            log2_x: true,
+            log_x: Some(2.0),
         },
         Figure {
             stem: "repeatability_vs_noise",
             title: &noise_title,
             x_label: "noise sigma (m)",
+            y_label: REPEATABILITY,
             curves: by_noise,
-            log2_x: false,
+            log_x: None,
         },
         Figure {
             stem: "repeatability_vs_downsample",
             title: &down_title,
             x_label: "downsampling factor alpha",
+            y_label: REPEATABILITY,
             curves: by_downsample,
-            log2_x: true,
+            log_x: Some(2.0),
         },
     ];
     let mut written = Vec::new();
@@ -153,25 +158,58 @@ fn write_figures(
         .iter()
         .filter(|f| f.curves.iter().any(|c| !c.points.is_empty()))
     {
-        let png = dir.join(format!("{}.png", fig.stem));
-        let svg = dir.join(format!("{}.svg", fig.stem));
-        let fail = |path: &Path, reason: String| EvalError::Plot {
-            path: path.display().to_string(),
-            reason,
-        };
-        {
-            let root = BitMapBackend::new(&png, SIZE).into_drawing_area();
-            draw(&root, fig, text).map_err(|r| fail(&png, r))?;
-            root.present().map_err(|e| fail(&png, e.to_string()))?;
-        }
-        {
-            let root = SVGBackend::new(&svg, SIZE).into_drawing_area();
-            draw(&root, fig, text).map_err(|r| fail(&svg, r))?;
-            root.present().map_err(|e| fail(&svg, e.to_string()))?;
-        }
-        written.extend([png, svg]);
+        written.extend(write_figure(fig, dir, text)?);
     }
     Ok(written)
+}
+
+const REPEATABILITY: &str = "relative repeatability";
+
+/// The registration evaluation's failure rate against the RANSAC cap (the supplementary's
+/// curve), one line a pipeline, as `failure_vs_ransac_cap.png` and `.svg` in `dir`.
+pub fn write_cap_plot(
+    caps: &[super::registration::CapCurve],
+    dir: &Path,
+) -> Result<Vec<PathBuf>, EvalError> {
+    if caps.iter().all(|c| c.points.is_empty()) {
+        return Ok(Vec::new());
+    }
+    let fig = Figure {
+        stem: "failure_vs_ransac_cap",
+        title: "Failure rate vs RANSAC iterations (paper protocol)",
+        x_label: "RANSAC iterations at most",
+        y_label: "failure rate",
+        curves: caps
+            .iter()
+            .map(|c| Series {
+                detector: format!("{} + {}, k {}", c.detector, c.descriptor, c.keypoints),
+                points: c.points.iter().map(|&(x, y)| (x as f64, y, None)).collect(),
+            })
+            .collect(),
+        log_x: Some(10.0),
+    };
+    write_figure(&fig, dir, text_available())
+}
+
+/// One figure as PNG and SVG in `dir`.
+fn write_figure(fig: &Figure, dir: &Path, text: bool) -> Result<Vec<PathBuf>, EvalError> {
+    let png = dir.join(format!("{}.png", fig.stem));
+    let svg = dir.join(format!("{}.svg", fig.stem));
+    let fail = |path: &Path, reason: String| EvalError::Plot {
+        path: path.display().to_string(),
+        reason,
+    };
+    {
+        let root = BitMapBackend::new(&png, SIZE).into_drawing_area();
+        draw(&root, fig, text).map_err(|r| fail(&png, r))?;
+        root.present().map_err(|e| fail(&png, e.to_string()))?;
+    }
+    {
+        let root = SVGBackend::new(&svg, SIZE).into_drawing_area();
+        draw(&root, fig, text).map_err(|r| fail(&svg, r))?;
+        root.present().map_err(|e| fail(&svg, e.to_string()))?;
+    }
+    Ok(vec![png, svg])
 }
 
 fn draw<DB: DrawingBackend>(
@@ -181,12 +219,9 @@ fn draw<DB: DrawingBackend>(
 ) -> Result<(), String> {
     let e = |e: DrawingAreaErrorKind<DB::ErrorType>| e.to_string();
     root.fill(&WHITE).map_err(e)?;
-    let tx = |x: f64| {
-        if fig.log2_x {
-            x.max(f64::MIN_POSITIVE).log2()
-        } else {
-            x
-        }
+    let tx = |x: f64| match fig.log_x {
+        Some(base) => x.max(f64::MIN_POSITIVE).log(base),
+        None => x,
     };
     let xs: Vec<f64> = fig
         .curves
@@ -223,20 +258,17 @@ fn draw<DB: DrawingBackend>(
     let mut mesh = chart.configure_mesh();
     mesh.light_line_style(WHITE.mix(0.0));
     if text {
-        let log2 = fig.log2_x;
-        let formatter = move |v: &f64| {
-            if log2 {
-                format!("{:.0}", v.exp2())
-            } else {
-                format!("{v:.1}")
-            }
+        let log = fig.log_x;
+        let formatter = move |v: &f64| match log {
+            Some(base) => format!("{:.0}", base.powf(*v)),
+            None => format!("{v:.1}"),
         };
         mesh.x_desc(fig.x_label)
-            .y_desc("relative repeatability")
+            .y_desc(fig.y_label)
             .x_label_formatter(&formatter)
             .label_style(("sans-serif", 16))
             .axis_desc_style(("sans-serif", 18));
-        if fig.log2_x {
+        if fig.log_x.is_some() {
             mesh.x_labels(((x1 - x0).round() as usize + 1).max(2));
         }
         mesh.draw().map_err(e)?;

@@ -628,13 +628,59 @@ impl RegistrationReport {
             serde_json::to_vec_pretty(self).expect("a report serialises"),
         )
         .map_err(io(&json))?;
-        Ok(vec![md, json])
+        let mut written = vec![md, json];
+        written.extend(super::plot::write_cap_plot(&self.caps, out)?);
+        Ok(written)
     }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_report_writes_its_failure_curve_as_a_plot_a_line_a_pipeline() {
+        let curve = |descriptor: &str, fails: [f64; 3]| CapCurve {
+            detector: "usip".into(),
+            descriptor: descriptor.into(),
+            keypoints: 256,
+            points: vec![(100, fails[0]), (1000, fails[1]), (10000, fails[2])],
+        };
+        let report = RegistrationReport {
+            pairs: 3,
+            seed: 0,
+            cells: Vec::new(),
+            caps: vec![
+                curve("fpfh", [0.87, 0.47, 0.1]),
+                curve("learned", [0.34, 0.02, 0.0]),
+            ],
+        };
+        let dir = tempfile::tempdir().unwrap();
+        let written = report.write(dir.path()).unwrap();
+        let names: Vec<String> = written
+            .iter()
+            .map(|p| p.file_name().unwrap().to_string_lossy().into_owned())
+            .collect();
+        for want in ["registration.md", "failure_vs_ransac_cap.png", "failure_vs_ransac_cap.svg"] {
+            assert!(names.iter().any(|n| n == want), "{want} not in {names:?}");
+        }
+        let svg = std::fs::read_to_string(dir.path().join("failure_vs_ransac_cap.svg")).unwrap();
+        // each pipeline's line is one polyline through its three caps (grid lines, axes and
+        // legend marks have two points)
+        let through_three = svg
+            .split("points=\"")
+            .skip(1)
+            .filter(|rest| rest.split('"').next().unwrap().split_whitespace().count() == 3)
+            .count();
+        assert_eq!(through_three, 2);
+        // without caps there is no figure
+        let empty = RegistrationReport {
+            caps: Vec::new(),
+            ..report
+        };
+        let dir = tempfile::tempdir().unwrap();
+        assert_eq!(empty.write(dir.path()).unwrap().len(), 2);
+    }
 
     #[test]
     fn the_truth_composes_the_yaw_after_the_pair_pose_and_the_error_of_the_truth_is_zero() {

@@ -24,7 +24,7 @@ const NONE: u32 = u32::MAX;
 pub fn nearest_sites(points: &[[f32; 3]], sites: &[[f32; 3]]) -> Vec<u32> {
     assert!(!sites.is_empty(), "no sites to be nearest to");
     SiteTree::new(sites)
-        .search(points, f32::INFINITY)
+        .search(points, f32::INFINITY, None)
         .into_iter()
         // Position 0 is a real site, so even a point no distance beats has one.
         .map(|s| s.map_or(0, |(i, _)| i))
@@ -44,13 +44,18 @@ pub fn spatial_order(points: &[[f32; 3]]) -> Vec<u32> {
 /// iteration).
 pub struct SiteTree {
     tree: Tree,
+    /// Tree position of each site by input index, for hints.
+    position: Vec<u32>,
 }
 
 impl SiteTree {
     pub fn new(sites: &[[f32; 3]]) -> Self {
-        Self {
-            tree: Tree::new(sites),
+        let tree = Tree::new(sites);
+        let mut position = vec![0u32; tree.ids.len()];
+        for (at, &id) in tree.ids.iter().enumerate() {
+            position[id as usize] = at as u32;
         }
+        Self { tree, position }
     }
 
     pub fn len(&self) -> usize {
@@ -63,29 +68,54 @@ impl SiteTree {
 
     /// Each point's nearest site with squared distance strictly below `max_distance2`, as
     /// (site input index, squared distance in f32); ties go to the site met first.
-    pub fn nearest_within(&self, points: &[[f32; 3]], max_distance2: f32) -> Vec<Option<(u32, f32)>> {
-        self.search(points, max_distance2)
+    pub fn nearest_within(
+        &self,
+        points: &[[f32; 3]],
+        max_distance2: f32,
+    ) -> Vec<Option<(u32, f32)>> {
+        self.search(points, max_distance2, None)
     }
 
-    fn search(&self, points: &[[f32; 3]], max_distance2: f32) -> Vec<Option<(u32, f32)>> {
+    /// [`Self::nearest_within`] where `hints[i]`, a site's input index (or `u32::MAX` for
+    /// none), is probably near point `i`: the search then starts from its distance, so it
+    /// prunes at once (ICP's last correspondences, after a small motion). The same distances;
+    /// of equally near sites the hint is kept.
+    pub fn nearest_within_hinted(
+        &self,
+        points: &[[f32; 3]],
+        max_distance2: f32,
+        hints: &[u32],
+    ) -> Vec<Option<(u32, f32)>> {
+        assert_eq!(hints.len(), points.len(), "one hint a point");
+        self.search(points, max_distance2, Some(hints))
+    }
+
+    fn search(
+        &self,
+        points: &[[f32; 3]],
+        max_distance2: f32,
+        hints: Option<&[u32]>,
+    ) -> Vec<Option<(u32, f32)>> {
         let mut out = vec![None; points.len()];
         if self.is_empty() {
             return out;
         }
-        let tree = &self.tree;
-        let answer = |(queries, out): (&[[f32; 3]], &mut [Option<(u32, f32)>])| {
+        let answer = |(start, (queries, out)): (usize, (&[[f32; 3]], &mut [Option<(u32, f32)>]))| {
             let mut stack = Vec::new();
-            for (block, out) in queries.chunks(BLOCK).zip(out.chunks_mut(BLOCK)) {
-                nearest_of_block(tree, block, max_distance2, &mut stack, out);
+            for (b, (block, out)) in queries.chunks(BLOCK).zip(out.chunks_mut(BLOCK)).enumerate() {
+                let from = start + b * BLOCK;
+                let hints = hints.map(|h| &h[from..from + block.len()]);
+                self.nearest_of_block(block, max_distance2, hints, &mut stack, out);
             }
         };
         if points.len() >= PARALLEL_MIN {
             points
                 .par_chunks(TASK)
                 .zip(out.par_chunks_mut(TASK))
-                .for_each(answer);
+                .enumerate()
+                .for_each(|(t, pair)| answer((t * TASK, pair)));
         } else {
-            answer((points, &mut out));
+            answer((0, (points, &mut out)));
         }
         out
     }
@@ -100,53 +130,75 @@ struct Block {
     at: [u32; BLOCK],
 }
 
-fn nearest_of_block(
-    tree: &Tree,
-    queries: &[[f32; 3]],
-    max_distance2: f32,
-    stack: &mut Vec<(u32, f32)>,
-    out: &mut [Option<(u32, f32)>],
-) {
-    let last = *queries.last().expect("a block has a point");
-    let mut block = Block {
-        coords: [[0.0; BLOCK]; 3],
-        best: [max_distance2; BLOCK],
-        at: [NONE; BLOCK],
-    };
-    let mut bounds = Node {
-        lo: [f32::INFINITY; 3],
-        hi: [f32::NEG_INFINITY; 3],
-        start: 0,
-        end: 0,
-        left: u32::MAX,
-        right: u32::MAX,
-    };
-    for q in 0..BLOCK {
-        let p = queries.get(q).unwrap_or(&last);
-        for (a, &c) in p.iter().enumerate() {
-            block.coords[a][q] = c;
-            bounds.lo[a] = bounds.lo[a].min(c);
-            bounds.hi[a] = bounds.hi[a].max(c);
+impl SiteTree {
+    fn nearest_of_block(
+        &self,
+        queries: &[[f32; 3]],
+        max_distance2: f32,
+        hints: Option<&[u32]>,
+        stack: &mut Vec<(u32, f32)>,
+        out: &mut [Option<(u32, f32)>],
+    ) {
+        let tree = &self.tree;
+        let last = *queries.last().expect("a block has a point");
+        let mut block = Block {
+            coords: [[0.0; BLOCK]; 3],
+            best: [max_distance2; BLOCK],
+            at: [NONE; BLOCK],
+        };
+        let mut bounds = Node {
+            lo: [f32::INFINITY; 3],
+            hi: [f32::NEG_INFINITY; 3],
+            start: 0,
+            end: 0,
+            left: u32::MAX,
+            right: u32::MAX,
+        };
+        for q in 0..BLOCK {
+            let p = queries.get(q).unwrap_or(&last);
+            for (a, &c) in p.iter().enumerate() {
+                block.coords[a][q] = c;
+                bounds.lo[a] = bounds.lo[a].min(c);
+                bounds.hi[a] = bounds.hi[a].max(c);
+            }
         }
-    }
-    // No site farther than every query's best so far can be nearer to any of them.
-    let mut bound = max_distance2;
-    stack.clear();
-    stack.push((0, 0.0));
-    while let Some((n, lower)) = stack.pop() {
-        if lower >= bound {
-            continue;
+        // A hinted site within the bound is the best so far, at the distance the leaf kernels
+        // would give it (a padded slot copies the last query's hint, as it copies its point).
+        if let Some(hints) = hints {
+            for q in 0..BLOCK {
+                let hint = hints[q.min(queries.len() - 1)];
+                let Some(&at) = self.position.get(hint as usize) else {
+                    continue;
+                };
+                let p = [block.coords[0][q], block.coords[1][q], block.coords[2][q]];
+                let i = at as usize;
+                let (dx, dy, dz) = (tree.xs[i] - p[0], tree.ys[i] - p[1], tree.zs[i] - p[2]);
+                let d = (dx * dx + dy * dy) + dz * dz;
+                if d < block.best[q] {
+                    block.best[q] = d;
+                    block.at[q] = at;
+                }
+            }
         }
-        let node = &tree.nodes[n as usize];
-        if node.is_leaf() {
-            offer_leaf(tree, node, &mut block);
-            bound = block.best.iter().copied().fold(0.0, f32::max);
-            continue;
+        // No site farther than every query's best so far can be nearer to any of them.
+        let mut bound = block.best.iter().copied().fold(0.0, f32::max);
+        stack.clear();
+        stack.push((0, 0.0));
+        while let Some((n, lower)) = stack.pop() {
+            if lower >= bound {
+                continue;
+            }
+            let node = &tree.nodes[n as usize];
+            if node.is_leaf() {
+                offer_leaf(tree, node, &mut block);
+                bound = block.best.iter().copied().fold(0.0, f32::max);
+                continue;
+            }
+            tree.push_children(stack, &bounds, node);
         }
-        tree.push_children(stack, &bounds, node);
-    }
-    for ((o, &at), &d) in out.iter_mut().zip(&block.at).zip(&block.best) {
-        *o = (at != NONE).then(|| (tree.ids[at as usize], d));
+        for ((o, &at), &d) in out.iter_mut().zip(&block.at).zip(&block.best) {
+            *o = (at != NONE).then(|| (tree.ids[at as usize], d));
+        }
     }
 }
 
@@ -345,6 +397,22 @@ mod tests {
                 }
                 if max2 == 0.05 {
                     assert!(none > 0 && none < n, "{none} of {n} without a site");
+                }
+                // hints: none, a random site (near or far), or the answer itself
+                let hints: Vec<u32> = got
+                    .iter()
+                    .map(|g| match rng.random_range(0..3) {
+                        0 => NONE,
+                        1 => rng.random_range(0..sites.len() as u32),
+                        _ => g.map_or(NONE, |(s, _)| s),
+                    })
+                    .collect();
+                let hinted = tree.nearest_within_hinted(&pts, max2, &hints);
+                for (i, (h, g)) in hinted.iter().zip(&got).enumerate() {
+                    assert_eq!(h.map(|x| x.1), g.map(|x| x.1), "point {i} hinted {}", hints[i]);
+                    if let Some((s, d)) = h {
+                        assert_eq!(dist2(&pts[i], &sites[*s as usize]), *d, "point {i}");
+                    }
                 }
             }
         }

@@ -55,24 +55,22 @@ pub fn voxel_downsample(cloud: &PointCloud, voxel: f32) -> PointCloud {
 
 /// The cells of `shard` (of `shards`, assigned by a hash of the cell), in first-occurrence order.
 fn shard_cells(cloud: &PointCloud, inv: f32, shard: usize, shards: usize) -> Vec<Cell> {
-    let mut slots: HashMap<[i32; 3], usize, RandomState> =
+    // One u128 a cell: ahash mixes it in one round, where [i32; 3] hashes as a slice (a length
+    // and three words).
+    let mut slots: HashMap<u128, usize, RandomState> =
         HashMap::with_capacity_and_hasher(cloud.len() / 2 / shards, RandomState::new());
     let mut cells: Vec<Cell> = Vec::new();
     // Scan neighbours mostly share a cell: the last one found skips most hash lookups.
     let mut last: Option<([i32; 3], usize)> = None;
     for (i, p) in cloud.points.iter().enumerate() {
-        let key = [
-            (p[0] * inv).floor() as i32,
-            (p[1] * inv).floor() as i32,
-            (p[2] * inv).floor() as i32,
-        ];
+        let key = [cell(p[0], inv), cell(p[1], inv), cell(p[2], inv)];
         let slot = match last {
             Some((k, slot)) if k == key => slot,
             _ => {
                 if shards > 1 && shard_of(key, shards) != shard {
                     continue;
                 }
-                let slot = *slots.entry(key).or_insert_with(|| {
+                let slot = *slots.entry(packed(key)).or_insert_with(|| {
                     cells.push(Cell {
                         first: i,
                         sums: [0.0; 5],
@@ -91,6 +89,22 @@ fn shard_cells(cloud: &PointCloud, inv: f32, shard: usize, shards: usize) -> Vec
         s[4] += 1.0;
     }
     cells
+}
+
+/// `floor(c * inv) as i32` without a libm call (the baseline x86-64 target has no SSE4.1
+/// `roundss`, so `floor` is a function call a coordinate): the same value for every input,
+/// non-finite and out-of-range ones included.
+#[inline]
+fn cell(c: f32, inv: f32) -> i32 {
+    let v = c * inv;
+    let t = v as i32;
+    if (t as f32) > v { t.saturating_sub(1) } else { t }
+}
+
+/// A cell's three indices in one integer, exactly (no range is lost).
+#[inline]
+fn packed(key: [i32; 3]) -> u128 {
+    (key[0] as u32 as u128) << 64 | (key[1] as u32 as u128) << 32 | key[2] as u32 as u128
 }
 
 /// Which shard owns a cell: a multiplicative hash of its coordinates.
@@ -141,6 +155,25 @@ mod tests {
         assert!((out.points[0][0] - 0.1).abs() < 1e-6);
         assert_eq!(out.intensity.as_ref().unwrap()[0], 2.0);
         assert_eq!(out.points[1], [1.05, 0.0, 0.0]);
+    }
+
+    #[test]
+    fn the_cell_index_is_floor_for_every_float() {
+        let special = [
+            0.0f32, -0.0, 0.2, -0.2, 0.199_999_99, -0.199_999_99, 1e-30, -1e-30, 4e9, -4e9,
+            1e20, -1e20, f32::MAX, f32::MIN, f32::INFINITY, f32::NEG_INFINITY, f32::NAN,
+            2_147_483_520.0, -2_147_483_648.0,
+        ];
+        let mut rng = rand_pcg::Pcg64Mcg::new(7);
+        let random = (0..100_000).map(|_| {
+            use rand::Rng;
+            rng.random_range(-500.0f32..500.0)
+        });
+        for c in special.into_iter().chain(random) {
+            for inv in [5.0f32, 1.0, 1.0 / 0.3] {
+                assert_eq!(cell(c, inv), (c * inv).floor() as i32, "{c} * {inv}");
+            }
+        }
     }
 
     #[test]

@@ -60,12 +60,15 @@ fn f64x3(p: &[f32; 3]) -> Vector3<f64> {
 /// (source index, target index, squared distance) of each source point's nearest target
 /// point within `max_distance` after `transform`, as Open3D's `SearchHybrid(d, 1)`: the
 /// tree's block search (several times kiddo's one query at a time here), cut exactly in f64.
+/// `hints` (a target index a source point, `u32::MAX` for none) start each search from the
+/// last iteration's correspondence; the answers are the same.
 fn correspondences(
     source: &[[f32; 3]],
     tree: &SiteTree,
     target: &[[f32; 3]],
     transform: &Matrix4<f64>,
     max_distance: f64,
+    hints: Option<&[u32]>,
 ) -> Vec<(usize, usize, f64)> {
     use rayon::prelude::*;
     let moved: Vec<Vector3<f64>> = source.par_iter().map(|p| transformed(transform, p)).collect();
@@ -73,7 +76,11 @@ fn correspondences(
     // f32 search with a slightly loose bound, then the exact cut on the f64 distance
     let loose = (max_distance * (1.0 + 1e-5) + 1e-6) as f32;
     let r2 = max_distance * max_distance;
-    tree.nearest_within(&queries, loose * loose)
+    let found = match hints {
+        Some(h) => tree.nearest_within_hinted(&queries, loose * loose, h),
+        None => tree.nearest_within(&queries, loose * loose),
+    };
+    found
         .into_iter()
         .enumerate()
         .filter_map(|(i, found)| {
@@ -84,6 +91,15 @@ fn correspondences(
         .collect()
 }
 
+/// Each source point's target index in `corr`, `u32::MAX` where it has none.
+fn hints_of(corr: &[(usize, usize, f64)], n: usize) -> Vec<u32> {
+    let mut hints = vec![u32::MAX; n];
+    for &(i, j, _) in corr {
+        hints[i] = j as u32;
+    }
+    hints
+}
+
 /// Fitness and inlier RMSE of `transform`, as Open3D's `evaluate_registration`.
 pub fn evaluate(
     source: &[[f32; 3]],
@@ -92,7 +108,7 @@ pub fn evaluate(
     max_distance: f64,
 ) -> (f64, f64) {
     let tree = SiteTree::new(target);
-    let corr = correspondences(source, &tree, target, transform, max_distance);
+    let corr = correspondences(source, &tree, target, transform, max_distance, None);
     fitness_rmse(source.len(), &corr)
 }
 
@@ -153,6 +169,7 @@ pub fn icp_point_to_plane(
         target,
         &t,
         options.max_correspondence_distance,
+        None,
     );
     let mut last = fitness_rmse(source.len(), &corr);
     while iterations < options.max_iterations {
@@ -174,12 +191,14 @@ pub fn icp_point_to_plane(
             break;
         };
         t = twist_to_matrix(&x) * t;
+        let hints = hints_of(&corr, source.len());
         corr = correspondences(
             source,
             &tree,
             target,
             &t,
             options.max_correspondence_distance,
+            Some(&hints),
         );
         let now = fitness_rmse(source.len(), &corr);
         let small = x.fixed_rows::<3>(0).norm() < options.min_update
@@ -210,7 +229,7 @@ pub fn information_matrix(
     max_distance: f64,
 ) -> Matrix6<f64> {
     let tree = SiteTree::new(target);
-    let corr = correspondences(source, &tree, target, transform, max_distance);
+    let corr = correspondences(source, &tree, target, transform, max_distance, None);
     information_at(corr.iter().map(|c| &target[c.1]))
 }
 
