@@ -165,10 +165,18 @@ fn the_descriptor_does_not_change_under_a_yaw_of_the_whole_cloud() {
     let yaw = Rigid::from_yaw(2.1, [0.0; 3]);
     let support = SupportCloud::new(voxels.clone(), [0.0; 3]);
     let turned = SupportCloud::new(yaw.apply_all(&voxels), [0.0; 3]);
-    let a = learned.describe(&CloudTree::new(&support.points), &support.normals, &at);
+    // the served path computes only the normals its clusters read: the same descriptors
+    let lazy = SupportCloud::new(voxels.clone(), [0.0; 3]);
+    let served = learned.describe_with(
+        &CloudTree::new(&lazy.points),
+        |members| lazy.normals_covering(members),
+        &at,
+    );
+    let a = learned.describe(&CloudTree::new(&support.points), support.normals(), &at);
+    assert_eq!(served, a, "lazily computed normals changed a descriptor");
     let b = learned.describe(
         &CloudTree::new(&turned.points),
-        &turned.normals,
+        turned.normals(),
         &yaw.apply_all(&at),
     );
     let mut change: Vec<f32> = a

@@ -647,8 +647,9 @@ fn reset_peak_rss() -> Option<f64> {
     peak_rss_mb()
 }
 
-/// Descriptors of 256 keypoints a raw scan: the voxel cloud's normals (which FPFH, the learned
-/// descriptor and ICP share), then the learned descriptor and FPFH on them; medians over scans.
+/// Descriptors of 256 keypoints a raw scan: the learned descriptor on a fresh voxel cloud (the
+/// normals its clusters read computed on the way), every voxel point's normal (what ICP's
+/// target and FPFH read), then FPFH on them; medians over scans.
 fn time_descriptors(
     detector: &UsipDetector,
     learned: &usip::descriptor::LearnedDescriptor,
@@ -671,17 +672,18 @@ fn time_descriptors(
         for round in 0..=repeat.div_ceil(2) {
             let t = Instant::now();
             let support = usip::register::SupportCloud::new(voxels.clone(), [0.0; 3]);
-            let t_normals = t.elapsed().as_secs_f64();
-            let t = Instant::now();
-            let radius = learned.radius;
             describe(
                 &support,
                 &at,
                 DescriptorKind::Learned,
-                radius,
+                learned.radius,
                 Some(learned),
             )?;
             let t_net = t.elapsed().as_secs_f64();
+            let t = Instant::now();
+            let support = usip::register::SupportCloud::new(voxels.clone(), [0.0; 3]);
+            support.normals();
+            let t_normals = t.elapsed().as_secs_f64();
             let t = Instant::now();
             describe(
                 &support,
@@ -700,10 +702,10 @@ fn time_descriptors(
     }
     let med = |v: &[f64]| median(v).unwrap_or(f64::NAN) * 1e3;
     println!(
-        "\ndescriptors of {} keypoints a raw scan, medians: the voxel cloud's normals {:.2} ms (shared); learned {:.2} ms; FPFH {:.2} ms",
+        "\ndescriptors of {} keypoints a raw scan, medians: learned {:.2} ms (the normals its clusters read included); every voxel point's normal {:.2} ms (ICP's target and FPFH read them all); FPFH {:.2} ms after them",
         options.keypoint_count,
-        med(&normals),
         med(&net),
+        med(&normals),
         med(&fpfh)
     );
     Ok(())

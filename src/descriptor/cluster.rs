@@ -25,47 +25,67 @@ pub fn cluster_features(
 ) {
     out.reserve(keypoints.len() * CLUSTER_POINTS * POINT_FEATURES);
     for at in keypoints {
-        one_cluster(tree, normals, at, radius, out);
+        let ball = Cluster::find(tree, at, radius);
+        ball.features(tree, normals, out);
     }
 }
 
-fn one_cluster(
-    tree: &CloudTree,
-    normals: &[[f32; 3]],
-    at: &[f32; 3],
+/// A keypoint's ball: all of it, nearest first (ties by index, an order a yaw cannot change),
+/// as (index, squared distance), and the keypoint.
+pub struct Cluster {
+    at: [f32; 3],
     radius: f32,
-    out: &mut Vec<f32>,
-) {
-    // all of the ball, nearest first (ties by index): an order a yaw cannot change
-    let found = tree.hybrid(at, radius as f64, usize::MAX);
-    if found.is_empty() {
-        out.extend(std::iter::repeat_n(0.0, CLUSTER_POINTS * POINT_FEATURES));
-        return;
+    found: Vec<(usize, f64)>,
+}
+
+impl Cluster {
+    pub fn find(tree: &CloudTree, at: &[f32; 3], radius: f32) -> Self {
+        Self {
+            at: *at,
+            radius,
+            found: tree.hybrid(at, radius as f64, usize::MAX),
+        }
     }
-    let points = tree.points();
-    let offset = |i: usize| {
-        let p = points[i];
-        [p[0] - at[0], p[1] - at[1], p[2] - at[2]]
-    };
-    let (x, y) = horizontal_axes(found.iter().map(|&(i, d2)| (offset(i), d2)), radius);
-    let n = found.len();
-    for slot in 0..CLUSTER_POINTS {
-        // spread over the whole ball: every (n / P)-th of the distance order, or all, repeated
-        let (i, _) = if n > CLUSTER_POINTS {
-            found[slot * n / CLUSTER_POINTS]
-        } else {
-            found[slot % n]
+
+    /// The cloud points the features take, one a slot: spread over the whole ball (every
+    /// (n / P)-th of the distance order), or all of it repeated when it holds fewer.
+    pub fn members(&self) -> impl Iterator<Item = usize> + '_ {
+        let n = self.found.len();
+        (0..if n == 0 { 0 } else { CLUSTER_POINTS }).map(move |slot| {
+            if n > CLUSTER_POINTS {
+                self.found[slot * n / CLUSTER_POINTS].0
+            } else {
+                self.found[slot % n].0
+            }
+        })
+    }
+
+    /// The ball's features (zeros for an empty ball), appended to `out`; `normals` must be
+    /// exact at [`Self::members`].
+    pub fn features(&self, tree: &CloudTree, normals: &[[f32; 3]], out: &mut Vec<f32>) {
+        if self.found.is_empty() {
+            out.extend(std::iter::repeat_n(0.0, CLUSTER_POINTS * POINT_FEATURES));
+            return;
+        }
+        let (at, radius) = (self.at, self.radius);
+        let points = tree.points();
+        let offset = |i: usize| {
+            let p = points[i];
+            [p[0] - at[0], p[1] - at[1], p[2] - at[2]]
         };
-        let o = offset(i);
-        let nr = normals[i];
-        out.extend_from_slice(&[
-            (o[0] * x[0] + o[1] * x[1]) / radius,
-            (o[0] * y[0] + o[1] * y[1]) / radius,
-            o[2] / radius,
-            nr[0] * x[0] + nr[1] * x[1],
-            nr[0] * y[0] + nr[1] * y[1],
-            nr[2],
-        ]);
+        let (x, y) = horizontal_axes(self.found.iter().map(|&(i, d2)| (offset(i), d2)), radius);
+        for i in self.members() {
+            let o = offset(i);
+            let nr = normals[i];
+            out.extend_from_slice(&[
+                (o[0] * x[0] + o[1] * x[1]) / radius,
+                (o[0] * y[0] + o[1] * y[1]) / radius,
+                o[2] / radius,
+                nr[0] * x[0] + nr[1] * x[1],
+                nr[0] * y[0] + nr[1] * y[1],
+                nr[2],
+            ]);
+        }
     }
 }
 

@@ -6,7 +6,7 @@ use burn::nn::Linear;
 use rayon::prelude::*;
 
 use super::DESCRIPTOR_DIM;
-use super::cluster::{CLUSTER_POINTS, POINT_FEATURES, cluster_features};
+use super::cluster::{CLUSTER_POINTS, Cluster, POINT_FEATURES, cluster_features};
 use super::network::DescriptorNet;
 use crate::inference::{Dense, bias_act, fold_layer, max_over_groups};
 use crate::register::neighbours::CloudTree;
@@ -59,6 +59,35 @@ impl LearnedDescriptor {
             .for_each_init(Scratch::default, |s, (rows, block)| {
                 s.input.clear();
                 cluster_features(tree, normals, block, self.radius, &mut s.input);
+                self.forward(s, block.len(), rows);
+            });
+        out
+    }
+
+    /// [`Self::describe`] with the normals computed where the clusters read them:
+    /// `normals_covering` gets the member points and gives normals exact at those (the
+    /// support cloud's lazily computed ones).
+    pub fn describe_with(
+        &self,
+        tree: &CloudTree,
+        normals_covering: impl FnOnce(&mut dyn Iterator<Item = usize>) -> Vec<[f32; 3]>,
+        keypoints: &[[f32; 3]],
+    ) -> Vec<f32> {
+        let balls: Vec<Cluster> = keypoints
+            .par_iter()
+            .map(|at| Cluster::find(tree, at, self.radius))
+            .collect();
+        let normals = normals_covering(&mut balls.iter().flat_map(Cluster::members));
+        let mut out = vec![0.0f32; keypoints.len() * DESCRIPTOR_DIM];
+        out.par_chunks_mut(BLOCK * DESCRIPTOR_DIM)
+            .zip(balls.par_chunks(BLOCK))
+            .for_each_init(Scratch::default, |s, (rows, block)| {
+                s.input.clear();
+                s.input
+                    .reserve(block.len() * CLUSTER_POINTS * POINT_FEATURES);
+                for ball in block {
+                    ball.features(tree, &normals, &mut s.input);
+                }
                 self.forward(s, block.len(), rows);
             });
         out

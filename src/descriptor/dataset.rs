@@ -120,7 +120,7 @@ pub fn detect_scan(
     let mut features = Vec::with_capacity(positions.len() * CLUSTER_POINTS * POINT_FEATURES);
     cluster_features(
         &CloudTree::new(&support.points),
-        &support.normals,
+        support.normals(),
         &positions,
         radius,
         &mut features,

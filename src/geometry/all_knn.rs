@@ -424,6 +424,73 @@ where
     })
 }
 
+/// A cloud's kd-tree kept for [`map_knn_leaves`]-style work on some of its leaves at a time:
+/// a leaf's results depend on that leaf alone, so computing the leaves a caller reads gives
+/// the same values as the whole cloud at once.
+pub struct KnnLeaves {
+    tree: Tree,
+    /// Index into the leaf list of each point, by input index.
+    leaf_of: Vec<u32>,
+}
+
+impl KnnLeaves {
+    pub fn new(points: &[[f32; 3]]) -> Self {
+        let tree = Tree::new(points);
+        let mut leaf_of = vec![0u32; points.len()];
+        for (l, &leaf) in tree.leaves.iter().enumerate() {
+            let node = tree.nodes[leaf as usize];
+            for pos in node.start..node.end {
+                leaf_of[tree.ids[pos as usize] as usize] = l as u32;
+            }
+        }
+        Self { tree, leaf_of }
+    }
+
+    pub fn leaf_count(&self) -> usize {
+        self.tree.leaves.len()
+    }
+
+    /// The leaf (an index below [`Self::leaf_count`]) that holds input point `i`.
+    pub fn leaf_of(&self, i: usize) -> usize {
+        self.leaf_of[i] as usize
+    }
+
+    /// [`map_knn_leaves`]'s `f` on the leaves `leaves` only (in parallel when they hold many
+    /// points), each result written at its point's input index in `out`; other entries are
+    /// left as they are. `k` must not exceed the number of points.
+    pub fn map_leaves<T, F>(&self, k: usize, leaves: &[usize], f: F, out: &mut [T])
+    where
+        T: Copy + Default + Send + Sync,
+        F: Fn(&[[f32; 3]], &mut [T]) + Sync,
+    {
+        let n = self.tree.ids.len();
+        assert!(k <= n, "k = {k} neighbours of {n} points");
+        assert_eq!(out.len(), n, "one result a point");
+        if k == 0 || n == 0 || leaves.is_empty() {
+            return;
+        }
+        let one = |scratch: &mut Scratch, &l: &usize| {
+            let leaf = self.tree.leaves[l];
+            let node = self.tree.nodes[leaf as usize];
+            let mut rows = vec![T::default(); (node.end - node.start) as usize];
+            self.tree.map_leaf(leaf, k, scratch, &f, &mut rows);
+            (node.start, rows)
+        };
+        let points: usize = leaves.len() * LEAF;
+        let done: Vec<(u32, Vec<T>)> = if points >= PARALLEL_MIN {
+            leaves.par_iter().map_init(Scratch::default, one).collect()
+        } else {
+            let mut scratch = Scratch::default();
+            leaves.iter().map(|l| one(&mut scratch, l)).collect()
+        };
+        for (start, rows) in done {
+            for (j, v) in rows.into_iter().enumerate() {
+                out[self.tree.ids[start as usize + j] as usize] = v;
+            }
+        }
+    }
+}
+
 #[cfg(test)]
 pub(super) mod tests {
     use super::*;

@@ -9,7 +9,7 @@ mod nearest_site;
 mod nms;
 mod transform;
 
-pub use all_knn::{all_knn, map_knn, map_knn_leaves};
+pub use all_knn::{KnnLeaves, all_knn, map_knn, map_knn_leaves};
 pub use fps::farthest_point_sampling;
 pub use grouping::{Grouping, group_points};
 pub use knn::knn_indices;

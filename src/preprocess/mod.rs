@@ -5,6 +5,6 @@ mod normals;
 mod subsample;
 mod voxel;
 
-pub use normals::{SurfaceNormal, estimate_normals};
+pub use normals::{SurfaceNormal, estimate_normals, estimate_normals_of_leaves};
 pub use subsample::random_subsample;
 pub use voxel::voxel_downsample;

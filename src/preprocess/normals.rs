@@ -22,6 +22,23 @@ pub fn estimate_normals(points: &[[f32; 3]], k: usize, viewpoint: [f32; 3]) -> V
     map_knn_leaves(points, k, |near, out| pca_normals(near, k, viewpoint, out))
 }
 
+/// [`estimate_normals`] of the points of `leaves` only (leaf indices of `tree`, the tree over
+/// the same points), written at their input indices in `out`: the same values as the whole
+/// cloud's, since each point's normal depends on its own neighbours alone.
+pub fn estimate_normals_of_leaves(
+    tree: &crate::geometry::KnnLeaves,
+    k: usize,
+    viewpoint: [f32; 3],
+    leaves: &[usize],
+    out: &mut [SurfaceNormal],
+) {
+    if out.is_empty() {
+        return;
+    }
+    let k = k.clamp(1, out.len());
+    tree.map_leaves(k, leaves, |near, o| pca_normals(near, k, viewpoint, o), out);
+}
+
 /// [`pca_normal`] of each row of `k` in `near` (one a slot of `out`), the eigen-decompositions
 /// [`LANES`] at a time in vector lanes; the same bits as one at a time.
 fn pca_normals(near: &[[f32; 3]], k: usize, viewpoint: [f32; 3], out: &mut [SurfaceNormal]) {

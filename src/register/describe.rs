@@ -117,28 +117,133 @@ impl Descriptors {
     }
 }
 
-/// The voxel cloud a detection ran on, with the normals descriptors and ICP need.
-#[derive(Debug, Clone, PartialEq, Default)]
+/// The voxel cloud a detection ran on, with the normals descriptors and ICP need, each
+/// computed when first read: the learned descriptor reads those of its clusters' points, ICP
+/// all of the target's, and a registration's source needs no others (most of a cloud's
+/// normals were never read, at about 8 ms a KITTI scan).
+#[derive(Default)]
 pub struct SupportCloud {
     pub points: Vec<[f32; 3]>,
-    pub normals: Vec<[f32; 3]>,
     /// The sensor position the normals face, for the keypoints' own normals too.
     pub viewpoint: [f32; 3],
+    lazy: LazyNormals,
+}
+
+/// The normals computed so far, leaf by leaf of the cloud's tree, and all of them once asked.
+#[derive(Default)]
+struct LazyNormals {
+    tree: std::sync::OnceLock<Option<crate::geometry::KnnLeaves>>,
+    partial: std::sync::Mutex<PartialNormals>,
+    all: std::sync::OnceLock<Vec<[f32; 3]>>,
+}
+
+#[derive(Default)]
+struct PartialNormals {
+    normals: Vec<crate::preprocess::SurfaceNormal>,
+    /// Whether each leaf's normals are in `normals`.
+    done: Vec<bool>,
+}
+
+impl std::fmt::Debug for SupportCloud {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("SupportCloud")
+            .field("points", &self.points.len())
+            .field("viewpoint", &self.viewpoint)
+            .finish_non_exhaustive()
+    }
+}
+
+impl Clone for SupportCloud {
+    fn clone(&self) -> Self {
+        Self::new(self.points.clone(), self.viewpoint)
+    }
+}
+
+impl PartialEq for SupportCloud {
+    /// The normals follow from the points and the viewpoint.
+    fn eq(&self, other: &Self) -> bool {
+        self.points == other.points && self.viewpoint == other.viewpoint
+    }
 }
 
 impl SupportCloud {
-    /// Normals of every voxel point from its nearest voxel points, facing the sensor at `viewpoint`.
+    /// A cloud whose normals (PCA over each point's nearest voxel points, facing the sensor at
+    /// `viewpoint`) are computed as they are read.
     pub fn new(points: Vec<[f32; 3]>, viewpoint: [f32; 3]) -> Self {
-        let k = SUPPORT_NORMAL_K.min(points.len());
-        let normals = crate::preprocess::estimate_normals(&points, k, viewpoint)
-            .into_iter()
-            .map(|n| n.normal)
-            .collect();
         Self {
             points,
-            normals,
             viewpoint,
+            lazy: LazyNormals::default(),
         }
+    }
+
+    fn tree(&self) -> Option<&crate::geometry::KnnLeaves> {
+        self.lazy
+            .tree
+            .get_or_init(|| {
+                (!self.points.is_empty()).then(|| crate::geometry::KnnLeaves::new(&self.points))
+            })
+            .as_ref()
+    }
+
+    /// Every point's normal, computed (what is not yet) on the first call.
+    pub fn normals(&self) -> &[[f32; 3]] {
+        self.lazy.all.get_or_init(|| {
+            let Some(tree) = self.tree() else {
+                return Vec::new();
+            };
+            let every: Vec<usize> = (0..tree.leaf_count()).collect();
+            self.fill(tree, &every).iter().map(|n| n.normal).collect()
+        })
+    }
+
+    /// The normals, exact at least at `needed` (and at every point of their tree leaves),
+    /// zero where not yet computed; one a point.
+    pub fn normals_covering(&self, needed: impl IntoIterator<Item = usize>) -> Vec<[f32; 3]> {
+        if let Some(all) = self.lazy.all.get() {
+            return all.clone();
+        }
+        let Some(tree) = self.tree() else {
+            return Vec::new();
+        };
+        let mut leaves: Vec<usize> = needed.into_iter().map(|i| tree.leaf_of(i)).collect();
+        leaves.sort_unstable();
+        leaves.dedup();
+        let normals = self.fill(tree, &leaves);
+        let done = &self.lazy.partial.lock().unwrap_or_else(|e| e.into_inner()).done;
+        let mut out = vec![[0.0f32; 3]; normals.len()];
+        for (i, (o, n)) in out.iter_mut().zip(&normals).enumerate() {
+            if done[tree.leaf_of(i)] {
+                *o = n.normal;
+            }
+        }
+        out
+    }
+
+    /// Computes the normals of `leaves` not yet done; returns all computed so far.
+    fn fill(
+        &self,
+        tree: &crate::geometry::KnnLeaves,
+        leaves: &[usize],
+    ) -> Vec<crate::preprocess::SurfaceNormal> {
+        let mut p = self.lazy.partial.lock().unwrap_or_else(|e| e.into_inner());
+        if p.done.is_empty() {
+            p.normals = vec![Default::default(); self.points.len()];
+            p.done = vec![false; tree.leaf_count()];
+        }
+        let todo: Vec<usize> = leaves.iter().copied().filter(|&l| !p.done[l]).collect();
+        let k = SUPPORT_NORMAL_K.min(self.points.len());
+        crate::preprocess::estimate_normals_of_leaves(
+            tree,
+            k,
+            self.viewpoint,
+            &todo,
+            &mut p.normals,
+        );
+        for l in todo {
+            p.done[l] = true;
+        }
+        p.normals.clone()
     }
 }
 
@@ -159,7 +264,7 @@ pub fn describe(
             let normals = normals::normals_at_tree(&tree, keypoints, radius as f64, viewpoint)?;
             fpfh::fpfh_at_queries_tree(
                 &tree,
-                &support.normals,
+                support.normals(),
                 keypoints,
                 &normals,
                 radius as f64,
@@ -171,7 +276,7 @@ pub fn describe(
         }
         // SHOT's own local frame at the keypoint replaces a keypoint normal.
         DescriptorKind::Shot => {
-            shot::shot_at_queries(&support.points, &support.normals, keypoints, radius as f64)?
+            shot::shot_at_queries(&support.points, support.normals(), keypoints, radius as f64)?
                 .into_iter()
                 .flatten()
                 .collect()
@@ -196,7 +301,8 @@ pub fn describe(
                 });
             }
             let tree = super::neighbours::CloudTree::new(&support.points);
-            net.describe(&tree, &support.normals, keypoints)
+            // normals only where its clusters read them: a registration's source needs no others
+            net.describe_with(&tree, |members| support.normals_covering(members), keypoints)
         }
     };
     Ok(Descriptors {
@@ -261,7 +367,35 @@ mod tests {
             assert!((sum - 600.0).abs() < 0.1, "row {r} sums to {sum}");
         }
         // Ground normals face the sensor above them.
-        assert!(support.normals[1800][2] > 0.99);
+        assert!(support.normals()[1800][2] > 0.99);
+    }
+
+    #[test]
+    fn normals_computed_where_read_are_those_of_the_whole_cloud() {
+        let points = plane_with_box();
+        let whole: Vec<[f32; 3]> =
+            crate::preprocess::estimate_normals(&points, SUPPORT_NORMAL_K, [0.0, 0.0, 1.0])
+                .into_iter()
+                .map(|n| n.normal)
+                .collect();
+        let lazy = SupportCloud::new(points.clone(), [0.0, 0.0, 1.0]);
+        let needed = [5usize, 1800, 3650, 3799];
+        let some = lazy.normals_covering(needed);
+        assert_eq!(some.len(), points.len());
+        for i in needed {
+            assert_eq!(some[i], whole[i], "point {i}");
+        }
+        // only the leaves of the needed points were computed: most entries are still zero
+        let zero = some.iter().filter(|n| **n == [0.0; 3]).count();
+        assert!(zero > points.len() / 2, "{zero} of {} still zero", points.len());
+        for (i, n) in some.iter().enumerate() {
+            assert!(*n == [0.0; 3] || *n == whole[i], "point {i}");
+        }
+        // completing them gives the whole cloud's, bit for bit; a second ask reads them
+        assert_eq!(lazy.normals(), whole.as_slice());
+        assert_eq!(lazy.normals_covering([0]), whole);
+        assert_eq!(SupportCloud::new(points, [0.0, 0.0, 1.0]).normals(), whole.as_slice());
+        assert!(SupportCloud::new(Vec::new(), [0.0; 3]).normals().is_empty());
     }
 
     #[test]

@@ -101,7 +101,7 @@ pub fn register_pair(
         (true, Some(src), Some(tgt)) => Some(RefineClouds {
             source: src,
             target: &tgt.points,
-            target_normals: &tgt.normals,
+            target_normals: tgt.normals(),
             icp: settings.icp,
         }),
         _ => None,
