@@ -622,7 +622,10 @@ mod tests {
         assert_eq!(http.server_cpu_ms, Some(10.0));
         assert_eq!(http.client_cpu_ms, Some(2.0));
         let local = s.iter().find(|s| s.mode == Mode::InProcess).unwrap();
-        assert_eq!((local.server_cpu_ms, local.client_cpu_ms), (None, Some(9.0)));
+        assert_eq!(
+            (local.server_cpu_ms, local.client_cpu_ms),
+            (None, Some(9.0))
+        );
         assert_eq!(local.server_cpu_over_in_process_ms, None);
     }
 

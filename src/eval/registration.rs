@@ -661,7 +661,11 @@ mod tests {
             .iter()
             .map(|p| p.file_name().unwrap().to_string_lossy().into_owned())
             .collect();
-        for want in ["registration.md", "failure_vs_ransac_cap.png", "failure_vs_ransac_cap.svg"] {
+        for want in [
+            "registration.md",
+            "failure_vs_ransac_cap.png",
+            "failure_vs_ransac_cap.svg",
+        ] {
             assert!(names.iter().any(|n| n == want), "{want} not in {names:?}");
         }
         let svg = std::fs::read_to_string(dir.path().join("failure_vs_ransac_cap.svg")).unwrap();

@@ -18,6 +18,8 @@ const TASK: usize = 32 * BLOCK;
 const PARALLEL_MIN: usize = 2048;
 /// A block's "no site yet" position.
 const NONE: u32 = u32::MAX;
+/// A point's nearest site within the bound, if any: (site input index, squared distance).
+type Found = Option<(u32, f32)>;
 
 /// The input index of the nearest site of every point; an exact tie goes to the site met first
 /// (the same whatever the thread count), and a non-finite point gets an arbitrary site.
@@ -100,7 +102,7 @@ impl SiteTree {
         if self.is_empty() {
             return out;
         }
-        let answer = |(start, (queries, out)): (usize, (&[[f32; 3]], &mut [Option<(u32, f32)>]))| {
+        let answer = |(start, (queries, out)): (usize, (&[[f32; 3]], &mut [Found]))| {
             let mut stack = Vec::new();
             for (b, (block, out)) in queries.chunks(BLOCK).zip(out.chunks_mut(BLOCK)).enumerate() {
                 let from = start + b * BLOCK;
@@ -409,7 +411,12 @@ mod tests {
                     .collect();
                 let hinted = tree.nearest_within_hinted(&pts, max2, &hints);
                 for (i, (h, g)) in hinted.iter().zip(&got).enumerate() {
-                    assert_eq!(h.map(|x| x.1), g.map(|x| x.1), "point {i} hinted {}", hints[i]);
+                    assert_eq!(
+                        h.map(|x| x.1),
+                        g.map(|x| x.1),
+                        "point {i} hinted {}",
+                        hints[i]
+                    );
                     if let Some((s, d)) = h {
                         assert_eq!(dist2(&pts[i], &sites[*s as usize]), *d, "point {i}");
                     }

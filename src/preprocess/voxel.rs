@@ -98,7 +98,11 @@ fn shard_cells(cloud: &PointCloud, inv: f32, shard: usize, shards: usize) -> Vec
 fn cell(c: f32, inv: f32) -> i32 {
     let v = c * inv;
     let t = v as i32;
-    if (t as f32) > v { t.saturating_sub(1) } else { t }
+    if (t as f32) > v {
+        t.saturating_sub(1)
+    } else {
+        t
+    }
 }
 
 /// A cell's three indices in one integer, exactly (no range is lost).
@@ -160,9 +164,25 @@ mod tests {
     #[test]
     fn the_cell_index_is_floor_for_every_float() {
         let special = [
-            0.0f32, -0.0, 0.2, -0.2, 0.199_999_99, -0.199_999_99, 1e-30, -1e-30, 4e9, -4e9,
-            1e20, -1e20, f32::MAX, f32::MIN, f32::INFINITY, f32::NEG_INFINITY, f32::NAN,
-            2_147_483_520.0, -2_147_483_648.0,
+            0.0f32,
+            -0.0,
+            0.2,
+            -0.2,
+            0.199_999_99,
+            -0.199_999_99,
+            1e-30,
+            -1e-30,
+            4e9,
+            -4e9,
+            1e20,
+            -1e20,
+            f32::MAX,
+            f32::MIN,
+            f32::INFINITY,
+            f32::NEG_INFINITY,
+            f32::NAN,
+            2_147_483_520.0,
+            -2_147_483_648.0,
         ];
         let mut rng = rand_pcg::Pcg64Mcg::new(7);
         let random = (0..100_000).map(|_| {

@@ -210,7 +210,12 @@ impl SupportCloud {
         leaves.sort_unstable();
         leaves.dedup();
         let normals = self.fill(tree, &leaves);
-        let done = &self.lazy.partial.lock().unwrap_or_else(|e| e.into_inner()).done;
+        let done = &self
+            .lazy
+            .partial
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .done;
         let mut out = vec![[0.0f32; 3]; normals.len()];
         for (i, (o, n)) in out.iter_mut().zip(&normals).enumerate() {
             if done[tree.leaf_of(i)] {
@@ -302,7 +307,11 @@ pub fn describe(
             }
             let tree = super::neighbours::CloudTree::new(&support.points);
             // normals only where its clusters read them: a registration's source needs no others
-            net.describe_with(&tree, |members| support.normals_covering(members), keypoints)
+            net.describe_with(
+                &tree,
+                |members| support.normals_covering(members),
+                keypoints,
+            )
         }
     };
     Ok(Descriptors {
@@ -387,14 +396,21 @@ mod tests {
         }
         // only the leaves of the needed points were computed: most entries are still zero
         let zero = some.iter().filter(|n| **n == [0.0; 3]).count();
-        assert!(zero > points.len() / 2, "{zero} of {} still zero", points.len());
+        assert!(
+            zero > points.len() / 2,
+            "{zero} of {} still zero",
+            points.len()
+        );
         for (i, n) in some.iter().enumerate() {
             assert!(*n == [0.0; 3] || *n == whole[i], "point {i}");
         }
         // completing them gives the whole cloud's, bit for bit; a second ask reads them
         assert_eq!(lazy.normals(), whole.as_slice());
         assert_eq!(lazy.normals_covering([0]), whole);
-        assert_eq!(SupportCloud::new(points, [0.0, 0.0, 1.0]).normals(), whole.as_slice());
+        assert_eq!(
+            SupportCloud::new(points, [0.0, 0.0, 1.0]).normals(),
+            whole.as_slice()
+        );
         assert!(SupportCloud::new(Vec::new(), [0.0; 3]).normals().is_empty());
     }
 

@@ -71,7 +71,10 @@ fn correspondences(
     hints: Option<&[u32]>,
 ) -> Vec<(usize, usize, f64)> {
     use rayon::prelude::*;
-    let moved: Vec<Vector3<f64>> = source.par_iter().map(|p| transformed(transform, p)).collect();
+    let moved: Vec<Vector3<f64>> = source
+        .par_iter()
+        .map(|p| transformed(transform, p))
+        .collect();
     let queries: Vec<[f32; 3]> = moved.iter().map(f32x3).collect();
     // f32 search with a slightly loose bound, then the exact cut on the f64 distance
     let loose = (max_distance * (1.0 + 1e-5) + 1e-6) as f32;
