@@ -436,6 +436,73 @@ fn auto_matmul_keeps_the_tiles_only_where_calibration_finds_them_within_toleranc
     assert_eq!(forced.tile_difference(), None);
 }
 
+/// int8 runs only on a calibration made for these weights; auto keeps it only where the
+/// calibration scene's proposals stay within 2 cm of f32's, and the shipped model's do not yet
+/// (docs/performance.md), so auto keeps it in f32; f32 again gives f32's proposals exactly.
+#[test]
+fn int8_runs_only_on_a_matching_calibration_and_auto_falls_back_to_f32() {
+    use usip::detect::{INT8_FORMAT, Int8Calibration, Precision, calibration_scene};
+    let mut detector = UsipDetector::load(&usip::model::default_model_dir()).unwrap();
+    let scene = calibration_scene(8192);
+    let options = DetectOptions {
+        keypoint_count: 256,
+        ..Default::default()
+    };
+    let f32_points = detector.detect(&scene, &options).unwrap().points;
+    let ranges = detector.calibrate_int8(std::slice::from_ref(&scene)).unwrap();
+    assert_eq!(ranges.len(), 16, "every layer of the small configuration");
+    assert!(ranges.iter().filter(|r| r.is_some()).count() >= 14);
+    let calibration = Int8Calibration {
+        format: INT8_FORMAT,
+        command: "test".into(),
+        data: "calibration scene".into(),
+        clouds: 1,
+        weights_sha256: detector.manifest().weights_sha256.clone(),
+        ranges,
+    };
+    let e = detector.set_precision(Precision::Int8, None).unwrap_err();
+    assert!(e.contains("usip quantize"), "{e}");
+    let wrong = Int8Calibration {
+        weights_sha256: "0".repeat(64),
+        ..calibration.clone()
+    };
+    let e = detector
+        .set_precision(Precision::Int8, Some(&wrong))
+        .unwrap_err();
+    assert!(e.contains("calibrated for weights"), "{e}");
+    let short = Int8Calibration {
+        ranges: calibration.ranges[..3].to_vec(),
+        ..calibration.clone()
+    };
+    assert!(
+        detector
+            .set_precision(Precision::Int8, Some(&short))
+            .is_err()
+    );
+
+    detector
+        .set_precision(Precision::Int8, Some(&calibration))
+        .unwrap();
+    assert_eq!(detector.int8_layers(), 14, "layers of 16 inputs or more");
+    let int8_points = detector.detect(&scene, &options).unwrap().points;
+    assert_ne!(int8_points, f32_points, "int8 ran");
+    let share = detector
+        .set_precision(Precision::Auto, Some(&calibration))
+        .unwrap()
+        .expect("auto measured");
+    assert_eq!(
+        detector.int8_layers() > 0,
+        share >= usip::detect::AUTO_SHARE
+    );
+    eprintln!("int8 share within 2 cm on the calibration scene: {share:.3}");
+    detector.set_precision(Precision::F32, None).unwrap();
+    assert_eq!(detector.int8_layers(), 0);
+    assert_eq!(
+        detector.detect(&scene, &options).unwrap().points,
+        f32_points
+    );
+}
+
 #[test]
 fn the_detector_tests_pass_with_only_the_portable_kernels() {
     usip::kernels::rerun_tests_portable(

@@ -255,6 +255,11 @@ impl BenchArgs {
         if let Some(learned) = detector.learned_descriptor() {
             time_descriptors(&detector, learned, &raw, self.repeat)?;
         }
+        if let Some(dir) = &self.model
+            && let Some(calibration) = usip::detect::Int8Calibration::read(dir)?
+        {
+            time_int8(&detector, &calibration, &raw, self.repeat)?;
+        }
         if !self.network_only {
             self.compare(&detector, &reduced, &options, med(&s.total))?;
         }
@@ -645,6 +650,60 @@ fn peak_rss_mb() -> Option<f64> {
 fn reset_peak_rss() -> Option<f64> {
     std::fs::write("/proc/self/clear_refs", "5").ok()?;
     peak_rss_mb()
+}
+
+/// The model in int8 (its folder's `int8.json`) beside f32 on the raw scans: the network's time,
+/// alternated forward by forward, and the share of proposals within 2 cm of f32's, matched by
+/// proposal (the same node's).
+fn time_int8(
+    detector: &UsipDetector,
+    calibration: &usip::detect::Int8Calibration,
+    raw: &[PointCloud],
+    repeat: usize,
+) -> anyhow::Result<()> {
+    let mut plain = detector.clone();
+    plain.set_matmul(Matmul::F32);
+    let mut int8 = detector.clone();
+    int8.set_precision(usip::detect::Precision::Int8, Some(calibration))
+        .map_err(anyhow::Error::msg)?;
+    let options = DetectOptions {
+        keypoint_count: detector.config().nodes,
+        ..Default::default()
+    };
+    let (mut t_f32, mut t_int8, mut near, mut all) = (Vec::new(), Vec::new(), 0.0, 0usize);
+    for cloud in raw {
+        let (prepared, _, _) = detector.prepare_keeping_voxels(cloud, &options)?;
+        let mut f32_out = Vec::new();
+        let mut int8_out = Vec::new();
+        for round in 0..=repeat.div_ceil(2) {
+            let t = Instant::now();
+            f32_out = plain.propose(&[&prepared])?;
+            let a = t.elapsed().as_secs_f64();
+            let t = Instant::now();
+            int8_out = int8.propose(&[&prepared])?;
+            if round > 0 {
+                t_f32.push(a);
+                t_int8.push(t.elapsed().as_secs_f64());
+            }
+        }
+        let (f, q) = (&f32_out[0], &int8_out[0]);
+        near += usip::detect::share_within(q, f, usip::detect::AUTO_DISTANCE) * f.len() as f64;
+        all += f.len();
+    }
+    let med = |v: &[f64]| median(v).unwrap_or(f64::NAN) * 1e3;
+    println!(
+        "
+int8 ({} of the network's layers, {} kernel; calibrated on {} scans of {}): network {:.2} ms against f32 FMA {:.2} ms, alternated; {:.1}% of the proposals within 2 cm of f32's (by proposal, {} raw scans)",
+        int8.int8_layers(),
+        usip::inference::int8::kernel_name(),
+        calibration.clouds,
+        calibration.data,
+        med(&t_int8),
+        med(&t_f32),
+        100.0 * near / all.max(1) as f64,
+        raw.len()
+    );
+    Ok(())
 }
 
 /// Descriptors of 256 keypoints a raw scan: the learned descriptor on a fresh voxel cloud (the

@@ -9,6 +9,7 @@ mod outcome;
 mod overload;
 mod probe;
 mod proc_stats;
+mod quantize;
 mod register;
 mod render;
 mod serve;
@@ -53,6 +54,7 @@ pub enum Command {
     Eval(eval::EvalArgs),
     Register(register::RegisterArgs),
     Render(render::RenderArgs),
+    Quantize(quantize::QuantizeArgs),
 }
 
 impl Command {
@@ -73,6 +75,7 @@ impl Command {
             Command::Eval(args) => args.run(),
             Command::Register(args) => args.run(),
             Command::Render(args) => args.run(),
+            Command::Quantize(args) => args.run(),
         }
     }
 }

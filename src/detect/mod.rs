@@ -2,12 +2,16 @@
 
 mod calibration;
 mod error;
+mod int8;
 mod keypoints;
 mod options;
 mod usip;
 
 pub use calibration::{TILE_TOLERANCE, calibration_scene, proposal_difference};
 pub use error::DetectError;
+pub use int8::{
+    AUTO_DISTANCE, AUTO_SHARE, INT8_FILE, INT8_FORMAT, Int8Calibration, Precision, share_within,
+};
 pub use keypoints::{Keypoint, Keypoints, StageTimings};
 pub use options::DetectOptions;
 pub use usip::{DEFAULT_MAX_POINTS, UsipDetector, describe_keypoints, select_keypoints};

@@ -18,8 +18,9 @@ use crate::preprocess::estimate_normals;
 use crate::register::describe::{DescriptorKind, SupportCloud, describe};
 
 use super::{
-    DetectError, DetectOptions, Detector, Keypoint, Keypoints, StageTimings, TILE_TOLERANCE,
-    calibration_scene, proposal_difference,
+    AUTO_DISTANCE, AUTO_SHARE, DetectError, DetectOptions, Detector, INT8_FILE, Int8Calibration,
+    Keypoint, Keypoints, Precision, StageTimings, TILE_TOLERANCE, calibration_scene,
+    proposal_difference, share_within,
 };
 
 /// Most points a single cloud may carry into detection (a full KITTI scan holds ~125,000).
@@ -38,6 +39,8 @@ pub struct UsipDetector {
     device: Device,
     /// The model folder's learned descriptor, when it ships one.
     descriptor: Option<Arc<LearnedDescriptor>>,
+    /// How the f32 products run (kept for a return from int8).
+    matmul: Matmul,
 }
 
 impl UsipDetector {
@@ -97,13 +100,16 @@ impl UsipDetector {
             manifest,
             device,
             descriptor: None,
+            matmul,
         };
         detector.set_matmul(matmul);
         detector
     }
 
-    /// Chooses how the CPU path computes its matrix products (see [`Matmul`]).
+    /// Chooses how the CPU path computes its matrix products (see [`Matmul`]), in f32.
     pub fn set_matmul(&mut self, matmul: Matmul) {
+        self.matmul = matmul;
+        self.folded.set_int8(None).expect("no ranges always fit");
         self.folded.set_tiles(matmul != Matmul::F32);
         self.tile_difference = None;
         if matmul == Matmul::Auto && self.folded.tiled_layers > 0 {
@@ -134,6 +140,83 @@ impl UsipDetector {
             &self.folded.forward(&[&prepared]),
             &plain.forward(&[&prepared]),
         )
+    }
+
+    /// Each layer's input range over the network's f32 forwards on `clouds` (each prepared
+    /// with the default options, seed 0): what `usip quantize` records for int8.
+    pub fn calibrate_int8(
+        &self,
+        clouds: &[PointCloud],
+    ) -> Result<Vec<Option<(f32, f32)>>, DetectError> {
+        let options = DetectOptions {
+            keypoint_count: self.manifest.config.nodes,
+            ..Default::default()
+        };
+        let prepared = clouds
+            .iter()
+            .map(|c| self.prepare(c, &options).map(|p| p.0))
+            .collect::<Result<Vec<_>, _>>()?;
+        let refs: Vec<&PreparedCloud> = prepared.iter().collect();
+        Ok(self.folded.calibrate_int8(|probe| {
+            for batch in refs.chunks(4) {
+                probe.forward(batch);
+            }
+        }))
+    }
+
+    /// Runs the network at `precision` on the model folder's `calibration` ([`Precision`]);
+    /// for [`Precision::Auto`], the share of the calibration scene's proposals int8 kept within
+    /// [`AUTO_DISTANCE`] of f32's (int8 stays only at [`AUTO_SHARE`] or more).
+    pub fn set_precision(
+        &mut self,
+        precision: Precision,
+        calibration: Option<&Int8Calibration>,
+    ) -> Result<Option<f64>, String> {
+        let matmul = self.matmul;
+        self.set_matmul(matmul);
+        let calibration = match (precision, calibration) {
+            (Precision::F32, _) | (Precision::Auto, None) => return Ok(None),
+            (Precision::Int8, None) => {
+                return Err(format!(
+                    "--precision int8: the model folder has no {INT8_FILE} (make one with usip quantize)"
+                ));
+            }
+            (_, Some(c)) => c,
+        };
+        if calibration.weights_sha256 != self.manifest.weights_sha256 {
+            return Err(format!(
+                "{INT8_FILE} was calibrated for weights {}, not these ({})",
+                calibration.weights_sha256, self.manifest.weights_sha256
+            ));
+        }
+        let f32_path = self.folded.clone();
+        self.folded.set_int8(Some(&calibration.ranges))?;
+        if precision == Precision::Int8 {
+            return Ok(None);
+        }
+        let config = &self.manifest.config;
+        let scene = calibration_scene(config.points.max(4 * config.nodes));
+        let options = DetectOptions {
+            keypoint_count: config.nodes,
+            ..Default::default()
+        };
+        let share = match self.prepare(&scene, &options) {
+            Ok((prepared, _)) => share_within(
+                &self.folded.forward(&[&prepared])[0],
+                &f32_path.forward(&[&prepared])[0],
+                AUTO_DISTANCE,
+            ),
+            Err(_) => 0.0,
+        };
+        if share < AUTO_SHARE {
+            self.set_matmul(matmul);
+        }
+        Ok(Some(share))
+    }
+
+    /// Layers of the CPU path that run in int8 (0: all f32).
+    pub fn int8_layers(&self) -> usize {
+        self.folded.int8_layers
     }
 
     /// What [`Matmul::Auto`] measured on the calibration scene (see [`TILE_TOLERANCE`]).

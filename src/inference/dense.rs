@@ -1,4 +1,7 @@
+use std::sync::Arc;
+
 use super::amx::{self, PackedWeight};
+use super::int8::{ActQuant, InputRange, Int8Layer, QuantWeight, dense_int8};
 use super::rows::{bias_act, grown};
 
 /// How the CPU inference path computes its matrix products.
@@ -27,7 +30,15 @@ pub struct Dense {
     pub relu: bool,
     /// The weight laid out for AMX tiles, when [`Self::set_tiles`] chose them.
     pub tiles: Option<PackedWeight>,
+    /// The layer's int8 form, when [`Self::set_int8`] chose it: it then runs instead of f32.
+    pub int8: Option<Int8Layer>,
+    /// Where a calibration forward records this layer's inputs.
+    pub calibrating: Option<Arc<InputRange>>,
 }
+
+/// Layers with fewer inputs stay in f32 under int8: their products are a sliver of the work
+/// and their inputs (offsets, normals) the least forgiving of 7 bits.
+pub const MIN_INT8_D_IN: usize = 16;
 
 /// Layers narrower than one tile's depth or width would mostly multiply padding.
 const MIN_TILE_D_IN: usize = 32;
@@ -45,7 +56,20 @@ impl Dense {
             bias,
             relu,
             tiles: None,
+            int8: None,
+            calibrating: None,
         }
+    }
+
+    /// Quantises the layer to int8 for inputs in `range` (see [`super::int8`]), or drops its
+    /// int8 form (`None`, or a layer under [`MIN_INT8_D_IN`] inputs).
+    pub fn set_int8(&mut self, range: Option<(f32, f32)>) {
+        self.int8 = range
+            .filter(|_| self.d_in >= MIN_INT8_D_IN)
+            .map(|(lo, hi)| Int8Layer {
+                weight: QuantWeight::new(&self.weight, self.d_in, self.d_out),
+                act: ActQuant::for_range(lo, hi),
+            });
     }
 
     /// Packs the weight for AMX tiles (where the CPU has them and the shape suits them), or
@@ -69,6 +93,13 @@ impl Dense {
         out: &mut [f32],
         bias_relu: Option<(&[f32], bool)>,
     ) {
+        if let Some(range) = &self.calibrating {
+            range.record(&x[..rows * self.d_in]);
+        }
+        if let Some(q) = &self.int8 {
+            dense_int8(x, rows, &q.weight, &q.act, bias_relu, out);
+            return;
+        }
         match &self.tiles {
             Some(w) => amx::product(x, rows, w, out, false, bias_relu),
             None => {

@@ -1,7 +1,10 @@
 use burn::nn::{BatchNorm, Linear};
 use burn::tensor::Tensor;
 
+use std::sync::Arc;
+
 use super::dense::{Dense, DenseChain};
+use super::int8::InputRange;
 use crate::model::{Fpn, FpnConfig, Mlp};
 
 /// The FPN's weights laid out for the CPU inference path: batch norm folded into each linear
@@ -33,6 +36,8 @@ pub struct FoldedFpn {
     pub head: DenseChain,
     /// Layers whose products run on AMX tiles (0: all in f32).
     pub tiled_layers: usize,
+    /// Layers that run in int8 (0: none).
+    pub int8_layers: usize,
 }
 
 impl FoldedFpn {
@@ -77,11 +82,12 @@ impl FoldedFpn {
                 layers: fold_mlp(&fpn.head),
             },
             tiled_layers: 0,
+            int8_layers: 0,
         }
     }
 
-    /// Runs every layer it can on AMX tiles, or every layer in f32 (see [`Dense::set_tiles`]).
-    pub fn set_tiles(&mut self, tiles: bool) {
+    /// Every layer, in a fixed order (the chains, then the split layers).
+    fn layers_mut(&mut self) -> impl Iterator<Item = &mut Dense> {
         let chains = [
             &mut self.pointnet1,
             &mut self.pointnet2_rest,
@@ -97,15 +103,60 @@ impl FoldedFpn {
             &mut self.knn2_max,
             &mut self.knn2_own,
         ];
-        self.tiled_layers = 0;
-        for layer in chains
+        chains
             .into_iter()
             .flat_map(|c| c.layers.iter_mut())
             .chain(singles)
-        {
+    }
+
+    /// Runs every layer it can on AMX tiles, or every layer in f32 (see [`Dense::set_tiles`]).
+    pub fn set_tiles(&mut self, tiles: bool) {
+        let mut tiled = 0;
+        for layer in self.layers_mut() {
             layer.set_tiles(tiles);
-            self.tiled_layers += usize::from(layer.tiles.is_some());
+            tiled += usize::from(layer.tiles.is_some());
         }
+        self.tiled_layers = tiled;
+    }
+
+    /// Each layer's input range over the forwards `run` makes on this network (in f32), in
+    /// [`Self::layers_mut`]'s order: what int8 quantises the inputs to.
+    pub fn calibrate_int8(&self, run: impl FnOnce(&FoldedFpn)) -> Vec<Option<(f32, f32)>> {
+        let mut probe = self.clone();
+        probe.set_tiles(false);
+        let ranges: Vec<Arc<InputRange>> = probe
+            .layers_mut()
+            .map(|layer| {
+                layer.int8 = None;
+                let r = Arc::new(InputRange::default());
+                layer.calibrating = Some(r.clone());
+                r
+            })
+            .collect();
+        run(&probe);
+        ranges.iter().map(|r| r.range()).collect()
+    }
+
+    /// Runs the layers in int8 on inputs of the calibrated `ranges` ([`Self::calibrate_int8`]),
+    /// the rest in f32 without tiles; `None` goes back to f32 throughout.
+    pub fn set_int8(&mut self, ranges: Option<&[Option<(f32, f32)>]>) -> Result<(), String> {
+        let layers = self.layers_mut().count();
+        if let Some(r) = ranges.filter(|r| r.len() != layers) {
+            return Err(format!(
+                "{} layer ranges for a network of {layers} layers",
+                r.len()
+            ));
+        }
+        self.set_tiles(false);
+        let mut ranges = ranges.map(|r| r.iter());
+        let mut quantised = 0;
+        for layer in self.layers_mut() {
+            let range = ranges.as_mut().and_then(|r| r.next().copied().flatten());
+            layer.set_int8(range);
+            quantised += usize::from(layer.int8.is_some());
+        }
+        self.int8_layers = quantised;
+        Ok(())
     }
 }
 

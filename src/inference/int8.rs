@@ -93,9 +93,11 @@ impl QuantWeight {
     }
 }
 
-/// How a layer's input is quantised: `q = clamp(round(x / scale) + zero, 0, 127)`.
+/// How a layer's input is quantised: `q = clamp(round(x / step) + zero, 0, 127)`, with the zero
+/// point from the calibrated sign of the inputs and each row's own step.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ActQuant {
+    /// The step of the calibrated range: the largest a row's step is while inputs stay in it.
     pub scale: f32,
     pub zero: u8,
 }
@@ -117,7 +119,11 @@ impl ActQuant {
         }
     }
 
-    /// Quantises `rows` rows of `d_in` floats into rows of `row_bytes` (zero padded).
+    /// Quantises `rows` rows of `d_in` floats into rows of `row_bytes` (zero padded), each row
+    /// on a step of its own (its largest magnitude over the 7 bits, or over 6 bits and a sign
+    /// where the calibrated inputs are signed), returned one a row. A per-tensor step from the
+    /// calibrated range moved most of the shipped model's proposals by over 2 cm even with one
+    /// layer in int8: a point's activations span a small part of the layer's range.
     pub fn quantize(
         &self,
         x: &[f32],
@@ -125,21 +131,35 @@ impl ActQuant {
         d_in: usize,
         row_bytes: usize,
         out: &mut Vec<u8>,
+        steps: &mut Vec<f32>,
     ) {
         assert!(x.len() >= rows * d_in && row_bytes >= d_in);
         out.clear();
         out.resize(rows * row_bytes, 0);
-        let inv = 1.0 / self.scale;
+        steps.clear();
+        let levels = if self.zero == 0 {
+            ACT_MAX as f32
+        } else {
+            (ACT_MAX - self.zero) as f32
+        };
         for (row, q) in x
             .chunks_exact(d_in)
             .take(rows)
             .zip(out.chunks_exact_mut(row_bytes))
         {
+            let m = row.iter().fold(0.0f32, |m, v| m.max(v.abs()));
+            let step = if m > 0.0 && m.is_finite() {
+                m / levels
+            } else {
+                1.0
+            };
+            let inv = 1.0 / step;
             for (o, &v) in q.iter_mut().zip(row) {
                 let t = (v * inv).round() + self.zero as f32;
                 *o = t.clamp(0.0, ACT_MAX as f32) as u8;
             }
             // the padding of a row is the zero point times zero weights: leave it 0
+            steps.push(step);
         }
     }
 }
@@ -293,31 +313,85 @@ unsafe fn product_avx2(a: &[u8], rows: usize, w: &QuantWeight, out: &mut [i32]) 
     }
 }
 
-/// `act(x W + b)` through int8: `x` quantised by `act`, the product in `i32`, then
-/// `y = act.scale · w.scale[c] · (acc - zero · column_sum[c]) + bias[c]`.
+/// `x W (+ b, then ReLU)` through int8: `x` quantised by `act`, the product in `i32`, then
+/// `y = step[r] · w.scale[c] · (acc - zero · column_sum[c]) (+ bias[c])`, `step[r]` the row's own
+/// quantisation step ([`ActQuant::quantize`]).
 pub fn dense_int8(
     x: &[f32],
     rows: usize,
     w: &QuantWeight,
     act: &ActQuant,
-    bias: &[f32],
-    relu: bool,
+    bias_relu: Option<(&[f32], bool)>,
     out: &mut [f32],
 ) {
-    let mut q = Vec::new();
-    act.quantize(x, rows, w.d_in, w.row_bytes(), &mut q);
-    let mut acc = vec![0i32; rows * w.d_out];
-    product_i32(&q, rows, w, &mut acc);
-    let zero = act.zero as i32;
-    for (o_row, a_row) in out
-        .chunks_exact_mut(w.d_out)
-        .zip(acc.chunks_exact(w.d_out))
-        .take(rows)
-    {
-        for c in 0..w.d_out {
-            let v = act.scale * w.scale[c] * (a_row[c] - zero * w.column_sum[c]) as f32 + bias[c];
-            o_row[c] = if relu { v.max(0.0) } else { v };
+    INT8_SCRATCH.with_borrow_mut(|(q, acc, steps)| {
+        act.quantize(x, rows, w.d_in, w.row_bytes(), q, steps);
+        acc.clear();
+        acc.resize(rows * w.d_out, 0);
+        product_i32(q, rows, w, acc);
+        let zero = act.zero as i32;
+        for ((o_row, a_row), &step) in out
+            .chunks_exact_mut(w.d_out)
+            .zip(acc.chunks_exact(w.d_out))
+            .zip(steps.iter())
+            .take(rows)
+        {
+            for c in 0..w.d_out {
+                let v = step * w.scale[c] * (a_row[c] - zero * w.column_sum[c]) as f32;
+                o_row[c] = match bias_relu {
+                    Some((bias, true)) => (v + bias[c]).max(0.0),
+                    Some((bias, false)) => v + bias[c],
+                    None => v,
+                };
+            }
         }
+    });
+}
+
+thread_local! {
+    /// Each worker's quantised input and `i32` sums, kept across layers so the hot path does not
+    /// allocate once they have grown.
+    static INT8_SCRATCH: std::cell::RefCell<(Vec<u8>, Vec<i32>, Vec<f32>)> =
+        const { std::cell::RefCell::new((Vec::new(), Vec::new(), Vec::new())) };
+}
+
+/// A layer's int8 form: its weight quantised and its input's calibrated quantisation.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Int8Layer {
+    pub weight: QuantWeight,
+    pub act: ActQuant,
+}
+
+/// The range of a layer's inputs seen while calibrating, shared by the threads of a forward
+/// (a lock: calibration runs a few forwards, off the serving path).
+#[derive(Debug, Default)]
+pub struct InputRange(std::sync::Mutex<Option<(f32, f32)>>);
+
+impl PartialEq for InputRange {
+    fn eq(&self, other: &Self) -> bool {
+        self.range() == other.range()
+    }
+}
+
+impl InputRange {
+    /// Widens the range to hold the finite values of `x`.
+    pub fn record(&self, x: &[f32]) {
+        let (lo, hi) = x
+            .iter()
+            .filter(|v| v.is_finite())
+            .fold((f32::INFINITY, f32::NEG_INFINITY), |(a, b), &v| {
+                (a.min(v), b.max(v))
+            });
+        if lo > hi {
+            return;
+        }
+        let mut r = self.0.lock().unwrap_or_else(|e| e.into_inner());
+        *r = Some(r.map_or((lo, hi), |(a, b)| (a.min(lo), b.max(hi))));
+    }
+
+    /// (min, max) seen, if any input was.
+    pub fn range(&self) -> Option<(f32, f32)> {
+        *self.0.lock().unwrap_or_else(|e| e.into_inner())
     }
 }
 
@@ -413,7 +487,7 @@ mod tests {
             let act = ActQuant::for_range(lo, 3.0);
             assert_eq!(act.zero, if signed { 64 } else { 0 });
             let mut got = vec![0.0f32; rows * d_out];
-            dense_int8(&x, rows, &w, &act, &bias, false, &mut got);
+            dense_int8(&x, rows, &w, &act, Some((&bias, false)), &mut got);
             for r in 0..rows {
                 for c in 0..d_out {
                     let exact: f32 = (0..d_in)
