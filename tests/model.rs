@@ -449,7 +449,9 @@ fn int8_runs_only_on_a_matching_calibration_and_auto_falls_back_to_f32() {
         ..Default::default()
     };
     let f32_points = detector.detect(&scene, &options).unwrap().points;
-    let ranges = detector.calibrate_int8(std::slice::from_ref(&scene)).unwrap();
+    let ranges = detector
+        .calibrate_int8(std::slice::from_ref(&scene))
+        .unwrap();
     assert_eq!(ranges.len(), 16, "every layer of the small configuration");
     assert!(ranges.iter().filter(|r| r.is_some()).count() >= 14);
     let calibration = Int8Calibration {

@@ -10,7 +10,7 @@ use usip::kitti::OdometryRoot;
 use usip::model::default_model_dir;
 
 /// Calibrate a model's int8 form on simulated scans: each layer's input range, written into the
-/// model folder as int8.json for `--precision int8|auto`.
+/// model folder as int8.json (experimental: `usip bench --model DIR` shows it beside f32).
 #[derive(Debug, Args)]
 pub struct QuantizeArgs {
     /// Model directory to calibrate (and write int8.json into).

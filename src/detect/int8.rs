@@ -24,7 +24,8 @@ pub enum Precision {
     /// f32 throughout (with AMX tiles where `--matmul` allows them).
     #[default]
     F32,
-    /// int8 products on the model folder's calibration (`usip quantize`), unchecked.
+    /// int8 products on the model folder's calibration (`usip quantize`), unchecked
+    /// (experimental: not yet within 2 cm of f32, docs/performance.md).
     Int8,
     /// int8 where the model folder has a calibration and, checked at load, at least 95% of the
     /// calibration scene's proposals stay within 2 cm of f32's; f32 otherwise.

@@ -178,7 +178,7 @@ impl UsipDetector {
             (Precision::F32, _) | (Precision::Auto, None) => return Ok(None),
             (Precision::Int8, None) => {
                 return Err(format!(
-                    "--precision int8: the model folder has no {INT8_FILE} (make one with usip quantize)"
+                    "int8: the model folder has no {INT8_FILE} (make one with usip quantize)"
                 ));
             }
             (_, Some(c)) => c,

@@ -118,9 +118,9 @@ impl Descriptors {
 }
 
 /// The voxel cloud a detection ran on, with the normals descriptors and ICP need, each
-/// computed when first read: the learned descriptor reads those of its clusters' points, ICP
-/// all of the target's, and a registration's source needs no others (most of a cloud's
-/// normals were never read, at about 8 ms a KITTI scan).
+/// computed when first read: the learned descriptor reads those of its clusters' points (about
+/// four fifths of a KITTI scan's tree leaves), ICP all of the target's, and a registration's
+/// source never needs the rest.
 #[derive(Default)]
 pub struct SupportCloud {
     pub points: Vec<[f32; 3]>,

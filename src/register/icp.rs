@@ -59,7 +59,7 @@ fn f64x3(p: &[f32; 3]) -> Vector3<f64> {
 
 /// (source index, target index, squared distance) of each source point's nearest target
 /// point within `max_distance` after `transform`, as Open3D's `SearchHybrid(d, 1)`: the
-/// tree's block search (several times kiddo's one query at a time here), cut exactly in f64.
+/// tree's block search (kiddo's one query at a time was most of ICP's time), cut exactly in f64.
 /// `hints` (a target index a source point, `u32::MAX` for none) start each search from the
 /// last iteration's correspondence; the answers are the same.
 fn correspondences(
