@@ -317,3 +317,93 @@ fn register_writes_the_http_apis_answer() {
     let moved = (t[0][3].powi(2) + t[1][3].powi(2) + t[2][3].powi(2)).sqrt();
     assert!(moved > 0.3 && moved < 3.0, "{t:?}");
 }
+
+/// `usip quantize` writes the model folder's int8.json for its weights; `usip eval --precision
+/// int8` refuses a model without one, naming the command that makes it, and runs with one.
+#[test]
+fn quantize_writes_a_calibration_that_eval_reads() {
+    let dir = tempfile::tempdir().unwrap();
+    let model = tiny_model(dir.path());
+    let data = dir.path().join("sim");
+    let out = usip()
+        .args([
+            "simulate",
+            "--sequences",
+            "1",
+            "--frames",
+            "6",
+            "--seed",
+            "5",
+            "--out",
+        ])
+        .arg(&data)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let eval = |out_dir: &str| {
+        usip()
+            .args([
+                "eval",
+                "--precision",
+                "int8",
+                "--detectors",
+                "usip",
+                "--model",
+            ])
+            .arg(&model)
+            .arg("--data")
+            .arg(&data)
+            .args([
+                "--sequences",
+                "00",
+                "--spacing",
+                "1",
+                "--keypoints",
+                "8",
+                "--sweep-keypoints",
+                "8",
+            ])
+            .args(["--noise", "0", "--downsample", "1", "--seeds", "0", "--out"])
+            .arg(dir.path().join(out_dir))
+            .output()
+            .unwrap()
+    };
+    let refused = eval("before");
+    assert!(!refused.status.success());
+    let stderr = String::from_utf8_lossy(&refused.stderr);
+    assert!(stderr.contains("usip quantize"), "{stderr}");
+
+    let out = usip()
+        .args(["quantize", "--model"])
+        .arg(&model)
+        .arg("--data")
+        .arg(&data)
+        .args(["--sequences", "00", "--clouds", "3"])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let calibration = usip::detect::Int8Calibration::read(&model)
+        .unwrap()
+        .expect("int8.json written");
+    let manifest = ModelFiles::new(&model).read_manifest().unwrap();
+    assert_eq!(calibration.weights_sha256, manifest.weights_sha256);
+    assert_eq!(calibration.clouds, 3);
+    assert!(calibration.ranges.iter().any(|r| r.is_some()));
+
+    let ran = eval("after");
+    assert!(
+        ran.status.success(),
+        "{}",
+        String::from_utf8_lossy(&ran.stderr)
+    );
+    let stderr = String::from_utf8_lossy(&ran.stderr);
+    assert!(stderr.contains("int8 layers"), "{stderr}");
+}

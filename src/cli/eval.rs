@@ -42,6 +42,10 @@ pub struct EvalArgs {
     /// USIP model file for the usip detector.
     #[arg(long, env = "USIP_MODEL")]
     pub model: Option<PathBuf>,
+    /// The usip detector's network precision: int8 and auto read the model folder's int8.json
+    /// (`usip quantize`; experimental, docs/performance.md).
+    #[arg(long, value_enum, default_value = "f32")]
+    pub precision: usip::detect::Precision,
     /// Keypoint counts of the repeatability-vs-k sweep.
     #[arg(
         long,
@@ -123,12 +127,39 @@ impl EvalArgs {
         Ok(pairs)
     }
 
+    /// The detector `name`; usip at `--precision`.
+    fn detector(&self, name: &str) -> Result<Box<dyn usip::detect::Detector>> {
+        use usip::detect::{Int8Calibration, Precision, UsipDetector};
+        if name != "usip" || self.precision == Precision::F32 {
+            return Ok(detector_by_name(name, self.model.as_deref())?);
+        }
+        let dir = self
+            .model
+            .clone()
+            .unwrap_or_else(usip::model::default_model_dir);
+        let mut detector = UsipDetector::load(&dir)?;
+        let calibration = Int8Calibration::read(&dir)?;
+        let share = detector
+            .set_precision(self.precision, calibration.as_ref())
+            .map_err(anyhow::Error::msg)?;
+        eprintln!(
+            "usip at {:?}: {} int8 layers{}",
+            self.precision,
+            detector.int8_layers(),
+            share.map_or(String::new(), |s| format!(
+                " (calibration scene: {:.1}% within 2 cm of f32)",
+                100.0 * s
+            ))
+        );
+        Ok(Box::new(detector))
+    }
+
     pub fn run(self) -> Result<()> {
         let detectors = self
             .detectors
             .iter()
-            .map(|n| detector_by_name(n.trim(), self.model.as_deref()))
-            .collect::<Result<Vec<_>, _>>()?;
+            .map(|n| self.detector(n.trim()))
+            .collect::<Result<Vec<_>>>()?;
         let mut pairs = match (&self.pairs, &self.data) {
             (Some(file), _) => read_pairs_file(file, self.seed)?,
             (None, Some(root)) => self.protocol_pairs(root)?,
