@@ -169,7 +169,7 @@ fn the_descriptor_does_not_change_under_a_yaw_of_the_whole_cloud() {
     let lazy = SupportCloud::new(voxels.clone(), [0.0; 3]);
     let served = learned.describe_with(
         &CloudTree::new(&lazy.points),
-        |members| lazy.normals_covering(members),
+        |members| std::borrow::Cow::Owned(lazy.normals_covering(members)),
         &at,
     );
     let a = learned.describe(&CloudTree::new(&support.points), support.normals(), &at);

@@ -2,11 +2,13 @@
 //! detector's `Dense`, gemm), the concatenation's layer split so its pooled half runs once a
 //! cluster, keypoints in blocks over the compute pool.
 
+use std::borrow::Cow;
+
 use burn::nn::Linear;
 use rayon::prelude::*;
 
 use super::DESCRIPTOR_DIM;
-use super::cluster::{CLUSTER_POINTS, Cluster, POINT_FEATURES, cluster_features};
+use super::cluster::{CLUSTER_POINTS, Cluster, POINT_FEATURES};
 use super::network::DescriptorNet;
 use crate::inference::{Dense, bias_act, fold_layer, max_over_groups};
 use crate::register::neighbours::CloudTree;
@@ -53,24 +55,16 @@ impl LearnedDescriptor {
         normals: &[[f32; 3]],
         keypoints: &[[f32; 3]],
     ) -> Vec<f32> {
-        let mut out = vec![0.0f32; keypoints.len() * DESCRIPTOR_DIM];
-        out.par_chunks_mut(BLOCK * DESCRIPTOR_DIM)
-            .zip(keypoints.par_chunks(BLOCK))
-            .for_each_init(Scratch::default, |s, (rows, block)| {
-                s.input.clear();
-                cluster_features(tree, normals, block, self.radius, &mut s.input);
-                self.forward(s, block.len(), rows);
-            });
-        out
+        self.describe_with(tree, |_| Cow::Borrowed(normals), keypoints)
     }
 
     /// [`Self::describe`] with the normals computed where the clusters read them:
     /// `normals_covering` gets the member points and gives normals exact at those (the
     /// support cloud's lazily computed ones).
-    pub fn describe_with(
+    pub fn describe_with<'n>(
         &self,
         tree: &CloudTree,
-        normals_covering: impl FnOnce(&mut dyn Iterator<Item = usize>) -> Vec<[f32; 3]>,
+        normals_covering: impl FnOnce(&mut dyn Iterator<Item = usize>) -> Cow<'n, [[f32; 3]]>,
         keypoints: &[[f32; 3]],
     ) -> Vec<f32> {
         let balls: Vec<Cluster> = keypoints

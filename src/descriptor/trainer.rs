@@ -7,8 +7,8 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, bail};
 use burn::module::Module;
-use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
-use burn::tensor::{Bytes, Device, Tensor, TensorData};
+use burn::optim::{AdamConfig, GradientsParams};
+use burn::tensor::{Device, Tensor, TensorData};
 use indicatif::{ProgressBar, ProgressStyle};
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64Mcg;
@@ -23,7 +23,7 @@ use crate::detect::UsipDetector;
 use crate::model::{ModelFiles, ModelManifest, Provenance};
 use crate::register::MatchOptions;
 use crate::register::matching::match_descriptors;
-use crate::train::LrSchedule;
+use crate::train::{Checkpoint, CheckpointState, LrSchedule};
 
 /// Everything that defines a descriptor training run (checked again on resume).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -55,13 +55,6 @@ pub struct DescriptorRun {
     pub command: String,
 }
 
-#[derive(Debug, Clone, Serialize, Deserialize)]
-struct State {
-    step: u64,
-    elapsed: f64,
-    settings: DescriptorSettings,
-}
-
 /// Trains, checkpointing every few minutes; writes `log.jsonl`, `loss.svg` and finally the model
 /// folder (the detector's files and `descriptor.bpk`) into `run.out`.
 pub fn train_descriptor(run: &DescriptorRun) -> anyhow::Result<ModelManifest> {
@@ -69,12 +62,11 @@ pub fn train_descriptor(run: &DescriptorRun) -> anyhow::Result<ModelManifest> {
     let detector = UsipDetector::load(&run.detector)
         .with_context(|| format!("--detector {}", run.detector.display()))?;
     let device = Device::default().autodiff();
-    let ckpt = run.out.join("checkpoint");
+    let checkpoint = Checkpoint::new(&run.out);
     let optim = AdamConfig::new().init();
-    let (mut net, mut optim, start, mut elapsed) = if run.resume
-        && ckpt.join("state.json").is_file()
-    {
-        let state: State = serde_json::from_slice(&std::fs::read(ckpt.join("state.json"))?)?;
+    let (mut net, mut optim, start, mut elapsed) = if run.resume && checkpoint.exists() {
+        let (net, optim, state): (_, _, CheckpointState<DescriptorSettings>) =
+            checkpoint.load(|_| DescriptorNet::new(&device), optim)?;
         let mut expected = state.settings.clone();
         expected.steps = s.steps;
         if expected != *s {
@@ -84,21 +76,9 @@ pub fn train_descriptor(run: &DescriptorRun) -> anyhow::Result<ModelManifest> {
                 serde_json::to_string(s)?
             );
         }
-        let record = burn::store::ModuleRecord::from_bytes(Bytes::from_bytes_vec(std::fs::read(
-            ckpt.join("model.bpk"),
-        )?))
-        .map_err(|e| anyhow::anyhow!("{e:?}"))?;
-        let net = DescriptorNet::new(&device)
-            .try_load_record(record)
-            .map_err(|e| anyhow::anyhow!("checkpoint weights: {e:?}"))?;
-        let optim = optim
-            .from_bytes(Bytes::from_bytes_vec(std::fs::read(
-                ckpt.join("optim.bpk"),
-            )?))
-            .map_err(|e| anyhow::anyhow!("checkpoint optimiser: {e:?}"))?;
         (net, optim, state.step, state.elapsed)
     } else {
-        if ckpt.join("state.json").is_file() {
+        if checkpoint.exists() {
             bail!(
                 "{} holds a checkpoint; pass --resume or choose another --out",
                 run.out.display()
@@ -203,7 +183,15 @@ pub fn train_descriptor(run: &DescriptorRun) -> anyhow::Result<ModelManifest> {
         if last_checkpoint.elapsed() >= run.checkpoint_every || done == s.steps {
             elapsed += session.elapsed().as_secs_f64();
             session = Instant::now();
-            save_checkpoint(&ckpt, &net, &optim, done, elapsed, s)?;
+            checkpoint.save(
+                &net,
+                &optim,
+                &CheckpointState {
+                    step: done,
+                    elapsed,
+                    settings: s.clone(),
+                },
+            )?;
             last_checkpoint = Instant::now();
             log.flush()?;
             if let Err(e) = curves(&run.out) {
@@ -333,38 +321,6 @@ pub fn inlier_ratio(
         sum += inliers as f64 / a.positions.len().max(1) as f64;
     }
     sum / pairs.len() as f64
-}
-
-fn save_checkpoint(
-    dir: &Path,
-    net: &DescriptorNet,
-    optim: &ModuleOptimizer,
-    step: u64,
-    elapsed: f64,
-    settings: &DescriptorSettings,
-) -> anyhow::Result<()> {
-    std::fs::create_dir_all(dir)?;
-    let write = |name: &str, bytes: &[u8]| {
-        crate::atomic_file::write_atomic(&dir.join(name), bytes)
-            .with_context(|| format!("writing {}", dir.join(name).display()))
-    };
-    let model = net
-        .clone()
-        .into_record()
-        .into_bytes()
-        .map_err(|e| anyhow::anyhow!("{e:?}"))?;
-    write("model.bpk", &model)?;
-    let opt = optim.into_bytes().map_err(|e| anyhow::anyhow!("{e:?}"))?;
-    write("optim.bpk", &opt)?;
-    // the state last: a checkpoint is complete whenever its state file exists
-    write(
-        "state.json",
-        &serde_json::to_vec_pretty(&State {
-            step,
-            elapsed,
-            settings: settings.clone(),
-        })?,
-    )
 }
 
 fn curves(out: &Path) -> anyhow::Result<()> {

@@ -173,7 +173,10 @@ impl UsipDetector {
         calibration: Option<&Int8Calibration>,
     ) -> Result<Option<f64>, String> {
         let matmul = self.matmul;
-        self.set_matmul(matmul);
+        // back to f32 (and its tile choice) only from int8: set_matmul re-measures the tiles
+        if self.folded.int8_layers > 0 {
+            self.set_matmul(matmul);
+        }
         let calibration = match (precision, calibration) {
             (Precision::F32, _) | (Precision::Auto, None) => return Ok(None),
             (Precision::Int8, None) => {

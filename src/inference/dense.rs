@@ -66,9 +66,9 @@ impl Dense {
     pub fn set_int8(&mut self, range: Option<(f32, f32)>) {
         self.int8 = range
             .filter(|_| self.d_in >= MIN_INT8_D_IN)
-            .map(|(lo, hi)| Int8Layer {
+            .map(|(lo, _)| Int8Layer {
                 weight: QuantWeight::new(&self.weight, self.d_in, self.d_out),
-                act: ActQuant::for_range(lo, hi),
+                act: ActQuant::for_lowest(lo),
             });
     }
 

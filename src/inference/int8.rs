@@ -97,26 +97,15 @@ impl QuantWeight {
 /// point from the calibrated sign of the inputs and each row's own step.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ActQuant {
-    /// The step of the calibrated range: the largest a row's step is while inputs stay in it.
-    pub scale: f32,
     pub zero: u8,
 }
 
 impl ActQuant {
-    /// For inputs calibrated to lie in `[min, max]`: all of 0..=127 for a non-negative input
+    /// For inputs calibrated to be at least `min`: all of 0..=127 for a non-negative input
     /// (after a ReLU, zero point 0), the zero point in the middle for a signed one.
-    pub fn for_range(min: f32, max: f32) -> Self {
-        if min >= 0.0 {
-            let scale = if max > 0.0 { max / ACT_MAX as f32 } else { 1.0 };
-            return Self { scale, zero: 0 };
-        }
-        let half = (ACT_MAX / 2) as f32;
-        let m = max.abs().max(min.abs());
-        let scale = if m > 0.0 { m / half } else { 1.0 };
-        Self {
-            scale,
-            zero: ACT_MAX / 2 + 1,
-        }
+    pub fn for_lowest(min: f32) -> Self {
+        let zero = if min >= 0.0 { 0 } else { ACT_MAX / 2 + 1 };
+        Self { zero }
     }
 
     /// Quantises `rows` rows of `d_in` floats into rows of `row_bytes` (zero padded), each row
@@ -484,8 +473,10 @@ mod tests {
                 .map(|_| rng.random_range(lo..3.0f32))
                 .collect();
             let w = QuantWeight::new(&weight, d_in, d_out);
-            let act = ActQuant::for_range(lo, 3.0);
+            let act = ActQuant::for_lowest(lo);
             assert_eq!(act.zero, if signed { 64 } else { 0 });
+            // the largest a row's step can be for inputs within [lo, 3]
+            let step = if signed { 3.0 / 63.0 } else { 3.0 / 127.0 };
             let mut got = vec![0.0f32; rows * d_out];
             dense_int8(&x, rows, &w, &act, Some((&bias, false)), &mut got);
             for r in 0..rows {
@@ -498,8 +489,8 @@ mod tests {
                     // step of w times |x|: sum the bounds
                     let bound: f32 = (0..d_in)
                         .map(|k| {
-                            0.5 * act.scale * weight[k * d_out + c].abs()
-                                + 0.5 * w.scale[c] * (x[r * d_in + k].abs() + 0.5 * act.scale)
+                            0.5 * step * weight[k * d_out + c].abs()
+                                + 0.5 * w.scale[c] * (x[r * d_in + k].abs() + 0.5 * step)
                         })
                         .sum();
                     let err = (got[r * d_out + c] - exact).abs();

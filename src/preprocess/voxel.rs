@@ -6,9 +6,7 @@ use crate::cloud::PointCloud;
 
 /// One occupied cell: in f64, so large clouds do not lose precision, the sums of x, y, z,
 /// intensity and the count.
-struct Cell {
-    sums: [f64; 5],
-}
+type Cell = [f64; 5];
 
 /// Replaces the points of each occupied `voxel`-metre cell by their mean (intensity too).
 /// The output is ordered by first occurrence, so it is deterministic for a given input. One
@@ -22,8 +20,7 @@ pub fn voxel_downsample(cloud: &PointCloud, voxel: f32) -> PointCloud {
     let cells = cells_of(cloud, 1.0 / voxel);
     let points = cells
         .iter()
-        .map(|c| {
-            let s = &c.sums;
+        .map(|s| {
             [
                 (s[0] / s[4]) as f32,
                 (s[1] / s[4]) as f32,
@@ -31,12 +28,10 @@ pub fn voxel_downsample(cloud: &PointCloud, voxel: f32) -> PointCloud {
             ]
         })
         .collect();
-    let intensity = cloud.intensity.as_ref().map(|_| {
-        cells
-            .iter()
-            .map(|c| (c.sums[3] / c.sums[4]) as f32)
-            .collect()
-    });
+    let intensity = cloud
+        .intensity
+        .as_ref()
+        .map(|_| cells.iter().map(|s| (s[3] / s[4]) as f32).collect());
     PointCloud { points, intensity }
 }
 
@@ -55,14 +50,14 @@ fn cells_of(cloud: &PointCloud, inv: f32) -> Vec<Cell> {
             Some((k, slot)) if k == key => slot,
             _ => {
                 let slot = *slots.entry(packed(key)).or_insert_with(|| {
-                    cells.push(Cell { sums: [0.0; 5] });
+                    cells.push([0.0; 5]);
                     cells.len() - 1
                 });
                 last = Some((key, slot));
                 slot
             }
         };
-        let s = &mut cells[slot].sums;
+        let s = &mut cells[slot];
         s[0] += p[0] as f64;
         s[1] += p[1] as f64;
         s[2] += p[2] as f64;

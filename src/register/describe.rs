@@ -154,6 +154,7 @@ impl std::fmt::Debug for SupportCloud {
 }
 
 impl Clone for SupportCloud {
+    /// The points and viewpoint; the clone computes its normals again as they are read.
     fn clone(&self) -> Self {
         Self::new(self.points.clone(), self.viewpoint)
     }
@@ -193,7 +194,9 @@ impl SupportCloud {
                 return Vec::new();
             };
             let every: Vec<usize> = (0..tree.leaf_count()).collect();
-            self.fill(tree, &every).iter().map(|n| n.normal).collect()
+            self.filled(tree, &every, |p| {
+                p.normals.iter().map(|n| n.normal).collect()
+            })
         })
     }
 
@@ -209,28 +212,29 @@ impl SupportCloud {
         let mut leaves: Vec<usize> = needed.into_iter().map(|i| tree.leaf_of(i)).collect();
         leaves.sort_unstable();
         leaves.dedup();
-        let normals = self.fill(tree, &leaves);
-        let done = &self
-            .lazy
-            .partial
-            .lock()
-            .unwrap_or_else(|e| e.into_inner())
-            .done;
-        let mut out = vec![[0.0f32; 3]; normals.len()];
-        for (i, (o, n)) in out.iter_mut().zip(&normals).enumerate() {
-            if done[tree.leaf_of(i)] {
-                *o = n.normal;
-            }
-        }
-        out
+        self.filled(tree, &leaves, |p| {
+            p.normals
+                .iter()
+                .enumerate()
+                .map(|(i, n)| {
+                    if p.done[tree.leaf_of(i)] {
+                        n.normal
+                    } else {
+                        [0.0; 3]
+                    }
+                })
+                .collect()
+        })
     }
 
-    /// Computes the normals of `leaves` not yet done; returns all computed so far.
-    fn fill(
+    /// Computes the normals of `leaves` not yet done, then reads what is computed with `read`,
+    /// under the one lock.
+    fn filled<R>(
         &self,
         tree: &crate::geometry::KnnLeaves,
         leaves: &[usize],
-    ) -> Vec<crate::preprocess::SurfaceNormal> {
+        read: impl FnOnce(&PartialNormals) -> R,
+    ) -> R {
         let mut p = self.lazy.partial.lock().unwrap_or_else(|e| e.into_inner());
         if p.done.is_empty() {
             p.normals = vec![Default::default(); self.points.len()];
@@ -248,7 +252,7 @@ impl SupportCloud {
         for l in todo {
             p.done[l] = true;
         }
-        p.normals.clone()
+        read(&p)
     }
 }
 
@@ -309,7 +313,7 @@ pub fn describe(
             // normals only where its clusters read them: a registration's source needs no others
             net.describe_with(
                 &tree,
-                |members| support.normals_covering(members),
+                |members| std::borrow::Cow::Owned(support.normals_covering(members)),
                 keypoints,
             )
         }

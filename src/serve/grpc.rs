@@ -437,14 +437,14 @@ impl KeypointDetector for DetectorService {
                 target,
                 options,
             } = request.into_inner();
+            let model = state.default_model();
             let (_, settings) = RegisterOptionsBody::from_proto(options).settings(
                 &state.limits,
                 false,
-                &state.default_model().info,
+                &model.info,
             )?;
             let s = register::features_from_proto(source, "source")?;
             let t = register::features_from_proto(target, "target")?;
-            let model = state.default_model();
             let (r, s, t) =
                 register::register_blocking(state, &model.info.name, s, t, settings).await?;
             let counts = (s.points.len(), t.points.len());

@@ -3,21 +3,21 @@ use std::path::{Path, PathBuf};
 use anyhow::Context;
 use burn::module::Module;
 use burn::optim::ModuleOptimizer;
-use burn::tensor::{Bytes, Device};
+use burn::tensor::Bytes;
+use serde::de::DeserializeOwned;
 use serde::{Deserialize, Serialize};
-
-use crate::model::Fpn;
 
 use super::TrainSettings;
 
-/// What a checkpoint records beside the weights and the optimiser state.
+/// What a checkpoint records beside the weights and the optimiser state: the steps, the time
+/// and the run's settings (the FPN's [`TrainSettings`], or the descriptor's).
 #[derive(Debug, Clone, Serialize, Deserialize)]
-pub struct CheckpointState {
+pub struct CheckpointState<S = TrainSettings> {
     /// Steps completed.
     pub step: u64,
     /// Training seconds so far, over all resumed runs.
     pub elapsed: f64,
-    pub settings: TrainSettings,
+    pub settings: S,
 }
 
 /// `DIR/checkpoint/{model.bpk, optim.bpk, state.json}`, each replaced atomically; state.json is
@@ -37,14 +37,14 @@ impl Checkpoint {
         self.dir.join("state.json").is_file()
     }
 
-    pub fn save(
+    pub fn save<M: Module + Clone, S: Serialize>(
         &self,
-        fpn: &Fpn,
+        module: &M,
         optim: &ModuleOptimizer,
-        state: &CheckpointState,
+        state: &CheckpointState<S>,
     ) -> anyhow::Result<()> {
         std::fs::create_dir_all(&self.dir)?;
-        let model = fpn
+        let model = module
             .clone()
             .into_record()
             .into_bytes()
@@ -59,25 +59,27 @@ impl Checkpoint {
         Ok(())
     }
 
-    pub fn load(
+    /// The module (`blank`, made for the saved state, then given the saved weights), the
+    /// optimiser and the state.
+    pub fn load<M: Module, S: DeserializeOwned>(
         &self,
-        device: &Device,
+        blank: impl FnOnce(&CheckpointState<S>) -> M,
         optim: ModuleOptimizer,
-    ) -> anyhow::Result<(Fpn, ModuleOptimizer, CheckpointState)> {
-        let state: CheckpointState =
+    ) -> anyhow::Result<(M, ModuleOptimizer, CheckpointState<S>)> {
+        let state: CheckpointState<S> =
             serde_json::from_slice(&std::fs::read(self.dir.join("state.json"))?)
                 .context("reading checkpoint state")?;
         let model = Bytes::from_bytes_vec(std::fs::read(self.dir.join("model.bpk"))?);
         let record =
             burn::store::ModuleRecord::from_bytes(model).map_err(|e| anyhow::anyhow!("{e:?}"))?;
-        let fpn = Fpn::new(&state.settings.fpn, device)
+        let module = blank(&state)
             .try_load_record(record)
             .map_err(|e| anyhow::anyhow!("checkpoint weights: {e:?}"))?;
         let opt = Bytes::from_bytes_vec(std::fs::read(self.dir.join("optim.bpk"))?);
         let optim = optim
             .from_bytes(opt)
             .map_err(|e| anyhow::anyhow!("checkpoint optimiser: {e:?}"))?;
-        Ok((fpn, optim, state))
+        Ok((module, optim, state))
     }
 }
 

@@ -42,7 +42,10 @@ pub fn train(run: &TrainRun) -> anyhow::Result<ModelManifest> {
     let checkpoint = Checkpoint::new(&run.out);
     let optim = AdamConfig::new().init();
     let (mut fpn, mut optim, start, mut elapsed) = if run.resume && checkpoint.exists() {
-        let (fpn, optim, state) = checkpoint.load(&device, optim)?;
+        let (fpn, optim, state) = checkpoint.load(
+            |st: &CheckpointState| Fpn::new(&st.settings.fpn, &device),
+            optim,
+        )?;
         // Only the step count may change on resume (to extend a finished run).
         let mut expected = state.settings.clone();
         expected.steps = run.settings.steps;

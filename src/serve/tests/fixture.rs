@@ -187,6 +187,11 @@ pub async fn settled_stats(server: &Server, clouds: u64) -> EngineStats {
 }
 
 /// A cloud of `n` points in a 20 m box with intensities; equal seeds give equal clouds.
+/// GETs `url` and decodes its JSON body (the server's answers are all JSON).
+pub async fn get_json<T: serde::de::DeserializeOwned>(http: &reqwest::Client, url: &str) -> T {
+    http.get(url).send().await.unwrap().json().await.unwrap()
+}
+
 pub fn cloud(n: usize, seed: u64) -> PointCloud {
     let mut rng = Pcg64Mcg::seed_from_u64(seed);
     let points = (0..n)

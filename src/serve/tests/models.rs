@@ -16,7 +16,7 @@ use crate::serve::proto::keypoint_detector_client::KeypointDetectorClient;
 use crate::serve::wire::{Layout, encode_cloud};
 use crate::serve::{ModelInfo, Server};
 
-use super::fixture::{MAX_KEYPOINTS, MIN_POINTS, cloud, config, request};
+use super::fixture::{MAX_KEYPOINTS, MIN_POINTS, cloud, config, get_json, request};
 
 /// Answers a cloud's first points (at most `cap` of them) moved `shift` metres along x, and
 /// records the first x of every cloud of every pass: a cloud's first point marks the model it
@@ -723,15 +723,7 @@ async fn list_models_and_get_model_describe_each_model() {
         assert_eq!(m.version, version, "GetModel {name:?}");
         assert_eq!(m.limits.unwrap().max_keypoints as usize, MAX_KEYPOINTS);
     }
-    let models: json::ModelsBody = t
-        .http
-        .get(t.url("/v1/models"))
-        .send()
-        .await
-        .unwrap()
-        .json()
-        .await
-        .unwrap();
+    let models: json::ModelsBody = get_json(&t.http, &t.url("/v1/models")).await;
     let seen: Vec<(&str, bool, u64)> = models
         .models
         .iter()
@@ -742,15 +734,7 @@ async fn list_models_and_get_model_describe_each_model() {
         ("/v1/model", "2.0.0-beta"),
         ("/v1/model?name=alpha", "1.0.0-alpha"),
     ] {
-        let m: json::ModelBody = t
-            .http
-            .get(t.url(path))
-            .send()
-            .await
-            .unwrap()
-            .json()
-            .await
-            .unwrap();
+        let m: json::ModelBody = get_json(&t.http, &t.url(path)).await;
         assert_eq!(m.version, version, "{path}");
     }
     let text = t
@@ -971,14 +955,7 @@ async fn each_model_lists_the_descriptors_it_serves_and_serves_them() {
             ("plain".to_string(), without.clone())
         ]
     );
-    let models: json::ModelsBody = http
-        .get(url("/v1/models"))
-        .send()
-        .await
-        .unwrap()
-        .json()
-        .await
-        .unwrap();
+    let models: json::ModelsBody = get_json(&http, &url("/v1/models")).await;
     let listed: Vec<(&str, &[String])> = models
         .models
         .iter()
@@ -998,14 +975,7 @@ async fn each_model_lists_the_descriptors_it_serves_and_serves_them() {
             .into_inner();
         assert_eq!(&m.descriptors, want, "GetModel {name:?}");
         let path = name.map_or("/v1/model".to_string(), |n| format!("/v1/model?name={n}"));
-        let m: json::ModelBody = http
-            .get(url(&path))
-            .send()
-            .await
-            .unwrap()
-            .json()
-            .await
-            .unwrap();
+        let m: json::ModelBody = get_json(&http, &url(&path)).await;
         assert_eq!(&m.descriptors, want, "{path}");
     }
     // the lists tell what a request gets: the learned descriptor on one model, a refusal on the other
