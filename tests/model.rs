@@ -7,7 +7,8 @@ use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64Mcg;
 use usip::cloud::{self, PointCloud};
 use usip::detect::{
-    DetectError, DetectOptions, Detector, TILE_TOLERANCE, UsipDetector, proposal_difference,
+    DetectError, DetectOptions, Detector, ProposalShift, UsipDetector, proposal_difference,
+    select_keypoints,
 };
 use usip::inference::{Matmul, tiles_available};
 use usip::model::{Fpn, FpnBatch, FpnConfig, ModelError, ModelFiles, Provenance, segment_max};
@@ -408,7 +409,54 @@ fn folded_forward_equals_burn_forward_for_the_shipped_model_on_real_scans() {
     let Some(a) = kitti("000000.bin") else { return };
     let Some(b) = kitti("000001.bin") else { return };
     let clouds = vec![cloud::read(&a).unwrap(), cloud::read(&b).unwrap()];
-    assert_same_proposals(&mut detector, &clouds, &[Matmul::F32, Matmul::Auto]);
+    assert_same_proposals(&mut detector, &clouds, &[Matmul::F32]);
+}
+
+/// What auto's check promises, on real scans rather than its calibration scene: it keeps the
+/// tiles for the shipped model, every proposal of a raw KITTI scan stays within the tile
+/// tolerance of f32's, and the 128 keypoints picked are the same ones.
+#[test]
+fn the_tiles_auto_keeps_move_no_real_proposal_past_the_tolerance() {
+    if !tiles_available() {
+        return usip::require::skip("amx", "this machine has no usable AMX-BF16 tiles");
+    }
+    let auto = UsipDetector::load(&usip::model::default_model_dir()).unwrap();
+    // What the docs' speed figures rest on: the shipped model passes the check.
+    assert!(
+        auto.tiled_layers() > 0,
+        "auto keeps the shipped model in f32: {:?}",
+        auto.tile_shift()
+    );
+    let mut plain = auto.clone();
+    plain.set_matmul(Matmul::F32);
+    let options = DetectOptions {
+        keypoint_count: 128,
+        ..Default::default()
+    };
+    let mut checked = 0;
+    for name in ["000000.bin", "000003.bin"] {
+        let Some(path) = kitti(name) else { return };
+        let cloud = cloud::read(&path).unwrap();
+        let (prepared, _) = auto.prepare(&cloud, &options).unwrap();
+        let tiled = auto.propose(&[&prepared]).unwrap().pop().unwrap();
+        let exact = plain.propose(&[&prepared]).unwrap().pop().unwrap();
+        let shift = ProposalShift::between(&tiled, &exact);
+        eprintln!("{name}: {shift:?}");
+        assert!(shift.within_tile_tolerance(), "{name}: {shift:?}");
+        assert!(shift.moved > 0.0, "the tiles ran: some rounding differs");
+        let (a, b) = (
+            select_keypoints(tiled, &options),
+            select_keypoints(exact, &options),
+        );
+        let near = |p: &[f32; 3], q: &[f32; 3]| (0..3).all(|k| (p[k] - q[k]).abs() < 5e-3);
+        let same = a
+            .iter()
+            .filter(|k| b.iter().any(|q| near(&k.position, &q.position)))
+            .count();
+        assert!(same >= 126, "{name}: {same} of 128 keypoints kept");
+        checked += 1;
+    }
+    assert_eq!(checked, 2);
 }
 
 #[test]
@@ -419,21 +467,21 @@ fn auto_matmul_keeps_the_tiles_only_where_calibration_finds_them_within_toleranc
     let random = UsipDetector::random(FpnConfig::paper(), 1);
     let shipped = UsipDetector::load(&usip::model::default_model_dir()).unwrap();
     for (name, detector) in [("random paper", &random), ("shipped", &shipped)] {
-        let difference = detector.tile_difference().expect("auto measured the tiles");
+        let shift = detector.tile_shift().expect("auto measured the tiles");
         eprintln!(
-            "{name}: calibration difference {difference:.2e}, {} tiled layers",
+            "{name}: calibration shift {shift:?}, {} tiled layers",
             detector.tiled_layers()
         );
-        assert_eq!(detector.tiled_layers() > 0, difference <= TILE_TOLERANCE);
+        assert_eq!(detector.tiled_layers() > 0, shift.within_tile_tolerance());
     }
     // An untrained network does not amplify the tiles' rounding: it keeps them.
     assert!(random.tiled_layers() > 0);
     let mut forced = UsipDetector::random(FpnConfig::paper(), 1);
     forced.set_matmul(Matmul::F32);
-    assert_eq!((forced.tiled_layers(), forced.tile_difference()), (0, None));
+    assert_eq!((forced.tiled_layers(), forced.tile_shift()), (0, None));
     forced.set_matmul(Matmul::Tiles);
     assert_eq!(forced.tiled_layers(), random.tiled_layers());
-    assert_eq!(forced.tile_difference(), None);
+    assert_eq!(forced.tile_shift(), None);
 }
 
 /// int8 runs only on a calibration made for these weights; auto keeps it only where the

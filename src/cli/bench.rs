@@ -12,7 +12,7 @@ use usip::bench::sgemm_gflops;
 use usip::bench::tile_peak_gflops;
 use usip::classical::ClassicalConfig;
 use usip::cloud::{self, PointCloud};
-use usip::detect::{DetectOptions, Detector, TILE_TOLERANCE, UsipDetector, select_keypoints};
+use usip::detect::{DetectOptions, Detector, UsipDetector, select_keypoints};
 use usip::eval::{detector_by_name, median};
 use usip::inference::{Matmul, tiles_available};
 use usip::model::FpnConfig;
@@ -189,7 +189,7 @@ impl BenchArgs {
             best.push(top);
             s.extend(scan);
         }
-        let raw_total = self.time_raw(&detector, &raw, &options)?;
+        let raw_s = self.time_raw(&detector, &raw, &options)?;
         let roof = med(&best);
         // Median over scans of ratio `i` (0 end to end, 1 network), scaled to another FLOP count.
         let ratio =
@@ -247,9 +247,14 @@ impl BenchArgs {
             ratio(1, flops / work),
         );
         println!(
-            "end to end on the raw scans ({:.0} points on average): {:.2} ms",
+            "end to end on the raw scans ({:.0} points on average): {:.2} ms (voxel + subsample {:.2}, normals {:.2} beside FPS {:.2} and grouping {:.2}, network {:.2})",
             raw.iter().map(|c| c.len()).sum::<usize>() as f64 / raw.len() as f64,
-            med(&raw_total) * 1e3
+            med(&raw_s.total) * 1e3,
+            med(&raw_s.preprocess) * 1e3,
+            med(&raw_s.normals) * 1e3,
+            med(&raw_s.fps) * 1e3,
+            med(&raw_s.grouping) * 1e3,
+            med(&raw_s.network) * 1e3,
         );
 
         if let Some(learned) = detector.learned_descriptor() {
@@ -319,22 +324,29 @@ impl BenchArgs {
         Ok(s)
     }
 
+    /// Whole detections of the raw scans, as the server runs them, with their stages.
     fn time_raw(
         &self,
         detector: &UsipDetector,
         clouds: &[PointCloud],
         options: &DetectOptions,
-    ) -> anyhow::Result<Vec<f64>> {
-        let mut totals = Vec::new();
+    ) -> anyhow::Result<StageSamples> {
+        let mut s = StageSamples::default();
         for cloud in clouds {
             detector.detect(cloud, options)?;
             for _ in 0..self.repeat.div_ceil(2) {
                 let t = Instant::now();
-                detector.detect(cloud, options)?;
-                totals.push(t.elapsed().as_secs_f64());
+                let timings = detector.detect(cloud, options)?.timings;
+                s.total.push(t.elapsed().as_secs_f64());
+                s.preprocess.push(timings.preprocess);
+                s.normals.push(timings.normals);
+                s.fps.push(timings.sampling);
+                s.grouping.push(timings.grouping);
+                s.network.push(timings.network);
+                s.select.push(timings.select);
             }
         }
-        Ok(totals)
+        Ok(s)
     }
 
     /// Our classical detectors and Open3D's ISS on the same reduced scans.
@@ -503,10 +515,14 @@ impl BenchArgs {
 /// Which kernel the timed network used and, for AMX tiles, their measured peak beside the
 /// network's achieved rate.
 fn describe_matmul(detector: &UsipDetector, matmul: Matmul, work: f64, network: f64) -> String {
-    let check = match detector.tile_difference() {
-        Some(d) => {
-            format!("calibration difference {d:.1e} against f32, tolerance {TILE_TOLERANCE:.0e}")
-        }
+    let check = match detector.tile_shift() {
+        Some(s) => format!(
+            "on the calibration scene the tiles move proposals at most {:.2} mm and sigmas {:.1e} from f32's, tolerance {:.0} mm and {:.0e}",
+            s.moved * 1e3,
+            s.sigma,
+            usip::detect::TILE_MOVE * 1e3,
+            usip::detect::TILE_SIGMA
+        ),
         None if !tiles_available() => "no AMX tiles on this CPU".into(),
         None if matmul == Matmul::F32 => "forced by --matmul f32".into(),
         None if detector.tiled_layers() > 0 => "forced by --matmul tiles, unchecked".into(),

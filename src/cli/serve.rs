@@ -44,7 +44,7 @@ pub fn load_model(
     tracing::info!(
         ?matmul,
         tiled_layers = detector.tiled_layers(),
-        calibration_difference = ?detector.tile_difference(),
+        calibration_shift = ?detector.tile_shift(),
         "matrix-product kernel"
     );
     let m = detector.manifest();

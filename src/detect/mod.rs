@@ -7,7 +7,9 @@ mod keypoints;
 mod options;
 mod usip;
 
-pub use calibration::{TILE_TOLERANCE, calibration_scene, proposal_difference};
+pub use calibration::{
+    ProposalShift, TILE_MOVE, TILE_SIGMA, calibration_scene, proposal_difference,
+};
 pub use error::DetectError;
 pub use int8::{
     AUTO_DISTANCE, AUTO_SHARE, INT8_FILE, INT8_FORMAT, Int8Calibration, Precision, share_within,

@@ -19,8 +19,7 @@ use crate::register::describe::{DescriptorKind, SupportCloud, describe};
 
 use super::{
     AUTO_DISTANCE, AUTO_SHARE, DetectError, DetectOptions, Detector, INT8_FILE, Int8Calibration,
-    Keypoint, Keypoints, Precision, StageTimings, TILE_TOLERANCE, calibration_scene,
-    proposal_difference, share_within,
+    Keypoint, Keypoints, Precision, ProposalShift, StageTimings, calibration_scene, share_within,
 };
 
 /// Most points a single cloud may carry into detection (a full KITTI scan holds ~125,000).
@@ -34,7 +33,7 @@ pub struct UsipDetector {
     folded: FoldedFpn,
     /// The tiled proposals' difference from the f32 ones on the calibration scene, when
     /// [`Matmul::Auto`] measured it.
-    tile_difference: Option<f32>,
+    tile_shift: Option<ProposalShift>,
     manifest: ModelManifest,
     device: Device,
     /// The model folder's learned descriptor, when it ships one.
@@ -95,7 +94,7 @@ impl UsipDetector {
     ) -> Self {
         let mut detector = Self {
             folded: FoldedFpn::from_fpn(&fpn, &manifest.config),
-            tile_difference: None,
+            tile_shift: None,
             fpn,
             manifest,
             device,
@@ -111,12 +110,12 @@ impl UsipDetector {
         self.matmul = matmul;
         self.folded.set_int8(None).expect("no ranges always fit");
         self.folded.set_tiles(matmul != Matmul::F32);
-        self.tile_difference = None;
+        self.tile_shift = None;
         if matmul == Matmul::Auto && self.folded.tiled_layers > 0 {
-            let difference = self.calibrate_tiles();
-            self.tile_difference = Some(difference);
+            let shift = self.calibrate_tiles();
+            self.tile_shift = Some(shift);
             // NaN (a diverging scene) fails the check too.
-            if difference.is_nan() || difference > TILE_TOLERANCE {
+            if !shift.within_tile_tolerance() {
                 self.folded.set_tiles(false);
             }
         }
@@ -124,7 +123,7 @@ impl UsipDetector {
 
     /// The tiled path's proposals against the f32 path's on the calibration scene (infinite
     /// where the scene cannot be detected on, which keeps the model in f32).
-    fn calibrate_tiles(&self) -> f32 {
+    fn calibrate_tiles(&self) -> ProposalShift {
         let config = &self.manifest.config;
         let scene = calibration_scene(config.points.max(4 * config.nodes));
         let options = DetectOptions {
@@ -132,13 +131,16 @@ impl UsipDetector {
             ..Default::default()
         };
         let Ok((prepared, _)) = self.prepare(&scene, &options) else {
-            return f32::INFINITY;
+            return ProposalShift {
+                moved: f32::INFINITY,
+                sigma: f32::INFINITY,
+            };
         };
         let mut plain = self.folded.clone();
         plain.set_tiles(false);
-        proposal_difference(
-            &self.folded.forward(&[&prepared]),
-            &plain.forward(&[&prepared]),
+        ProposalShift::between(
+            &self.folded.forward(&[&prepared])[0],
+            &plain.forward(&[&prepared])[0],
         )
     }
 
@@ -222,9 +224,9 @@ impl UsipDetector {
         self.folded.int8_layers
     }
 
-    /// What [`Matmul::Auto`] measured on the calibration scene (see [`TILE_TOLERANCE`]).
-    pub fn tile_difference(&self) -> Option<f32> {
-        self.tile_difference
+    /// What [`Matmul::Auto`] measured on the calibration scene (see [`super::TILE_MOVE`]).
+    pub fn tile_shift(&self) -> Option<ProposalShift> {
+        self.tile_shift
     }
 
     /// Layers of the CPU path whose products run on AMX tiles (0: all f32).

@@ -7,8 +7,8 @@ use super::rows::{bias_act, grown};
 /// How the CPU inference path computes its matrix products.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum)]
 pub enum Matmul {
-    /// AMX tiles where the CPU has them and, checked when the model loads, they reproduce the f32
-    /// proposals on a calibration scene within 1e-5; f32 FMA otherwise.
+    /// AMX tiles where the CPU has them and, checked when the model loads, they keep every
+    /// proposal of a calibration scene within 2 mm of f32's (sigma within 1e-3); f32 FMA otherwise.
     #[default]
     Auto,
     /// f32 FMA throughout.

@@ -1,5 +1,6 @@
 //! Deterministic preprocessing: voxel-grid averaging, subsampling to N points, normals.
 
+mod cell_table;
 mod eigen3;
 mod normals;
 mod subsample;

@@ -1,7 +1,6 @@
-use std::collections::HashMap;
+use rayon::prelude::*;
 
-use ahash::RandomState;
-
+use super::cell_table::CellTable;
 use crate::cloud::PointCloud;
 
 /// One occupied cell: in f64, so large clouds do not lose precision, the sums of x, y, z,
@@ -9,10 +8,10 @@ use crate::cloud::PointCloud;
 type Cell = [f64; 5];
 
 /// Replaces the points of each occupied `voxel`-metre cell by their mean (intensity too).
-/// The output is ordered by first occurrence, so it is deterministic for a given input. One
-/// thread does the whole grid: splitting the cells among threads (each thread reading every
-/// point and keeping its own cells) took as long on a raw KITTI scan, 2.24 ms, for twice the
-/// CPU, and was slower on the same scan shuffled (5.08 against 4.49 ms).
+/// The output is ordered by first occurrence, and is the same on any number of threads. Two
+/// passes share the cores: the runs of consecutive points in one cell, a chunk of points a task,
+/// then the cells, half the grid a task (each thread reading every point instead, an earlier
+/// design, took as long as one thread for twice the CPU).
 pub fn voxel_downsample(cloud: &PointCloud, voxel: f32) -> PointCloud {
     if voxel <= 0.0 || cloud.is_empty() {
         return cloud.clone();
@@ -35,36 +34,118 @@ pub fn voxel_downsample(cloud: &PointCloud, voxel: f32) -> PointCloud {
     PointCloud { points, intensity }
 }
 
-/// The occupied cells in first-occurrence order, each summed in point order.
+/// Points a thread finds the runs of at a time. Runs never cross a chunk's end, so the sums,
+/// and so the grid, are the same on any number of threads.
+const CHUNK: usize = 1 << 15;
+
+/// A run of consecutive points in one cell: the cell and the points' sums.
+type Run = ([i32; 3], Cell);
+
+/// The occupied cells in first-occurrence order, each summed in point order (a run at a time).
+/// The runs are found a chunk at a time on the rayon pool; then two tasks add up the
+/// cells of their shares of the grid, and the shares are merged back into first-occurrence order.
 fn cells_of(cloud: &PointCloud, inv: f32) -> Vec<Cell> {
-    // One u128 a cell: ahash mixes it in one round, where [i32; 3] hashes as a slice (a length
-    // and three words).
-    let mut slots: HashMap<u128, usize, RandomState> =
-        HashMap::with_capacity_and_hasher(cloud.len() / 2, RandomState::new());
-    let mut cells: Vec<Cell> = Vec::new();
-    // Scan neighbours mostly share a cell: the last one found skips most hash lookups.
-    let mut last: Option<([i32; 3], usize)> = None;
-    for (i, p) in cloud.points.iter().enumerate() {
-        let key = [cell(p[0], inv), cell(p[1], inv), cell(p[2], inv)];
-        let slot = match last {
-            Some((k, slot)) if k == key => slot,
-            _ => {
-                let slot = *slots.entry(packed(key)).or_insert_with(|| {
-                    cells.push([0.0; 5]);
-                    cells.len() - 1
-                });
-                last = Some((key, slot));
-                slot
-            }
-        };
-        let s = &mut cells[slot];
-        s[0] += p[0] as f64;
-        s[1] += p[1] as f64;
-        s[2] += p[2] as f64;
-        s[3] += cloud.intensity.as_ref().map_or(0.0, |v| v[i] as f64);
-        s[4] += 1.0;
+    let chunks: Vec<Vec<Run>> = (0..cloud.len().div_ceil(CHUNK))
+        .into_par_iter()
+        .map(|c| runs_of(cloud, c * CHUNK..cloud.len().min((c + 1) * CHUNK), inv))
+        .collect();
+    // A KITTI scan has about one cell a four points, half of them in each share; a sixth of the
+    // points leaves room for denser clouds before a table grows.
+    let expected = cloud.len() / 6;
+    let (a, b) = rayon::join(
+        || part_cells(&chunks, 0, expected),
+        || part_cells(&chunks, 1, expected),
+    );
+    merge_by_first_run(a, b)
+}
+
+/// Which of the two shares of the grid a cell is summed in: neighbouring cells alternate. The
+/// share changes nothing in the result, only who computes it.
+fn part_of(key: [i32; 3]) -> usize {
+    ((key[0] ^ key[1] ^ key[2]) & 1) as usize
+}
+
+/// The cells of share `part` in first-occurrence order, each with the index of its first run.
+fn part_cells(chunks: &[Vec<Run>], part: usize, expected: usize) -> Vec<(u32, Cell)> {
+    let mut table = CellTable::with_capacity(expected);
+    let mut cells: Vec<(u32, Cell)> = Vec::with_capacity(expected);
+    for (r, (key, sum)) in chunks.iter().flatten().enumerate() {
+        if part_of(*key) != part {
+            continue;
+        }
+        let slot = table.slot_or_insert(*key, || {
+            cells.push((r as u32, [0.0; 5]));
+            (cells.len() - 1) as u32
+        });
+        for (c, s) in cells[slot as usize].1.iter_mut().zip(sum) {
+            *c += s;
+        }
     }
     cells
+}
+
+/// The two shares' cells in the order of their first runs (each share is already in that order).
+fn merge_by_first_run(a: Vec<(u32, Cell)>, b: Vec<(u32, Cell)>) -> Vec<Cell> {
+    let mut out = Vec::with_capacity(a.len() + b.len());
+    let (mut i, mut j) = (0, 0);
+    while i < a.len() && j < b.len() {
+        if a[i].0 < b[j].0 {
+            out.push(a[i].1);
+            i += 1;
+        } else {
+            out.push(b[j].1);
+            j += 1;
+        }
+    }
+    out.extend(a[i..].iter().chain(&b[j..]).map(|c| c.1));
+    out
+}
+
+/// The runs of the points in `range` (two in three points of a KITTI scan continue a run), each
+/// summed in point order.
+fn runs_of(cloud: &PointCloud, range: std::ops::Range<usize>, inv: f32) -> Vec<Run> {
+    match &cloud.intensity {
+        Some(v) => runs_with(&cloud.points, range, inv, |i| f64::from(v[i])),
+        None => runs_with(&cloud.points, range, inv, |_| 0.0),
+    }
+}
+
+fn runs_with(
+    points: &[[f32; 3]],
+    range: std::ops::Range<usize>,
+    inv: f32,
+    intensity: impl Fn(usize) -> f64,
+) -> Vec<Run> {
+    let mut runs: Vec<Run> = Vec::with_capacity(range.len() / 2);
+    let of = |i: usize| {
+        let p = points[i];
+        let key = [cell(p[0], inv), cell(p[1], inv), cell(p[2], inv)];
+        let sum = [
+            f64::from(p[0]),
+            f64::from(p[1]),
+            f64::from(p[2]),
+            intensity(i),
+            1.0,
+        ];
+        (key, sum)
+    };
+    let Some((mut key, mut sum)) = range.clone().next().map(of) else {
+        return runs;
+    };
+    // The open run stays in registers: only a finished one is written out.
+    for i in range.skip(1) {
+        let (k, point) = of(i);
+        if k == key {
+            for (s, v) in sum.iter_mut().zip(point) {
+                *s += v;
+            }
+        } else {
+            runs.push((key, sum));
+            (key, sum) = (k, point);
+        }
+    }
+    runs.push((key, sum));
+    runs
 }
 
 /// `floor(c * inv) as i32` without a libm call (the baseline x86-64 target has no SSE4.1
@@ -79,12 +160,6 @@ fn cell(c: f32, inv: f32) -> i32 {
     } else {
         t
     }
-}
-
-/// A cell's three indices in one integer, exactly (no range is lost).
-#[inline]
-fn packed(key: [i32; 3]) -> u128 {
-    (key[0] as u32 as u128) << 64 | (key[1] as u32 as u128) << 32 | key[2] as u32 as u128
 }
 
 #[cfg(test)]

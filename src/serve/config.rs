@@ -149,7 +149,7 @@ pub struct ServeConfig {
     #[arg(long, env = "USIP_DEFAULT_MODEL")]
     pub default_model: Option<String>,
     /// Matrix-product kernel: auto runs on AMX tiles where the CPU has them and a check at load
-    /// finds them within 1e-5 of f32 for this model; f32 and tiles force one or the other.
+    /// finds this model's proposals on them within 2 mm of f32's; f32 and tiles force one or the other.
     #[arg(long, env = "USIP_MATMUL", value_enum, default_value_t = Matmul::Auto)]
     pub matmul: Matmul,
     #[command(flatten)]
