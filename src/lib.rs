@@ -11,6 +11,7 @@ pub mod descriptor;
 pub mod detect;
 pub mod eval;
 pub mod geometry;
+pub mod heap;
 pub mod inference;
 pub mod kernels;
 pub mod kitti;

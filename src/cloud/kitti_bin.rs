@@ -11,14 +11,14 @@ pub fn from_bytes(bytes: &[u8]) -> Result<PointCloud, CloudError> {
             record: RECORD_BYTES,
         });
     }
-    let n = bytes.len() / RECORD_BYTES;
-    let mut points = Vec::with_capacity(n);
-    let mut intensity = Vec::with_capacity(n);
-    for rec in bytes.chunks_exact(RECORD_BYTES) {
-        let f = |i: usize| f32::from_le_bytes(rec[4 * i..4 * i + 4].try_into().unwrap());
-        points.push([f(0), f(1), f(2)]);
-        intensity.push(f(3));
-    }
+    let field = |rec: &[u8], i: usize| f32::from_le_bytes(rec[4 * i..4 * i + 4].try_into().unwrap());
+    // Two exact-length passes rather than one loop of pushes: each compiles to plain copies,
+    // without a capacity check a point.
+    let records = || bytes.chunks_exact(RECORD_BYTES);
+    let points = records()
+        .map(|r| [field(r, 0), field(r, 1), field(r, 2)])
+        .collect();
+    let intensity = records().map(|r| field(r, 3)).collect();
     Ok(PointCloud {
         points,
         intensity: Some(intensity),
