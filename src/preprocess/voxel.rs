@@ -35,20 +35,41 @@ pub fn voxel_downsample(cloud: &PointCloud, voxel: f32) -> PointCloud {
 }
 
 /// Points a thread finds the runs of at a time. Runs never cross a chunk's end, so the sums,
-/// and so the grid, are the same on any number of threads.
+/// and so the grid, are the same on any number of threads. A cloud of one chunk is summed on one
+/// thread, in one share: splitting it cost more than it saved on a 16,384-point reduced scan.
 const CHUNK: usize = 1 << 15;
 
-/// A run of consecutive points in one cell: the cell and the points' sums.
-type Run = ([i32; 3], Cell);
+/// A run of consecutive points in one cell: its index among its chunk's runs, the cell and the
+/// points' sums.
+struct Run {
+    index: u32,
+    key: [i32; 3],
+    sum: Cell,
+}
+
+/// A chunk's runs, by share of the grid, and how many there are.
+struct ChunkRuns {
+    shares: [Vec<Run>; 2],
+    count: u32,
+}
 
 /// The occupied cells in first-occurrence order, each summed in point order (a run at a time).
-/// The runs are found a chunk at a time on the rayon pool; then two tasks add up the
-/// cells of their shares of the grid, and the shares are merged back into first-occurrence order.
+/// The runs are found a chunk at a time on the rayon pool, each put in its cell's share of the
+/// grid; then two tasks add up the cells of their shares, and the shares are merged back into
+/// first-occurrence order.
 fn cells_of(cloud: &PointCloud, inv: f32) -> Vec<Cell> {
-    let chunks: Vec<Vec<Run>> = (0..cloud.len().div_ceil(CHUNK))
+    let split = cloud.len() > CHUNK;
+    let chunks: Vec<ChunkRuns> = (0..cloud.len().div_ceil(CHUNK))
         .into_par_iter()
-        .map(|c| runs_of(cloud, c * CHUNK..cloud.len().min((c + 1) * CHUNK), inv))
+        .map(|c| runs_of(cloud, c * CHUNK..cloud.len().min((c + 1) * CHUNK), inv, split))
         .collect();
+    if !split {
+        // Room for every point in its own cell (a cloud already reduced), so the table never grows.
+        return part_cells(&chunks, 0, cloud.len())
+            .into_iter()
+            .map(|c| c.1)
+            .collect();
+    }
     // A KITTI scan has about one cell a four points, half of them in each share; a sixth of the
     // points leaves room for denser clouds before a table grows.
     let expected = cloud.len() / 6;
@@ -66,20 +87,22 @@ fn part_of(key: [i32; 3]) -> usize {
 }
 
 /// The cells of share `part` in first-occurrence order, each with the index of its first run.
-fn part_cells(chunks: &[Vec<Run>], part: usize, expected: usize) -> Vec<(u32, Cell)> {
+fn part_cells(chunks: &[ChunkRuns], part: usize, expected: usize) -> Vec<(u32, Cell)> {
     let mut table = CellTable::with_capacity(expected);
     let mut cells: Vec<(u32, Cell)> = Vec::with_capacity(expected);
-    for (r, (key, sum)) in chunks.iter().flatten().enumerate() {
-        if part_of(*key) != part {
-            continue;
+    let mut first = 0u32;
+    for chunk in chunks {
+        for run in &chunk.shares[part] {
+            let r = first + run.index;
+            let slot = table.slot_or_insert(run.key, || {
+                cells.push((r, [0.0; 5]));
+                (cells.len() - 1) as u32
+            });
+            for (c, s) in cells[slot as usize].1.iter_mut().zip(run.sum) {
+                *c += s;
+            }
         }
-        let slot = table.slot_or_insert(*key, || {
-            cells.push((r as u32, [0.0; 5]));
-            (cells.len() - 1) as u32
-        });
-        for (c, s) in cells[slot as usize].1.iter_mut().zip(sum) {
-            *c += s;
-        }
+        first += chunk.count;
     }
     cells
 }
@@ -102,11 +125,11 @@ fn merge_by_first_run(a: Vec<(u32, Cell)>, b: Vec<(u32, Cell)>) -> Vec<Cell> {
 }
 
 /// The runs of the points in `range` (two in three points of a KITTI scan continue a run), each
-/// summed in point order.
-fn runs_of(cloud: &PointCloud, range: std::ops::Range<usize>, inv: f32) -> Vec<Run> {
+/// summed in point order, in their cells' shares (all in the first unless `split`).
+fn runs_of(cloud: &PointCloud, range: std::ops::Range<usize>, inv: f32, split: bool) -> ChunkRuns {
     match &cloud.intensity {
-        Some(v) => runs_with(&cloud.points, range, inv, |i| f64::from(v[i])),
-        None => runs_with(&cloud.points, range, inv, |_| 0.0),
+        Some(v) => runs_with(&cloud.points, range, inv, split, |i| f64::from(v[i])),
+        None => runs_with(&cloud.points, range, inv, split, |_| 0.0),
     }
 }
 
@@ -114,9 +137,14 @@ fn runs_with(
     points: &[[f32; 3]],
     range: std::ops::Range<usize>,
     inv: f32,
+    split: bool,
     intensity: impl Fn(usize) -> f64,
-) -> Vec<Run> {
-    let mut runs: Vec<Run> = Vec::with_capacity(range.len() / 2);
+) -> ChunkRuns {
+    let capacity = range.len() / if split { 4 } else { 2 };
+    let mut out = ChunkRuns {
+        shares: [Vec::with_capacity(capacity), Vec::with_capacity(capacity)],
+        count: 0,
+    };
     let of = |i: usize| {
         let p = points[i];
         let key = [cell(p[0], inv), cell(p[1], inv), cell(p[2], inv)];
@@ -129,8 +157,17 @@ fn runs_with(
         ];
         (key, sum)
     };
+    let mut push = |key: [i32; 3], sum: Cell| {
+        let share = if split { part_of(key) } else { 0 };
+        out.shares[share].push(Run {
+            index: out.count,
+            key,
+            sum,
+        });
+        out.count += 1;
+    };
     let Some((mut key, mut sum)) = range.clone().next().map(of) else {
-        return runs;
+        return out;
     };
     // The open run stays in registers: only a finished one is written out.
     for i in range.skip(1) {
@@ -140,12 +177,12 @@ fn runs_with(
                 *s += v;
             }
         } else {
-            runs.push((key, sum));
+            push(key, sum);
             (key, sum) = (k, point);
         }
     }
-    runs.push((key, sum));
-    runs
+    push(key, sum);
+    out
 }
 
 /// `floor(c * inv) as i32` without a libm call (the baseline x86-64 target has no SSE4.1
