@@ -46,6 +46,10 @@ pub struct EvalArgs {
     /// (`usip quantize`; experimental, docs/performance.md).
     #[arg(long, value_enum, default_value = "f32")]
     pub precision: usip::detect::Precision,
+    /// The usip detector's matrix-product kernel, as `usip serve --matmul` (auto: AMX tiles where
+    /// the model's check at load passes).
+    #[arg(long, env = "USIP_MATMUL", value_enum, default_value_t = usip::inference::Matmul::Auto)]
+    pub matmul: usip::inference::Matmul,
     /// Keypoint counts of the repeatability-vs-k sweep.
     #[arg(
         long,
@@ -127,17 +131,25 @@ impl EvalArgs {
         Ok(pairs)
     }
 
-    /// The detector `name`; usip at `--precision`.
+    /// The detector `name`; usip on `--matmul` at `--precision`.
     fn detector(&self, name: &str) -> Result<Box<dyn usip::detect::Detector>> {
         use usip::detect::{Int8Calibration, Precision, UsipDetector};
-        if name != "usip" || self.precision == Precision::F32 {
+        if name != "usip" {
             return Ok(detector_by_name(name, self.model.as_deref())?);
         }
         let dir = self
             .model
             .clone()
             .unwrap_or_else(usip::model::default_model_dir);
-        let mut detector = UsipDetector::load(&dir)?;
+        let mut detector = UsipDetector::load_with(&dir, self.matmul)?;
+        eprintln!(
+            "usip on {:?}: {} layers on AMX tiles",
+            self.matmul,
+            detector.tiled_layers()
+        );
+        if self.precision == Precision::F32 {
+            return Ok(Box::new(detector));
+        }
         let calibration = Int8Calibration::read(&dir)?;
         let share = detector
             .set_precision(self.precision, calibration.as_ref())
