@@ -11,7 +11,8 @@ pub fn from_bytes(bytes: &[u8]) -> Result<PointCloud, CloudError> {
             record: RECORD_BYTES,
         });
     }
-    let field = |rec: &[u8], i: usize| f32::from_le_bytes(rec[4 * i..4 * i + 4].try_into().unwrap());
+    let field =
+        |rec: &[u8], i: usize| f32::from_le_bytes(rec[4 * i..4 * i + 4].try_into().unwrap());
     // Two exact-length passes rather than one loop of pushes: each compiles to plain copies,
     // without a capacity check a point.
     let records = || bytes.chunks_exact(RECORD_BYTES);

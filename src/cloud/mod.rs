@@ -111,6 +111,23 @@ mod tests {
     }
 
     #[test]
+    fn the_first_non_finite_point_is_found_in_any_block() {
+        // Blocks of 1024 coordinates: a point straddling two blocks, the last point, and two
+        // bad points of which the earlier one must be named.
+        for (bad, want) in [(vec![341], 341), (vec![4999], 4999), (vec![3000, 700], 700)] {
+            let mut cloud = PointCloud::new(vec![[1.0; 3]; 5000]);
+            assert_eq!(cloud.check_finite(), Ok(()));
+            for (n, &i) in bad.iter().enumerate() {
+                cloud.points[i][n % 3] = [f32::NAN, f32::INFINITY, f32::NEG_INFINITY][n % 3];
+            }
+            assert_eq!(
+                cloud.check_finite(),
+                Err(CloudError::NonFinite { index: want })
+            );
+        }
+    }
+
+    #[test]
     fn a_kitti_bin_of_17_bytes_is_a_record_length_error() {
         assert_eq!(
             from_bytes(&[0u8; 17], CloudFormat::KittiBin),

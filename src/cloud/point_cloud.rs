@@ -39,6 +39,12 @@ impl PointCloud {
 
     /// Fails on the first NaN or infinite coordinate, naming its point index.
     pub fn check_finite(&self) -> Result<(), CloudError> {
+        // A branch-free pass a block (it vectorises; the early-exit search did not), then the
+        // search for the index only where a block failed.
+        let finite = |block: &[f32]| block.iter().fold(true, |ok, c| ok & c.is_finite());
+        if self.points.as_flattened().chunks(1024).all(finite) {
+            return Ok(());
+        }
         match self
             .points
             .iter()

@@ -61,7 +61,14 @@ fn cells_of(cloud: &PointCloud, inv: f32) -> Vec<Cell> {
     let split = cloud.len() > CHUNK;
     let chunks: Vec<ChunkRuns> = (0..cloud.len().div_ceil(CHUNK))
         .into_par_iter()
-        .map(|c| runs_of(cloud, c * CHUNK..cloud.len().min((c + 1) * CHUNK), inv, split))
+        .map(|c| {
+            runs_of(
+                cloud,
+                c * CHUNK..cloud.len().min((c + 1) * CHUNK),
+                inv,
+                split,
+            )
+        })
         .collect();
     if !split {
         // Room for every point in its own cell (a cloud already reduced), so the table never grows.
