@@ -12,7 +12,7 @@ use usip::bench::sgemm_gflops;
 use usip::bench::tile_peak_gflops;
 use usip::classical::ClassicalConfig;
 use usip::cloud::{self, PointCloud};
-use usip::detect::{DetectOptions, Detector, UsipDetector, select_keypoints};
+use usip::detect::{DetectOptions, Detector, StageTimings, UsipDetector, select_keypoints};
 use usip::eval::{detector_by_name, median};
 use usip::inference::{Matmul, tiles_available};
 use usip::model::FpnConfig;
@@ -73,6 +73,14 @@ struct StageSamples {
 }
 
 impl StageSamples {
+    /// The stages before the network, as one detection timed them.
+    fn push_preparation(&mut self, timings: &StageTimings) {
+        self.preprocess.push(timings.preprocess);
+        self.normals.push(timings.normals);
+        self.fps.push(timings.sampling);
+        self.grouping.push(timings.grouping);
+    }
+
     fn extend(&mut self, other: StageSamples) {
         self.preprocess.extend(other.preprocess);
         self.normals.extend(other.normals);
@@ -312,10 +320,7 @@ impl BenchArgs {
                     detector.propose_reference(&[&prepared])?;
                     s.reference.push(t_ref.elapsed().as_secs_f64());
                 }
-                s.preprocess.push(timings.preprocess);
-                s.normals.push(timings.normals);
-                s.fps.push(timings.sampling);
-                s.grouping.push(timings.grouping);
+                s.push_preparation(&timings);
                 s.network.push(network);
                 s.select.push(select);
                 s.total.push(total);
@@ -338,10 +343,7 @@ impl BenchArgs {
                 let t = Instant::now();
                 let timings = detector.detect(cloud, options)?.timings;
                 s.total.push(t.elapsed().as_secs_f64());
-                s.preprocess.push(timings.preprocess);
-                s.normals.push(timings.normals);
-                s.fps.push(timings.sampling);
-                s.grouping.push(timings.grouping);
+                s.push_preparation(&timings);
                 s.network.push(timings.network);
                 s.select.push(timings.select);
             }
