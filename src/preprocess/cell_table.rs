@@ -1,7 +1,7 @@
 /// A map from a voxel cell's three indices to a slot number, by open addressing with linear
-/// probing: one 16-byte entry a cell, so a probe is one cache line. A general `HashMap` (ahash,
-/// hashbrown) took twice as long on a KITTI scan's 43,000 lookups. The hash is seeded per table,
-/// so a cloud cannot be built in advance to make every cell collide.
+/// probing: one 16-byte entry a cell, so a probe is one cache line. With hashbrown and aHash in
+/// its place the whole voxel grid of a raw KITTI scan took 2.18-2.58 ms against 1.71-2.10 ms.
+/// The hash is seeded per table, so a cloud cannot be built in advance to make every cell collide.
 pub(super) struct CellTable {
     entries: Vec<Entry>,
     len: usize,
