@@ -11,6 +11,15 @@ fn usip() -> Command {
     Command::new(env!("CARGO_BIN_EXE_usip"))
 }
 
+/// Fails with the command's stderr unless it exited successfully.
+fn assert_succeeded(out: &std::process::Output) {
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
+
 /// A scan-like cloud of `n` points: rings of varying radius over a few height levels.
 fn spiral_scan(n: usize) -> PointCloud {
     let pts = (0..n)
@@ -59,11 +68,7 @@ fn detect_writes_every_format_and_reports_bad_files() {
         .arg(&bin)
         .output()
         .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    assert_succeeded(&out);
     let json: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     let kps = json["keypoints"].as_array().unwrap();
     assert_eq!(kps.len(), 16);
@@ -301,11 +306,7 @@ fn register_writes_the_http_apis_answer() {
         .arg(&b)
         .output()
         .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    assert_succeeded(&out);
     let body: usip::serve::register::RegisterResponseBody =
         serde_json::from_slice(&out.stdout).expect("the HTTP API's register answer");
     assert!(body.registration.converged, "{body:?}");
@@ -339,11 +340,7 @@ fn quantize_writes_a_calibration_that_eval_reads() {
         .arg(&data)
         .output()
         .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    assert_succeeded(&out);
     let eval = |out_dir: &str| {
         usip()
             .args([
@@ -385,11 +382,7 @@ fn quantize_writes_a_calibration_that_eval_reads() {
         .args(["--sequences", "00", "--clouds", "3"])
         .output()
         .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    assert_succeeded(&out);
     let calibration = usip::detect::Int8Calibration::read(&model)
         .unwrap()
         .expect("int8.json written");
@@ -399,11 +392,7 @@ fn quantize_writes_a_calibration_that_eval_reads() {
     assert!(calibration.ranges.iter().any(|r| r.is_some()));
 
     let ran = eval("after");
-    assert!(
-        ran.status.success(),
-        "{}",
-        String::from_utf8_lossy(&ran.stderr)
-    );
+    assert_succeeded(&ran);
     let stderr = String::from_utf8_lossy(&ran.stderr);
     assert!(stderr.contains("int8 layers"), "{stderr}");
 }

@@ -3,7 +3,7 @@
 
 use std::io::Write;
 use std::path::{Path, PathBuf};
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use anyhow::{Context, bail};
 use burn::module::Module;
@@ -23,7 +23,7 @@ use crate::detect::UsipDetector;
 use crate::model::{ModelFiles, ModelManifest, Provenance};
 use crate::register::MatchOptions;
 use crate::register::matching::match_descriptors;
-use crate::train::{Checkpoint, CheckpointState, LrSchedule};
+use crate::train::{Cadence, Checkpoint, CheckpointState, LrSchedule};
 
 /// Everything that defines a descriptor training run (checked again on resume).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -64,7 +64,7 @@ pub fn train_descriptor(run: &DescriptorRun) -> anyhow::Result<ModelManifest> {
     let device = Device::default().autodiff();
     let checkpoint = Checkpoint::new(&run.out);
     let optim = AdamConfig::new().init();
-    let (mut net, mut optim, start, mut elapsed) = if run.resume && checkpoint.exists() {
+    let (mut net, mut optim, start, elapsed) = if run.resume && checkpoint.exists() {
         let (net, optim, state): (_, _, CheckpointState<DescriptorSettings>) =
             checkpoint.load(|_| DescriptorNet::new(&device), optim)?;
         let mut expected = state.settings.clone();
@@ -128,8 +128,7 @@ pub fn train_descriptor(run: &DescriptorRun) -> anyhow::Result<ModelManifest> {
         .unwrap()
         .progress_chars("=> "),
     );
-    let mut session = Instant::now();
-    let mut last_checkpoint = Instant::now();
+    let mut cadence = Cadence::new(run.checkpoint_every, elapsed);
     let mut loss_ema = None::<f64>;
     let mut last_val = None;
     for step in start..s.steps {
@@ -161,7 +160,7 @@ pub fn train_descriptor(run: &DescriptorRun) -> anyhow::Result<ModelManifest> {
         let done = step + 1;
         let mut record = serde_json::json!({
             "step": done, "lr": s.lr.at(step), "loss": value, "triplets": triplets.len(),
-            "elapsed": elapsed + session.elapsed().as_secs_f64(),
+            "elapsed": cadence.elapsed(),
         });
         if (s.validate_every > 0 && done % s.validate_every == 0) || done == s.steps {
             let ratio = inlier_ratio(
@@ -180,19 +179,8 @@ pub fn train_descriptor(run: &DescriptorRun) -> anyhow::Result<ModelManifest> {
                 .unwrap_or_default()
         ));
         bar.inc(1);
-        if last_checkpoint.elapsed() >= run.checkpoint_every || done == s.steps {
-            elapsed += session.elapsed().as_secs_f64();
-            session = Instant::now();
-            checkpoint.save(
-                &net,
-                &optim,
-                &CheckpointState {
-                    step: done,
-                    elapsed,
-                    settings: s.clone(),
-                },
-            )?;
-            last_checkpoint = Instant::now();
+        if cadence.due(done, s.steps) {
+            checkpoint.save(&net, &optim, &cadence.state(done, s.clone()))?;
             log.flush()?;
             if let Err(e) = curves(&run.out) {
                 bar.println(format!("loss curve not drawn: {e:#}"));
@@ -200,7 +188,6 @@ pub fn train_descriptor(run: &DescriptorRun) -> anyhow::Result<ModelManifest> {
         }
     }
     bar.finish();
-    elapsed += session.elapsed().as_secs_f64();
     let valid = net.valid();
     let final_val = last_val.unwrap_or_else(|| {
         inlier_ratio(
@@ -229,7 +216,7 @@ pub fn train_descriptor(run: &DescriptorRun) -> anyhow::Result<ModelManifest> {
         data: crate::paths::relative(&run.data).display().to_string(),
         data_seed: s.seed,
         steps: s.steps,
-        wall_seconds: elapsed,
+        wall_seconds: cadence.elapsed(),
         metrics: serde_json::json!({
             "final_loss_ema": loss_ema, "validation_inlier_ratio": final_val,
             "validation_pairs": val_pairs.len(), "training_pairs": train_pairs.len(),

@@ -124,13 +124,7 @@ impl UsipDetector {
     /// The tiled path's proposals against the f32 path's on the calibration scene (infinite
     /// where the scene cannot be detected on, which keeps the model in f32).
     fn calibrate_tiles(&self) -> ProposalShift {
-        let config = &self.manifest.config;
-        let scene = calibration_scene(config.points.max(4 * config.nodes));
-        let options = DetectOptions {
-            keypoint_count: config.nodes,
-            ..Default::default()
-        };
-        let Ok((prepared, _)) = self.prepare(&scene, &options) else {
+        let Some(prepared) = self.prepared_calibration_scene() else {
             return ProposalShift {
                 moved: f32::INFINITY,
                 sigma: f32::INFINITY,
@@ -142,6 +136,20 @@ impl UsipDetector {
             &self.folded.forward(&[&prepared])[0],
             &plain.forward(&[&prepared])[0],
         )
+    }
+
+    /// The calibration scene prepared for this model's network (None where it cannot be
+    /// detected on): what the tile and int8 checks compare kernels on.
+    fn prepared_calibration_scene(&self) -> Option<PreparedCloud> {
+        let config = &self.manifest.config;
+        let scene = calibration_scene(config.points.max(4 * config.nodes));
+        let options = DetectOptions {
+            keypoint_count: config.nodes,
+            ..Default::default()
+        };
+        self.prepare(&scene, &options)
+            .ok()
+            .map(|(prepared, _)| prepared)
     }
 
     /// Each layer's input range over the network's f32 forwards on `clouds` (each prepared
@@ -194,24 +202,21 @@ impl UsipDetector {
                 calibration.weights_sha256, self.manifest.weights_sha256
             ));
         }
-        let f32_path = self.folded.clone();
-        self.folded.set_int8(Some(&calibration.ranges))?;
         if precision == Precision::Int8 {
+            self.folded.set_int8(Some(&calibration.ranges))?;
             return Ok(None);
         }
-        let config = &self.manifest.config;
-        let scene = calibration_scene(config.points.max(4 * config.nodes));
-        let options = DetectOptions {
-            keypoint_count: config.nodes,
-            ..Default::default()
-        };
-        let share = match self.prepare(&scene, &options) {
-            Ok((prepared, _)) => share_within(
-                &self.folded.forward(&[&prepared])[0],
-                &f32_path.forward(&[&prepared])[0],
+        // The f32 proposals first, so no copy of the f32 network is kept for the comparison.
+        let scene = self.prepared_calibration_scene();
+        let reference = scene.as_ref().map(|p| self.folded.forward(&[p]));
+        self.folded.set_int8(Some(&calibration.ranges))?;
+        let share = match (&scene, reference) {
+            (Some(prepared), Some(f32_out)) => share_within(
+                &self.folded.forward(&[prepared])[0],
+                &f32_out[0],
                 AUTO_DISTANCE,
             ),
-            Err(_) => 0.0,
+            _ => 0.0,
         };
         if share < AUTO_SHARE {
             self.set_matmul(matmul);

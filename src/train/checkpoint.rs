@@ -1,4 +1,5 @@
 use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
 
 use anyhow::Context;
 use burn::module::Module;
@@ -18,6 +19,48 @@ pub struct CheckpointState<S = TrainSettings> {
     /// Training seconds so far, over all resumed runs.
     pub elapsed: f64,
     pub settings: S,
+}
+
+/// When a training run checkpoints (every `every`, and at its last step), and its training
+/// seconds over all resumed sessions.
+pub struct Cadence {
+    every: Duration,
+    /// Seconds of the sessions before this one.
+    before: f64,
+    session: Instant,
+    last_save: Instant,
+}
+
+impl Cadence {
+    pub fn new(every: Duration, before: f64) -> Self {
+        let now = Instant::now();
+        Self {
+            every,
+            before,
+            session: now,
+            last_save: now,
+        }
+    }
+
+    /// Training seconds so far, this session's included.
+    pub fn elapsed(&self) -> f64 {
+        self.before + self.session.elapsed().as_secs_f64()
+    }
+
+    /// Whether step `done` of `steps` is checkpointed.
+    pub fn due(&self, done: u64, steps: u64) -> bool {
+        self.last_save.elapsed() >= self.every || done == steps
+    }
+
+    /// The state to save after step `done`; the interval restarts.
+    pub fn state<S>(&mut self, done: u64, settings: S) -> CheckpointState<S> {
+        self.last_save = Instant::now();
+        CheckpointState {
+            step: done,
+            elapsed: self.elapsed(),
+            settings,
+        }
+    }
 }
 
 /// `DIR/checkpoint/{model.bpk, optim.bpk, state.json}`, each replaced atomically; state.json is
@@ -86,4 +129,22 @@ impl Checkpoint {
 fn write_atomic(path: &Path, bytes: &[u8]) -> anyhow::Result<()> {
     crate::atomic_file::write_atomic(path, bytes)
         .with_context(|| format!("writing {}", path.display()))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_cadence_is_due_at_the_last_step_and_after_its_interval_and_counts_earlier_sessions() {
+        let never = Cadence::new(Duration::MAX, 5.0);
+        assert!(!never.due(3, 10));
+        assert!(never.due(10, 10));
+        assert!(never.elapsed() >= 5.0 && never.elapsed() < 6.0);
+        let mut always = Cadence::new(Duration::ZERO, 0.0);
+        assert!(always.due(1, 10));
+        let state = always.state(4, "settings");
+        assert_eq!((state.step, state.settings), (4, "settings"));
+        assert!(state.elapsed >= 0.0 && state.elapsed <= always.elapsed());
+    }
 }

@@ -11,7 +11,7 @@ mod thinning;
 mod trainer;
 mod validate;
 
-pub use checkpoint::{Checkpoint, CheckpointState};
+pub use checkpoint::{Cadence, Checkpoint, CheckpointState};
 pub use curves::{write_curves, write_loss_curves};
 pub use data::{ScanSet, batch_for_step, prefetch};
 pub use pairs::{Augment, Rotation, TrainPair, make_pair};

@@ -1,6 +1,6 @@
 use std::io::Write;
 use std::path::PathBuf;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use anyhow::{Context, bail};
 use burn::module::Module;
@@ -13,7 +13,7 @@ use crate::detect::UsipDetector;
 use crate::model::{Fpn, MANIFEST_FORMAT, ModelFiles, ModelManifest, Provenance};
 
 use super::{
-    Checkpoint, CheckpointState, ScanSet, StepStats, TrainSettings, prefetch, train_step,
+    Cadence, Checkpoint, CheckpointState, ScanSet, StepStats, TrainSettings, prefetch, train_step,
     validation_pairs, validation_repeatability, write_loss_curves,
 };
 
@@ -41,7 +41,7 @@ pub fn train(run: &TrainRun) -> anyhow::Result<ModelManifest> {
     let device = Device::default().autodiff();
     let checkpoint = Checkpoint::new(&run.out);
     let optim = AdamConfig::new().init();
-    let (mut fpn, mut optim, start, mut elapsed) = if run.resume && checkpoint.exists() {
+    let (mut fpn, mut optim, start, elapsed) = if run.resume && checkpoint.exists() {
         let (fpn, optim, state) = checkpoint.load(
             |st: &CheckpointState| Fpn::new(&st.settings.fpn, &device),
             optim,
@@ -125,8 +125,7 @@ pub fn train(run: &TrainRun) -> anyhow::Result<ModelManifest> {
         start..s.steps,
         2,
     );
-    let mut last_checkpoint = Instant::now();
-    let mut session_start = Instant::now();
+    let mut cadence = Cadence::new(run.checkpoint_every, elapsed);
     let mut recent = StepStats::default();
     let mut last_val = None;
     for (step, pairs) in batches {
@@ -145,7 +144,7 @@ pub fn train(run: &TrainRun) -> anyhow::Result<ModelManifest> {
         let mut record = serde_json::json!({
             "step": done, "lr": lr, "loss": stats.loss, "chamfer": stats.chamfer,
             "point_to_point": stats.point_to_point, "mean_sigma": stats.mean_sigma,
-            "elapsed": elapsed + session_start.elapsed().as_secs_f64(),
+            "elapsed": cadence.elapsed(),
         });
         if (s.validate_every > 0 && done % s.validate_every == 0) || done == s.steps {
             let detector = detector_of(&fpn, run);
@@ -168,19 +167,8 @@ pub fn train(run: &TrainRun) -> anyhow::Result<ModelManifest> {
             last_val.map(|r| format!(" val {r:.3}")).unwrap_or_default()
         ));
         bar.inc(1);
-        if last_checkpoint.elapsed() >= run.checkpoint_every || done == s.steps {
-            elapsed += session_start.elapsed().as_secs_f64();
-            session_start = Instant::now();
-            checkpoint.save(
-                &fpn,
-                &optim,
-                &CheckpointState {
-                    step: done,
-                    elapsed,
-                    settings: s.clone(),
-                },
-            )?;
-            last_checkpoint = Instant::now();
+        if cadence.due(done, s.steps) {
+            checkpoint.save(&fpn, &optim, &cadence.state(done, s.clone()))?;
             log.flush()?;
             // a plotting failure (no font, odd values) must not stop a training run
             if let Err(e) = write_loss_curves(&run.out) {
@@ -211,7 +199,7 @@ pub fn train(run: &TrainRun) -> anyhow::Result<ModelManifest> {
             .join("; "),
         data_seed: s.seed,
         steps: s.steps,
-        wall_seconds: elapsed,
+        wall_seconds: cadence.elapsed(),
         metrics: serde_json::json!({
             "final_loss_ema": recent.loss, "final_chamfer_ema": recent.chamfer,
             "final_point_to_point_ema": recent.point_to_point, "final_mean_sigma_ema": recent.mean_sigma,
