@@ -289,6 +289,10 @@ fn bench_pairs_usip_with_open3d_scan_by_scan() {
         text.contains("usip's stages in the pairs (medians, after Open3D): preprocess "),
         "{text}"
     );
+    assert!(
+        text.contains("memory after the pairs' 300 ms pause (medians of 8, alternated): reading a 2 MiB buffer"),
+        "{text}"
+    );
 }
 
 /// `usip register --format json` writes the HTTP API's register answer, whole and consistent.

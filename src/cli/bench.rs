@@ -407,6 +407,7 @@ impl BenchArgs {
                     "usip's stages in the pairs (medians, after Open3D): preprocess {pre:.2} ms, normals {normals:.2}, \
                      FPS + grouping {nodes:.2}, network {network:.2}"
                 );
+                print_idle_memory();
             }
             Err(e) => println!("| Open3D ISS | unavailable: {e:#} | |"),
         }
@@ -553,6 +554,25 @@ fn real_scans() -> anyhow::Result<Vec<PathBuf>> {
 /// Pause before each side of a pair: worker threads spin a while after their work (OpenMP's
 /// and TBB's in Open3D, rayon's here), and would otherwise slow the other side's timing.
 const SETTLE: std::time::Duration = std::time::Duration::from_millis(300);
+
+/// What the pairs' pause does to this machine's memory, measured in the same run: the pairs
+/// time usip after it, the warm table without.
+fn print_idle_memory() {
+    let [small, large] =
+        [2usize << 20, 64 << 20].map(|bytes| usip::bench::idle_memory(bytes, SETTLE, 8));
+    let us = |s: f64| s * 1e6;
+    println!(
+        "memory after the pairs' {} ms pause (medians of 8, alternated): reading a 2 MiB buffer read just before took {:.0} us \
+         against {:.0} us without the pause ({:.1}x); 64 MiB {:.0} against {:.0} us ({:.1}x)",
+        SETTLE.as_millis(),
+        us(small.after_pause),
+        us(small.warm),
+        small.after_pause / small.warm,
+        us(large.after_pause),
+        us(large.warm),
+        large.after_pause / large.warm
+    );
+}
 
 /// The paired timings' medians and per-pair ratios.
 struct Paired {
