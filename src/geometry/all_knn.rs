@@ -204,18 +204,15 @@ unsafe fn offer_leaf_avx512(
     let (cs, ce) = (cand.start as usize, cand.end as usize);
     assert!(e - s <= LEAF && ce - cs <= LEAF && e <= xs.len() && ce <= xs.len());
     assert!(xs.len() == ys.len() && xs.len() == zs.len());
-    assert!(
-        scratch.k <= LEAF,
-        "a list of {} does not fit one vector",
-        scratch.k
-    );
-    assert!(scratch.dist.len() >= (e - s) * scratch.k);
+    let k = scratch.k;
+    assert!(k <= LEAF, "a list of {k} does not fit one vector");
     let lanes = |n: usize| ((1u32 << n) - 1) as __mmask16;
     let (query_lanes, cand_lanes) = (lanes(e - s), lanes(ce - cs));
     // SAFETY: masked loads read only the lanes inside the two ranges, asserted in bounds.
     let load =
         |v: &[f32], at: usize, mask| unsafe { _mm512_maskz_loadu_ps(mask, v.as_ptr().add(at)) };
     // Gaps from every query to the candidate's box, as the portable form computes them.
+    let mut gap = [0.0f32; LEAF];
     let zero = _mm512_setzero_ps();
     let mut g2 = zero;
     for (axis, v) in coords.iter().enumerate() {
@@ -228,36 +225,19 @@ unsafe fn offer_leaf_avx512(
         );
         g2 = _mm512_add_ps(g2, _mm512_mul_ps(g, g));
     }
-    let k = scratch.k;
-    // Each query's k-th distance, gathered, so the queries the box can help are one mask: a
-    // branch a query mispredicted on the three in four that it cannot.
-    let last_of = _mm512_add_epi32(
-        _mm512_mullo_epi32(
-            _mm512_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15),
-            _mm512_set1_epi32(k as i32),
-        ),
-        _mm512_set1_epi32(k as i32 - 1),
-    );
-    // SAFETY: lane q < e - s reads dist[q k + k - 1], inside the first e - s rows of k.
-    let kths = unsafe {
-        _mm512_mask_i32gather_ps::<4>(
-            _mm512_set1_ps(f32::INFINITY),
-            query_lanes,
-            last_of,
-            scratch.dist.as_ptr(),
-        )
-    };
-    let mut helped = _mm512_mask_cmp_ps_mask::<_CMP_LT_OQ>(query_lanes, g2, kths);
+    // SAFETY: 16 floats into a 16-float array.
+    unsafe { _mm512_storeu_ps(gap.as_mut_ptr(), g2) };
     let (cx, cy, cz) = (
         load(xs, cs, cand_lanes),
         load(ys, cs, cand_lanes),
         load(zs, cs, cand_lanes),
     );
     let mut d = [0.0f32; LEAF];
-    while helped != 0 {
-        let q = helped.trailing_zeros() as usize;
-        helped &= helped - 1;
+    for q in 0..e - s {
         let kth = scratch.dist[q * k + k - 1];
+        if gap[q] >= kth {
+            continue;
+        }
         let dx = _mm512_sub_ps(cx, _mm512_set1_ps(xs[s + q]));
         let dy = _mm512_sub_ps(cy, _mm512_set1_ps(ys[s + q]));
         let dz = _mm512_sub_ps(cz, _mm512_set1_ps(zs[s + q]));

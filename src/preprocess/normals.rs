@@ -43,7 +43,12 @@ pub fn estimate_normals_of_leaves(
 /// [`LANES`] at a time in vector lanes; the same bits as one at a time.
 fn pca_normals(near: &[[f32; 3]], k: usize, viewpoint: [f32; 3], out: &mut [SurfaceNormal]) {
     for (rows, out) in near.chunks(k * LANES).zip(out.chunks_mut(LANES)) {
-        let upper = covariance_lanes(rows, k);
+        let mut upper = [[0.0f64; LANES]; 6];
+        for (l, row) in rows.chunks_exact(k).enumerate() {
+            for (entry, v) in upper.iter_mut().zip(covariance(row)) {
+                entry[l] = v;
+            }
+        }
         let eig = smallest_eigen_lanes(&upper, out.len());
         for ((o, row), e) in out.iter_mut().zip(rows.chunks_exact(k)).zip(&eig) {
             *o = oriented(e, row[0], viewpoint);
@@ -103,75 +108,6 @@ fn covariance(near: &[[f32; 3]]) -> [f64; 6] {
         zz += z * z;
     }
     [xx, xy, xz, yy, yz, zz].map(|v| v / n)
-}
-
-/// Neighbours a point that [`covariance_lanes`] takes by lane; more go one point at a time.
-const LANE_K_MAX: usize = 32;
-
-/// [`covariance`] of each row of `k` in `rows` (at most [`LANES`] rows), by lane: the same
-/// operations in the same order on each lane, so the same bits; padding lanes hold zeros. One
-/// point at a time in scalar f64 was 16% of the normals.
-fn covariance_lanes(rows: &[[f32; 3]], k: usize) -> [[f64; LANES]; 6] {
-    let n = rows.len() / k;
-    debug_assert!(n <= LANES && rows.len() == n * k);
-    if k > LANE_K_MAX {
-        let mut upper = [[0.0f64; LANES]; 6];
-        for (l, row) in rows.chunks_exact(k).enumerate() {
-            for (entry, v) in upper.iter_mut().zip(covariance(row)) {
-                entry[l] = v;
-            }
-        }
-        return upper;
-    }
-    // All the offsets are transposed before any is read: a vector load of lanes just stored
-    // one by one cannot be forwarded from the store buffer and stalls.
-    let mut offsets = [[[0.0f32; LANES]; 3]; LANE_K_MAX];
-    for (l, row) in rows.chunks_exact(k).enumerate() {
-        let at = row[0];
-        for (d, q) in offsets.iter_mut().zip(row) {
-            for a in 0..3 {
-                d[a][l] = q[a] - at[a];
-            }
-        }
-    }
-    covariance_of_offsets(&offsets[..k])
-}
-
-/// The covariance of each lane's offsets (neighbour, axis, lane), as [`covariance`] takes it.
-#[multiversion::multiversion(targets("x86_64+avx512f+avx512vl+avx2+fma", "x86_64+avx2+fma"))]
-fn covariance_of_offsets(offsets: &[[[f32; LANES]; 3]]) -> [[f64; LANES]; 6] {
-    let mut mean = [[0.0f64; LANES]; 3];
-    for d in offsets {
-        for a in 0..3 {
-            for l in 0..LANES {
-                mean[a][l] += f64::from(d[a][l]);
-            }
-        }
-    }
-    let count = offsets.len() as f64;
-    for m in mean.iter_mut().flatten() {
-        *m /= count;
-    }
-    let mut upper = [[0.0f64; LANES]; 6];
-    for d in offsets {
-        for l in 0..LANES {
-            let (x, y, z) = (
-                f64::from(d[0][l]) - mean[0][l],
-                f64::from(d[1][l]) - mean[1][l],
-                f64::from(d[2][l]) - mean[2][l],
-            );
-            upper[0][l] += x * x;
-            upper[1][l] += x * y;
-            upper[2][l] += x * z;
-            upper[3][l] += y * y;
-            upper[4][l] += y * z;
-            upper[5][l] += z * z;
-        }
-    }
-    for v in upper.iter_mut().flatten() {
-        *v /= count;
-    }
-    upper
 }
 
 /// The surface normal of point `at` from its covariance's decomposition: the smallest
