@@ -16,21 +16,22 @@ pub fn voxel_downsample(cloud: &PointCloud, voxel: f32) -> PointCloud {
     if voxel <= 0.0 || cloud.is_empty() {
         return cloud.clone();
     }
-    let cells = cells_of(cloud, 1.0 / voxel);
-    let points = cells
-        .iter()
-        .map(|s| {
-            [
-                (s[0] / s[4]) as f32,
-                (s[1] / s[4]) as f32,
-                (s[2] / s[4]) as f32,
-            ]
-        })
-        .collect();
-    let intensity = cloud
-        .intensity
-        .as_ref()
-        .map(|_| cells.iter().map(|s| (s[3] / s[4]) as f32).collect());
+    let [a, b] = cells_of(cloud, 1.0 / voxel);
+    let n = a.len() + b.len();
+    let mut points = Vec::with_capacity(n);
+    let mut intensity = cloud.intensity.as_ref().map(|_| Vec::with_capacity(n));
+    // The means are written as the shares are merged: a merged array of the sums first was
+    // another 40 bytes a cell written and read again.
+    merge_by_first_run(&a, &b, |s| {
+        points.push([
+            (s[0] / s[4]) as f32,
+            (s[1] / s[4]) as f32,
+            (s[2] / s[4]) as f32,
+        ]);
+        if let Some(v) = &mut intensity {
+            v.push((s[3] / s[4]) as f32);
+        }
+    });
     PointCloud { points, intensity }
 }
 
@@ -55,9 +56,9 @@ struct ChunkRuns {
 
 /// The occupied cells in first-occurrence order, each summed in point order (a run at a time).
 /// The runs are found a chunk at a time on the rayon pool, each put in its cell's share of the
-/// grid; then two tasks add up the cells of their shares, and the shares are merged back into
-/// first-occurrence order.
-fn cells_of(cloud: &PointCloud, inv: f32) -> Vec<Cell> {
+/// grid; then two tasks add up the cells of their shares, each with the index of its first
+/// run, for [`merge_by_first_run`] (the second share is empty for a cloud of one chunk).
+fn cells_of(cloud: &PointCloud, inv: f32) -> [Vec<(u32, Cell)>; 2] {
     let split = cloud.len() > CHUNK;
     let chunks: Vec<ChunkRuns> = (0..cloud.len().div_ceil(CHUNK))
         .into_par_iter()
@@ -72,10 +73,7 @@ fn cells_of(cloud: &PointCloud, inv: f32) -> Vec<Cell> {
         .collect();
     if !split {
         // Room for every point in its own cell (a cloud already reduced), so the table never grows.
-        return part_cells(&chunks, 0, cloud.len())
-            .into_iter()
-            .map(|c| c.1)
-            .collect();
+        return [part_cells(&chunks, 0, cloud.len()), Vec::new()];
     }
     // A KITTI scan has about one cell a four points, half of them in each share; a sixth of the
     // points leaves room for denser clouds before a table grows.
@@ -84,7 +82,7 @@ fn cells_of(cloud: &PointCloud, inv: f32) -> Vec<Cell> {
         || part_cells(&chunks, 0, expected),
         || part_cells(&chunks, 1, expected),
     );
-    merge_by_first_run(a, b)
+    [a, b]
 }
 
 /// Which of the two shares of the grid a cell is summed in: neighbouring cells alternate. The
@@ -114,21 +112,20 @@ fn part_cells(chunks: &[ChunkRuns], part: usize, expected: usize) -> Vec<(u32, C
     cells
 }
 
-/// The two shares' cells in the order of their first runs (each share is already in that order).
-fn merge_by_first_run(a: Vec<(u32, Cell)>, b: Vec<(u32, Cell)>) -> Vec<Cell> {
-    let mut out = Vec::with_capacity(a.len() + b.len());
+/// `emit` of the two shares' cells in the order of their first runs (each share is already in
+/// that order).
+fn merge_by_first_run(a: &[(u32, Cell)], b: &[(u32, Cell)], mut emit: impl FnMut(&Cell)) {
     let (mut i, mut j) = (0, 0);
     while i < a.len() && j < b.len() {
         if a[i].0 < b[j].0 {
-            out.push(a[i].1);
+            emit(&a[i].1);
             i += 1;
         } else {
-            out.push(b[j].1);
+            emit(&b[j].1);
             j += 1;
         }
     }
-    out.extend(a[i..].iter().chain(&b[j..]).map(|c| c.1));
-    out
+    a[i..].iter().chain(&b[j..]).for_each(|c| emit(&c.1));
 }
 
 /// The runs of the points in `range` (two in three points of a KITTI scan continue a run), each
