@@ -281,10 +281,10 @@ impl UsipDetector {
         let config = &self.manifest.config;
         options.validate(config.nodes)?;
         cloud.check_size(self.min_points(), DEFAULT_MAX_POINTS)?;
-        cloud.check_finite()?;
         let mut rng = Pcg64Mcg::seed_from_u64(options.seed);
+        // Checks the coordinates are finite as the voxel grid reads them.
         let (points, voxels, t_sample) =
-            sample_points_keeping_voxels(cloud, config.voxel, config.points, &mut rng);
+            sample_points_keeping_voxels(cloud, config.voxel, config.points, &mut rng)?;
         let source_points = voxels.len();
         if source_points < config.nodes {
             return Err(DetectError::TooFewAfterVoxel {

@@ -1,7 +1,9 @@
 use rand::Rng;
 
-use crate::cloud::PointCloud;
-use crate::preprocess::{SurfaceNormal, estimate_normals, random_subsample, voxel_downsample};
+use crate::cloud::{CloudError, PointCloud};
+use crate::preprocess::{
+    SurfaceNormal, estimate_normals, random_subsample, voxel_downsample, voxel_downsample_finite,
+};
 
 /// N points with their normals and curvature.
 #[derive(Debug, Clone, PartialEq)]
@@ -21,28 +23,32 @@ pub fn sample_points(
     n: usize,
     rng: &mut impl Rng,
 ) -> (Vec<[f32; 3]>, usize, f64) {
-    let (points, voxels, seconds) = sample_points_keeping_voxels(cloud, voxel, n, rng);
-    (points, voxels.len(), seconds)
+    let t0 = std::time::Instant::now();
+    let source = voxel_downsample(cloud, voxel).points;
+    let points = subsample(&source, n, rng);
+    (points, source.len(), t0.elapsed().as_secs_f64())
 }
 
-/// [`sample_points`], also handing back the whole voxel cloud (descriptors are taken on it).
+/// [`sample_points`] of a cloud checked for NaN and infinite coordinates within the voxel grid's
+/// pass over it, also handing back the whole voxel cloud (descriptors are taken on it).
 pub fn sample_points_keeping_voxels(
     cloud: &PointCloud,
     voxel: f32,
     n: usize,
     rng: &mut impl Rng,
-) -> (Vec<[f32; 3]>, Vec<[f32; 3]>, f64) {
+) -> Result<(Vec<[f32; 3]>, Vec<[f32; 3]>, f64), CloudError> {
     let t0 = std::time::Instant::now();
-    let source = if voxel > 0.0 {
-        voxel_downsample(cloud, voxel).points
-    } else {
-        cloud.points.clone()
-    };
-    let points: Vec<[f32; 3]> = random_subsample(source.len(), n, rng)
+    let source = voxel_downsample_finite(cloud, voxel)?.points;
+    let points = subsample(&source, n, rng);
+    Ok((points, source, t0.elapsed().as_secs_f64()))
+}
+
+/// `n` of `source` by [`random_subsample`].
+fn subsample(source: &[[f32; 3]], n: usize, rng: &mut impl Rng) -> Vec<[f32; 3]> {
+    random_subsample(source.len(), n, rng)
         .into_iter()
         .map(|i| source[i])
-        .collect();
-    (points, source, t0.elapsed().as_secs_f64())
+        .collect()
 }
 
 impl SampledCloud {

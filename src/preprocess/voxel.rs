@@ -1,7 +1,7 @@
 use rayon::prelude::*;
 
 use super::cell_table::CellTable;
-use crate::cloud::PointCloud;
+use crate::cloud::{CloudError, PointCloud};
 
 /// One occupied cell: in f64, so large clouds do not lose precision, the sums of x, y, z,
 /// intensity and the count.
@@ -16,7 +16,27 @@ pub fn voxel_downsample(cloud: &PointCloud, voxel: f32) -> PointCloud {
     if voxel <= 0.0 || cloud.is_empty() {
         return cloud.clone();
     }
-    let [a, b] = cells_of(cloud, 1.0 / voxel);
+    grid(cloud, voxel).0
+}
+
+/// [`voxel_downsample`] of a cloud checked for NaN and infinite coordinates in the same pass
+/// over its points, as [`PointCloud::check_finite`] checks them (whose error names the first).
+pub fn voxel_downsample_finite(cloud: &PointCloud, voxel: f32) -> Result<PointCloud, CloudError> {
+    if voxel <= 0.0 || cloud.is_empty() {
+        cloud.check_finite()?;
+        return Ok(cloud.clone());
+    }
+    let (grid, finite) = grid(cloud, voxel);
+    if !finite {
+        // Only here is the point named, by the plain search.
+        cloud.check_finite()?;
+    }
+    Ok(grid)
+}
+
+/// The grid of a non-empty cloud, and whether all its coordinates are finite.
+fn grid(cloud: &PointCloud, voxel: f32) -> (PointCloud, bool) {
+    let ([a, b], finite) = cells_of(cloud, 1.0 / voxel);
     let n = a.len() + b.len();
     let mut points = Vec::with_capacity(n);
     let mut intensity = cloud.intensity.as_ref().map(|_| Vec::with_capacity(n));
@@ -32,7 +52,7 @@ pub fn voxel_downsample(cloud: &PointCloud, voxel: f32) -> PointCloud {
             v.push((s[3] / s[4]) as f32);
         }
     });
-    PointCloud { points, intensity }
+    (PointCloud { points, intensity }, finite)
 }
 
 /// Points a thread finds the runs of at a time. Runs never cross a chunk's end, so the sums,
@@ -48,17 +68,20 @@ struct Run {
     sum: Cell,
 }
 
-/// A chunk's runs, by share of the grid, and how many there are.
+/// A chunk's runs, by share of the grid, how many there are, and whether every coordinate of
+/// its points is finite.
 struct ChunkRuns {
     shares: [Vec<Run>; 2],
     count: u32,
+    finite: bool,
 }
 
 /// The occupied cells in first-occurrence order, each summed in point order (a run at a time).
 /// The runs are found a chunk at a time on the rayon pool, each put in its cell's share of the
 /// grid; then two tasks add up the cells of their shares, each with the index of its first
-/// run, for [`merge_by_first_run`] (the second share is empty for a cloud of one chunk).
-fn cells_of(cloud: &PointCloud, inv: f32) -> [Vec<(u32, Cell)>; 2] {
+/// run, for [`merge_by_first_run`] (the second share is empty for a cloud of one chunk); and
+/// whether every coordinate was finite.
+fn cells_of(cloud: &PointCloud, inv: f32) -> ([Vec<(u32, Cell)>; 2], bool) {
     let split = cloud.len() > CHUNK;
     let chunks: Vec<ChunkRuns> = (0..cloud.len().div_ceil(CHUNK))
         .into_par_iter()
@@ -71,9 +94,10 @@ fn cells_of(cloud: &PointCloud, inv: f32) -> [Vec<(u32, Cell)>; 2] {
             )
         })
         .collect();
+    let finite = chunks.iter().all(|c| c.finite);
     if !split {
         // Room for every point in its own cell (a cloud already reduced), so the table never grows.
-        return [part_cells(&chunks, 0, cloud.len()), Vec::new()];
+        return ([part_cells(&chunks, 0, cloud.len()), Vec::new()], finite);
     }
     // A KITTI scan has about one cell a four points, half of them in each share; a sixth of the
     // points leaves room for denser clouds before a table grows.
@@ -82,7 +106,7 @@ fn cells_of(cloud: &PointCloud, inv: f32) -> [Vec<(u32, Cell)>; 2] {
         || part_cells(&chunks, 0, expected),
         || part_cells(&chunks, 1, expected),
     );
-    [a, b]
+    ([a, b], finite)
 }
 
 /// Which of the two shares of the grid a cell is summed in: neighbouring cells alternate. The
@@ -148,7 +172,9 @@ fn runs_with(
     let mut out = ChunkRuns {
         shares: [Vec::with_capacity(capacity), Vec::with_capacity(capacity)],
         count: 0,
+        finite: true,
     };
+    let finite = |p: [f32; 3]| p[0].is_finite() & p[1].is_finite() & p[2].is_finite();
     let of = |i: usize| {
         let p = points[i];
         let key = [cell(p[0], inv), cell(p[1], inv), cell(p[2], inv)];
@@ -173,8 +199,12 @@ fn runs_with(
     let Some((mut key, mut sum)) = range.clone().next().map(of) else {
         return out;
     };
+    // Checked here, where the points are read anyway: a pass of its own before the grid was
+    // the first to fetch the scan, on one thread (0.23 ms of a detection).
+    let mut all_finite = finite(points[range.start]);
     // The open run stays in registers: only a finished one is written out.
     for i in range.skip(1) {
+        all_finite &= finite(points[i]);
         let (k, point) = of(i);
         if k == key {
             for (s, v) in sum.iter_mut().zip(point) {
@@ -186,6 +216,7 @@ fn runs_with(
         }
     }
     push(key, sum);
+    out.finite = all_finite;
     out
 }
 
@@ -335,5 +366,53 @@ mod tests {
         // First-occurrence order: the first point's cell comes first.
         let cell = |p: &[f32; 3]| p.map(|c| (c / 0.2).floor() as i32);
         assert_eq!(cell(&one.points[0]), cell(&cloud.points[0]));
+    }
+    #[test]
+    fn the_checked_grid_names_the_first_non_finite_point_in_any_chunk() {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(9);
+        // Three chunks and a part, so the check runs in every chunk's task and in the split path.
+        let points: Vec<[f32; 3]> = (0..3 * CHUNK + 1000)
+            .map(|_| {
+                [
+                    rng.random_range(-30.0..30.0),
+                    rng.random_range(-30.0..30.0),
+                    0.5,
+                ]
+            })
+            .collect();
+        let cloud = PointCloud::new(points);
+        assert_eq!(
+            voxel_downsample_finite(&cloud, 0.2),
+            Ok(voxel_downsample(&cloud, 0.2))
+        );
+        let last = cloud.len() - 1;
+        for (at, axis, value) in [
+            (0, 0, f32::NAN),
+            (CHUNK - 1, 2, f32::INFINITY),
+            (CHUNK, 1, f32::NEG_INFINITY),
+            (2 * CHUNK + 17, 0, f32::NAN),
+            (last, 2, f32::NAN),
+        ] {
+            let mut bad = cloud.clone();
+            bad.points[at][axis] = value;
+            // A second bad point further on: the first is the one named.
+            bad.points[last.min(at + 5)][0] = f32::NAN;
+            assert_eq!(
+                voxel_downsample_finite(&bad, 0.2),
+                Err(CloudError::NonFinite { index: at }),
+                "point {at}"
+            );
+            // One chunk's worth, and no grid at all, take the other paths.
+            let small = PointCloud::new(bad.points[at.saturating_sub(100)..=at].to_vec());
+            let index = at - at.saturating_sub(100);
+            for voxel in [0.2, 0.0] {
+                assert_eq!(
+                    voxel_downsample_finite(&small, voxel),
+                    Err(CloudError::NonFinite { index }),
+                    "point {at}, voxel {voxel}"
+                );
+            }
+        }
     }
 }
