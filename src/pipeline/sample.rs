@@ -2,7 +2,7 @@ use rand::Rng;
 
 use crate::cloud::{CloudError, PointCloud};
 use crate::preprocess::{
-    SurfaceNormal, estimate_normals, random_subsample, voxel_downsample, voxel_downsample_finite,
+    SurfaceNormal, estimate_normals, random_subsample, voxel_downsample, voxel_downsample_points,
 };
 
 /// N points with their normals and curvature.
@@ -38,7 +38,7 @@ pub fn sample_points_keeping_voxels(
     rng: &mut impl Rng,
 ) -> Result<(Vec<[f32; 3]>, Vec<[f32; 3]>, f64), CloudError> {
     let t0 = std::time::Instant::now();
-    let source = voxel_downsample_finite(cloud, voxel)?.points;
+    let source = voxel_downsample_points(cloud, voxel)?;
     let points = subsample(&source, n, rng);
     Ok((points, source, t0.elapsed().as_secs_f64()))
 }

@@ -8,4 +8,4 @@ mod voxel;
 
 pub use normals::{SurfaceNormal, estimate_normals, estimate_normals_of_leaves};
 pub use subsample::random_subsample;
-pub use voxel::{voxel_downsample, voxel_downsample_finite};
+pub use voxel::{voxel_downsample, voxel_downsample_points};

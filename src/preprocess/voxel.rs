@@ -16,30 +16,36 @@ pub fn voxel_downsample(cloud: &PointCloud, voxel: f32) -> PointCloud {
     if voxel <= 0.0 || cloud.is_empty() {
         return cloud.clone();
     }
-    grid(cloud, voxel).0
+    grid(cloud, voxel, true).0
 }
 
-/// [`voxel_downsample`] of a cloud checked for NaN and infinite coordinates in the same pass
-/// over its points, as [`PointCloud::check_finite`] checks them (whose error names the first).
-pub fn voxel_downsample_finite(cloud: &PointCloud, voxel: f32) -> Result<PointCloud, CloudError> {
+/// The points of [`voxel_downsample`], the cloud checked for NaN and infinite coordinates in
+/// the same pass over its points, as [`PointCloud::check_finite`] checks them (whose error names
+/// the first). Intensity is not read: the detector takes points only.
+pub fn voxel_downsample_points(
+    cloud: &PointCloud,
+    voxel: f32,
+) -> Result<Vec<[f32; 3]>, CloudError> {
     if voxel <= 0.0 || cloud.is_empty() {
         cloud.check_finite()?;
-        return Ok(cloud.clone());
+        return Ok(cloud.points.clone());
     }
-    let (grid, finite) = grid(cloud, voxel);
+    let (grid, finite) = grid(cloud, voxel, false);
     if !finite {
         // Only here is the point named, by the plain search.
         cloud.check_finite()?;
     }
-    Ok(grid)
+    Ok(grid.points)
 }
 
-/// The grid of a non-empty cloud, and whether all its coordinates are finite.
-fn grid(cloud: &PointCloud, voxel: f32) -> (PointCloud, bool) {
-    let ([a, b], finite) = cells_of(cloud, 1.0 / voxel);
+/// The grid of a non-empty cloud, with its intensity where `with_intensity` and the cloud has
+/// one, and whether all its coordinates are finite.
+fn grid(cloud: &PointCloud, voxel: f32, with_intensity: bool) -> (PointCloud, bool) {
+    let intensity = cloud.intensity.as_deref().filter(|_| with_intensity);
+    let ([a, b], finite) = cells_of(cloud, intensity, 1.0 / voxel);
     let n = a.len() + b.len();
     let mut points = Vec::with_capacity(n);
-    let mut intensity = cloud.intensity.as_ref().map(|_| Vec::with_capacity(n));
+    let mut intensity = intensity.map(|_| Vec::with_capacity(n));
     // The means are written as the shares are merged: a merged array of the sums first was
     // another 40 bytes a cell written and read again.
     merge_by_first_run(&a, &b, |s| {
@@ -81,13 +87,18 @@ struct ChunkRuns {
 /// grid; then two tasks add up the cells of their shares, each with the index of its first
 /// run, for [`merge_by_first_run`] (the second share is empty for a cloud of one chunk); and
 /// whether every coordinate was finite.
-fn cells_of(cloud: &PointCloud, inv: f32) -> ([Vec<(u32, Cell)>; 2], bool) {
+fn cells_of(
+    cloud: &PointCloud,
+    intensity: Option<&[f32]>,
+    inv: f32,
+) -> ([Vec<(u32, Cell)>; 2], bool) {
     let split = cloud.len() > CHUNK;
     let chunks: Vec<ChunkRuns> = (0..cloud.len().div_ceil(CHUNK))
         .into_par_iter()
         .map(|c| {
             runs_of(
-                cloud,
+                &cloud.points,
+                intensity,
                 c * CHUNK..cloud.len().min((c + 1) * CHUNK),
                 inv,
                 split,
@@ -154,10 +165,16 @@ fn merge_by_first_run(a: &[(u32, Cell)], b: &[(u32, Cell)], mut emit: impl FnMut
 
 /// The runs of the points in `range` (two in three points of a KITTI scan continue a run), each
 /// summed in point order, in their cells' shares (all in the first unless `split`).
-fn runs_of(cloud: &PointCloud, range: std::ops::Range<usize>, inv: f32, split: bool) -> ChunkRuns {
-    match &cloud.intensity {
-        Some(v) => runs_with(&cloud.points, range, inv, split, |i| f64::from(v[i])),
-        None => runs_with(&cloud.points, range, inv, split, |_| 0.0),
+fn runs_of(
+    points: &[[f32; 3]],
+    intensity: Option<&[f32]>,
+    range: std::ops::Range<usize>,
+    inv: f32,
+    split: bool,
+) -> ChunkRuns {
+    match intensity {
+        Some(v) => runs_with(points, range, inv, split, |i| f64::from(v[i])),
+        None => runs_with(points, range, inv, split, |_| 0.0),
     }
 }
 
@@ -382,9 +399,12 @@ mod tests {
             })
             .collect();
         let cloud = PointCloud::new(points);
+        // Intensity is not read, and changes none of the points.
+        let with =
+            PointCloud::with_intensity(cloud.points.clone(), vec![0.25; cloud.len()]).unwrap();
         assert_eq!(
-            voxel_downsample_finite(&cloud, 0.2),
-            Ok(voxel_downsample(&cloud, 0.2))
+            voxel_downsample_points(&with, 0.2),
+            Ok(voxel_downsample(&cloud, 0.2).points)
         );
         let last = cloud.len() - 1;
         for (at, axis, value) in [
@@ -399,7 +419,7 @@ mod tests {
             // A second bad point further on: the first is the one named.
             bad.points[last.min(at + 5)][0] = f32::NAN;
             assert_eq!(
-                voxel_downsample_finite(&bad, 0.2),
+                voxel_downsample_points(&bad, 0.2),
                 Err(CloudError::NonFinite { index: at }),
                 "point {at}"
             );
@@ -408,7 +428,7 @@ mod tests {
             let index = at - at.saturating_sub(100);
             for voxel in [0.2, 0.0] {
                 assert_eq!(
-                    voxel_downsample_finite(&small, voxel),
+                    voxel_downsample_points(&small, voxel),
                     Err(CloudError::NonFinite { index }),
                     "point {at}, voxel {voxel}"
                 );
