@@ -13,7 +13,7 @@ use crate::inference::{FoldedFpn, Matmul};
 use crate::model::{
     Fpn, FpnBatch, FpnConfig, ModelError, ModelFiles, ModelManifest, PreparedCloud, Provenance,
 };
-use crate::pipeline::{SampledCloud, build_nodes, sample_points_keeping_voxels};
+use crate::pipeline::{SampledCloud, VoxelSample, build_nodes, sample_points_keeping_voxels};
 use crate::preprocess::estimate_normals;
 use crate::register::describe::{DescriptorKind, SupportCloud, describe};
 
@@ -283,8 +283,11 @@ impl UsipDetector {
         cloud.check_size(self.min_points(), DEFAULT_MAX_POINTS)?;
         let mut rng = Pcg64Mcg::seed_from_u64(options.seed);
         // Checks the coordinates are finite as the voxel grid reads them.
-        let (points, voxels, t_sample) =
-            sample_points_keeping_voxels(cloud, config.voxel, config.points, &mut rng)?;
+        let VoxelSample {
+            points,
+            voxels,
+            seconds: t_sample,
+        } = sample_points_keeping_voxels(cloud, config.voxel, config.points, &mut rng)?;
         let source_points = voxels.len();
         if source_points < config.nodes {
             return Err(DetectError::TooFewAfterVoxel {

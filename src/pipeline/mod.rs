@@ -4,4 +4,6 @@ mod graph;
 mod sample;
 
 pub use graph::{Graph, build_graph, build_nodes};
-pub use sample::{SampledCloud, sample_cloud, sample_points, sample_points_keeping_voxels};
+pub use sample::{
+    SampledCloud, VoxelSample, sample_cloud, sample_points, sample_points_keeping_voxels,
+};

@@ -29,6 +29,16 @@ pub fn sample_points(
     (points, source.len(), t0.elapsed().as_secs_f64())
 }
 
+/// The sample of [`sample_points_keeping_voxels`].
+pub struct VoxelSample {
+    /// The `n` points.
+    pub points: Vec<[f32; 3]>,
+    /// The whole voxel cloud they were drawn from.
+    pub voxels: Vec<[f32; 3]>,
+    /// Seconds the grid and the draw took.
+    pub seconds: f64,
+}
+
 /// [`sample_points`] of a cloud checked for NaN and infinite coordinates within the voxel grid's
 /// pass over it, also handing back the whole voxel cloud (descriptors are taken on it).
 pub fn sample_points_keeping_voxels(
@@ -36,11 +46,15 @@ pub fn sample_points_keeping_voxels(
     voxel: f32,
     n: usize,
     rng: &mut impl Rng,
-) -> Result<(Vec<[f32; 3]>, Vec<[f32; 3]>, f64), CloudError> {
+) -> Result<VoxelSample, CloudError> {
     let t0 = std::time::Instant::now();
-    let source = voxel_downsample_points(cloud, voxel)?;
-    let points = subsample(&source, n, rng);
-    Ok((points, source, t0.elapsed().as_secs_f64()))
+    let voxels = voxel_downsample_points(cloud, voxel)?;
+    let points = subsample(&voxels, n, rng);
+    Ok(VoxelSample {
+        points,
+        voxels,
+        seconds: t0.elapsed().as_secs_f64(),
+    })
 }
 
 /// `n` of `source` by [`random_subsample`].
