@@ -16,7 +16,7 @@ pub fn voxel_downsample(cloud: &PointCloud, voxel: f32) -> PointCloud {
     if voxel <= 0.0 || cloud.is_empty() {
         return cloud.clone();
     }
-    grid(cloud, voxel, true).0
+    grid(&cloud.points, cloud.intensity.as_deref(), voxel).0
 }
 
 /// The points of [`voxel_downsample`], the cloud checked for NaN and infinite coordinates in
@@ -30,7 +30,7 @@ pub fn voxel_downsample_points(
         cloud.check_finite()?;
         return Ok(cloud.points.clone());
     }
-    let (grid, finite) = grid(cloud, voxel, false);
+    let (grid, finite) = grid(&cloud.points, None, voxel);
     if !finite {
         // Only here is the point named, by the plain search.
         cloud.check_finite()?;
@@ -38,18 +38,17 @@ pub fn voxel_downsample_points(
     Ok(grid.points)
 }
 
-/// The grid of a non-empty cloud, with its intensity where `with_intensity` and the cloud has
-/// one, and whether all its coordinates are finite.
-fn grid(cloud: &PointCloud, voxel: f32, with_intensity: bool) -> (PointCloud, bool) {
-    let intensity = cloud.intensity.as_deref().filter(|_| with_intensity);
-    let ([a, b], finite) = cells_of(cloud, intensity, 1.0 / voxel);
+/// The grid of non-empty `points`, averaging `intensity` where given, and whether all their
+/// coordinates are finite.
+fn grid(points: &[[f32; 3]], intensity: Option<&[f32]>, voxel: f32) -> (PointCloud, bool) {
+    let ([a, b], finite) = cells_of(points, intensity, 1.0 / voxel);
     let n = a.len() + b.len();
-    let mut points = Vec::with_capacity(n);
+    let mut means = Vec::with_capacity(n);
     let mut intensity = intensity.map(|_| Vec::with_capacity(n));
     // The means are written as the shares are merged: a merged array of the sums first was
     // another 40 bytes a cell written and read again.
     merge_by_first_run(&a, &b, |s| {
-        points.push([
+        means.push([
             (s[0] / s[4]) as f32,
             (s[1] / s[4]) as f32,
             (s[2] / s[4]) as f32,
@@ -58,7 +57,11 @@ fn grid(cloud: &PointCloud, voxel: f32, with_intensity: bool) -> (PointCloud, bo
             v.push((s[3] / s[4]) as f32);
         }
     });
-    (PointCloud { points, intensity }, finite)
+    let grid = PointCloud {
+        points: means,
+        intensity,
+    };
+    (grid, finite)
 }
 
 /// Points a thread finds the runs of at a time. Runs never cross a chunk's end, so the sums,
@@ -88,18 +91,18 @@ struct ChunkRuns {
 /// run, for [`merge_by_first_run`] (the second share is empty for a cloud of one chunk); and
 /// whether every coordinate was finite.
 fn cells_of(
-    cloud: &PointCloud,
+    points: &[[f32; 3]],
     intensity: Option<&[f32]>,
     inv: f32,
 ) -> ([Vec<(u32, Cell)>; 2], bool) {
-    let split = cloud.len() > CHUNK;
-    let chunks: Vec<ChunkRuns> = (0..cloud.len().div_ceil(CHUNK))
+    let split = points.len() > CHUNK;
+    let chunks: Vec<ChunkRuns> = (0..points.len().div_ceil(CHUNK))
         .into_par_iter()
         .map(|c| {
             runs_of(
-                &cloud.points,
+                points,
                 intensity,
-                c * CHUNK..cloud.len().min((c + 1) * CHUNK),
+                c * CHUNK..points.len().min((c + 1) * CHUNK),
                 inv,
                 split,
             )
@@ -108,11 +111,11 @@ fn cells_of(
     let finite = chunks.iter().all(|c| c.finite);
     if !split {
         // Room for every point in its own cell (a cloud already reduced), so the table never grows.
-        return ([part_cells(&chunks, 0, cloud.len()), Vec::new()], finite);
+        return ([part_cells(&chunks, 0, points.len()), Vec::new()], finite);
     }
     // A KITTI scan has about one cell a four points, half of them in each share; a sixth of the
     // points leaves room for denser clouds before a table grows.
-    let expected = cloud.len() / 6;
+    let expected = points.len() / 6;
     let (a, b) = rayon::join(
         || part_cells(&chunks, 0, expected),
         || part_cells(&chunks, 1, expected),
