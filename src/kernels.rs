@@ -1,6 +1,7 @@
 //! Which hand-written vector kernels may run: the CPU's own features, unless
-//! `USIP_KERNELS=portable` forces the portable twins, so that the code an AVX2-only or non-x86
-//! server runs is exercised on any machine. Functions compiled by `multiversion` are the same
+//! `USIP_KERNELS=portable` forces the portable twins or `USIP_KERNELS=avx2` stops at AVX2 (no
+//! AVX-512, no AMX), so that the code an AVX2-only or non-x86 server runs is exercised on any
+//! machine. Functions compiled by `multiversion` are the same
 //! source built for wider vectors and are not governed here.
 
 use std::sync::OnceLock;
@@ -12,11 +13,14 @@ pub enum Kernels {
     Native,
     /// The portable twins only (`USIP_KERNELS=portable`).
     Portable,
+    /// The AVX2 kernels where the CPU has them, nothing wider (`USIP_KERNELS=avx2`): what an
+    /// AVX2-only server such as an AMD EPYC of Zen 3 runs.
+    Avx2,
 }
 
 /// A `USIP_KERNELS` value that names no kernel family.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
-#[error("USIP_KERNELS: `{0}` is not a kernel family (native or portable)")]
+#[error("USIP_KERNELS: `{0}` is not a kernel family (native, avx2 or portable)")]
 pub struct UnknownKernels(pub String);
 
 impl std::str::FromStr for Kernels {
@@ -25,6 +29,7 @@ impl std::str::FromStr for Kernels {
         match s.trim() {
             "" | "native" | "auto" => Ok(Kernels::Native),
             "portable" => Ok(Kernels::Portable),
+            "avx2" => Ok(Kernels::Avx2),
             other => Err(UnknownKernels(other.to_string())),
         }
     }
@@ -55,11 +60,16 @@ pub fn portable_only() -> bool {
     selected() == Kernels::Portable || test_override::get()
 }
 
+/// Kernels wider than AVX2 (AVX-512, AMX) may run, where the CPU has them.
+pub fn beyond_avx2() -> bool {
+    !portable_only() && selected() != Kernels::Avx2
+}
+
 /// AVX-512F kernels may run.
 pub fn avx512f() -> bool {
     #[cfg(target_arch = "x86_64")]
     {
-        !portable_only() && std::arch::is_x86_feature_detected!("avx512f")
+        beyond_avx2() && std::arch::is_x86_feature_detected!("avx512f")
     }
     #[cfg(not(target_arch = "x86_64"))]
     false
@@ -83,6 +93,7 @@ pub fn describe() -> String {
         .collect();
     match selected() {
         Kernels::Portable => "portable (USIP_KERNELS=portable)".to_string(),
+        Kernels::Avx2 => "AVX2 and narrower (USIP_KERNELS=avx2)".to_string(),
         Kernels::Native if on.is_empty() => "native: portable only on this CPU".to_string(),
         Kernels::Native => format!("native: {}", on.join(", ")),
     }
@@ -160,6 +171,7 @@ mod tests {
     fn parses_the_two_families_and_names_an_unknown_one() {
         assert_eq!("portable".parse::<Kernels>(), Ok(Kernels::Portable));
         assert_eq!("native".parse::<Kernels>(), Ok(Kernels::Native));
+        assert_eq!("avx2".parse::<Kernels>(), Ok(Kernels::Avx2));
         let err = "avx9".parse::<Kernels>().unwrap_err();
         assert!(err.to_string().contains("USIP_KERNELS"), "{err}");
         assert!(err.to_string().contains("avx9"), "{err}");

@@ -484,11 +484,11 @@ fn auto_matmul_keeps_the_tiles_only_where_calibration_finds_them_within_toleranc
     assert_eq!(forced.tile_shift(), None);
 }
 
-/// int8 runs only on a calibration made for these weights; auto keeps it only where the
-/// calibration scene's proposals stay within 2 cm of f32's, and the shipped model's do not yet
-/// (docs/performance.md), so auto keeps it in f32; f32 again gives f32's proposals exactly.
+/// int8 runs only on a calibration made for these weights, and reports how many of the
+/// calibration scene's proposals it keeps within 2 cm of f32's: the shipped model's fall short
+/// (8 bits move most of them, docs/performance.md); f32 again gives f32's proposals exactly.
 #[test]
-fn int8_runs_only_on_a_matching_calibration_and_auto_falls_back_to_f32() {
+fn int8_runs_only_on_a_matching_calibration_and_reports_its_share() {
     use usip::detect::{INT8_FORMAT, Int8Calibration, Precision, calibration_scene};
     let mut detector = UsipDetector::load(&usip::model::default_model_dir()).unwrap();
     let scene = calibration_scene(8192);
@@ -530,21 +530,15 @@ fn int8_runs_only_on_a_matching_calibration_and_auto_falls_back_to_f32() {
             .is_err()
     );
 
-    detector
+    let share = detector
         .set_precision(Precision::Int8, Some(&calibration))
-        .unwrap();
+        .unwrap()
+        .expect("int8 measured on the calibration scene");
     assert_eq!(detector.int8_layers(), 14, "layers of 16 inputs or more");
     let int8_points = detector.detect(&scene, &options).unwrap().points;
     assert_ne!(int8_points, f32_points, "int8 ran");
-    let share = detector
-        .set_precision(Precision::Auto, Some(&calibration))
-        .unwrap()
-        .expect("auto measured");
-    assert_eq!(
-        detector.int8_layers() > 0,
-        share >= usip::detect::AUTO_SHARE
-    );
     eprintln!("int8 share within 2 cm on the calibration scene: {share:.3}");
+    assert!(share < usip::detect::AUTO_SHARE, "int8 got better: {share}");
     detector.set_precision(Precision::F32, None).unwrap();
     assert_eq!(detector.int8_layers(), 0);
     assert_eq!(
@@ -553,12 +547,101 @@ fn int8_runs_only_on_a_matching_calibration_and_auto_falls_back_to_f32() {
     );
 }
 
+/// The proof the issue asks of a quantised network, on real scans: int16 keeps at least 95% of
+/// the shipped model's proposals within 2 cm of f32's, matched by proposal (the same node's),
+/// and picks nearly the same 128 keypoints.
+#[test]
+fn int16_keeps_the_shipped_models_real_proposals_within_2_cm() {
+    use usip::detect::{AUTO_DISTANCE, Precision, share_within};
+    let mut plain =
+        UsipDetector::load_with(&usip::model::default_model_dir(), Matmul::F32).unwrap();
+    let mut int16 = plain.clone();
+    let calibration_share = int16
+        .set_precision(Precision::Int16, None)
+        .unwrap()
+        .expect("int16 measured on the calibration scene");
+    assert_eq!(int16.int16_layers(), 14, "layers of 16 inputs or more");
+    assert!(
+        calibration_share >= usip::detect::AUTO_SHARE,
+        "{calibration_share}"
+    );
+    let options = DetectOptions {
+        keypoint_count: 128,
+        ..Default::default()
+    };
+    let mut checked = 0;
+    for name in ["000000.bin", "000003.bin"] {
+        let Some(path) = kitti(name) else { return };
+        let cloud = cloud::read(&path).unwrap();
+        let (prepared, _) = plain.prepare(&cloud, &options).unwrap();
+        let exact = plain.propose(&[&prepared]).unwrap().pop().unwrap();
+        let quantised = int16.propose(&[&prepared]).unwrap().pop().unwrap();
+        assert_ne!(quantised, exact, "int16 ran");
+        let share = share_within(&quantised, &exact, AUTO_DISTANCE);
+        let (a, b) = (
+            select_keypoints(quantised, &options),
+            select_keypoints(exact, &options),
+        );
+        let same = a
+            .iter()
+            .filter(|k| {
+                b.iter().any(|q| {
+                    usip::geometry::dist2(&k.position, &q.position) <= AUTO_DISTANCE.powi(2)
+                })
+            })
+            .count();
+        eprintln!("{name}: {share:.4} of the proposals within 2 cm, {same} of 128 keypoints");
+        assert!(share >= 0.95, "{name}: {share}");
+        assert!(same >= 120, "{name}: {same} of 128 keypoints kept");
+        checked += 1;
+    }
+    assert_eq!(checked, 2);
+    // f32 again is f32 exactly
+    int16.set_precision(Precision::F32, None).unwrap();
+    assert_eq!(int16.int16_layers(), 0);
+    plain.set_precision(Precision::F32, None).unwrap();
+    let scene = usip::detect::calibration_scene(8192);
+    assert_eq!(
+        int16.detect(&scene, &options).unwrap().points,
+        plain.detect(&scene, &options).unwrap().points
+    );
+}
+
+/// auto runs int16 where f32 FMA would run the network and its check holds, and leaves AMX
+/// tiles in place where they run it (they are faster there).
+#[test]
+fn auto_precision_runs_int16_only_where_no_tiles_run() {
+    use usip::detect::Precision;
+    let mut f32_fma =
+        UsipDetector::load_with(&usip::model::default_model_dir(), Matmul::F32).unwrap();
+    let share = f32_fma
+        .set_precision(Precision::Auto, None)
+        .unwrap()
+        .expect("auto measured int16");
+    assert!(share >= usip::detect::AUTO_SHARE, "{share}");
+    assert_eq!((f32_fma.int16_layers(), f32_fma.tiled_layers()), (14, 0));
+    if !tiles_available() {
+        return usip::require::skip("amx", "this machine has no usable AMX-BF16 tiles");
+    }
+    let mut tiled = UsipDetector::load(&usip::model::default_model_dir()).unwrap();
+    let layers = tiled.tiled_layers();
+    assert!(layers > 0);
+    assert_eq!(tiled.set_precision(Precision::Auto, None).unwrap(), None);
+    assert_eq!((tiled.int16_layers(), tiled.tiled_layers()), (0, layers));
+    // int16 asked for outright replaces the tiles, and f32 brings them back
+    tiled.set_precision(Precision::Int16, None).unwrap();
+    assert_eq!((tiled.int16_layers(), tiled.tiled_layers()), (14, 0));
+    tiled.set_precision(Precision::F32, None).unwrap();
+    assert_eq!((tiled.int16_layers(), tiled.tiled_layers()), (0, layers));
+}
+
 #[test]
 fn the_detector_tests_pass_with_only_the_portable_kernels() {
     usip::kernels::rerun_tests_portable(
         &[
             "folded_forward_equals_burn_forward",
             "paper_configuration_detects_on_a_real_kitti_scan",
+            "int16_keeps_the_shipped_models_real_proposals_within_2_cm",
             "batch_of_clouds_equals_single_forwards",
         ],
         &["portable_kernels"],

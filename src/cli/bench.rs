@@ -12,6 +12,7 @@ use usip::bench::sgemm_gflops;
 use usip::bench::tile_peak_gflops;
 use usip::classical::ClassicalConfig;
 use usip::cloud::{self, PointCloud};
+use usip::detect::Precision;
 use usip::detect::{DetectOptions, Detector, StageTimings, UsipDetector, select_keypoints};
 use usip::eval::{detector_by_name, median};
 use usip::inference::{Matmul, tiles_available};
@@ -268,10 +269,17 @@ impl BenchArgs {
         if let Some(learned) = detector.learned_descriptor() {
             time_descriptors(&detector, learned, &raw, self.repeat)?;
         }
+        time_quantised(&detector, Precision::Int16, None, &raw, self.repeat)?;
         if let Some(dir) = &self.model
             && let Some(calibration) = usip::detect::Int8Calibration::read(dir)?
         {
-            time_int8(&detector, &calibration, &raw, self.repeat)?;
+            time_quantised(
+                &detector,
+                Precision::Int8,
+                Some(&calibration),
+                &raw,
+                self.repeat,
+            )?;
         }
         if !self.network_only {
             self.compare(&detector, &reduced, &options, med(&s.total))?;
@@ -690,55 +698,73 @@ fn reset_peak_rss() -> Option<f64> {
     peak_rss_mb()
 }
 
-/// The model in int8 (its folder's `int8.json`) beside f32 on the raw scans: the network's time,
-/// alternated forward by forward, and the share of proposals within 2 cm of f32's, matched by
-/// proposal (the same node's).
-fn time_int8(
+/// The model at `precision` (int16, or int8 on its folder's `calibration`) beside f32 on the
+/// raw scans: the network's time, alternated forward by forward, and how far the proposals
+/// moved from f32's, matched by proposal (the same node's).
+fn time_quantised(
     detector: &UsipDetector,
-    calibration: &usip::detect::Int8Calibration,
+    precision: Precision,
+    calibration: Option<&usip::detect::Int8Calibration>,
     raw: &[PointCloud],
     repeat: usize,
 ) -> anyhow::Result<()> {
     let mut plain = detector.clone();
     plain.set_matmul(Matmul::F32);
-    let mut int8 = detector.clone();
-    int8.set_precision(usip::detect::Precision::Int8, Some(calibration))
+    let mut quantised = plain.clone();
+    quantised
+        .set_precision(precision, calibration)
         .map_err(anyhow::Error::msg)?;
     let options = DetectOptions {
         keypoint_count: detector.config().nodes,
         ..Default::default()
     };
-    let (mut t_f32, mut t_int8, mut near, mut all) = (Vec::new(), Vec::new(), 0.0, 0usize);
+    let (mut t_f32, mut t_q, mut moved) = (Vec::new(), Vec::new(), Vec::new());
     for cloud in raw {
         let (prepared, _, _) = detector.prepare_keeping_voxels(cloud, &options)?;
         let mut f32_out = Vec::new();
-        let mut int8_out = Vec::new();
+        let mut q_out = Vec::new();
         for round in 0..=repeat.div_ceil(2) {
             let t = Instant::now();
             f32_out = plain.propose(&[&prepared])?;
             let a = t.elapsed().as_secs_f64();
             let t = Instant::now();
-            int8_out = int8.propose(&[&prepared])?;
+            q_out = quantised.propose(&[&prepared])?;
             if round > 0 {
                 t_f32.push(a);
-                t_int8.push(t.elapsed().as_secs_f64());
+                t_q.push(t.elapsed().as_secs_f64());
             }
         }
-        let (f, q) = (&f32_out[0], &int8_out[0]);
-        near += usip::detect::share_within(q, f, usip::detect::AUTO_DISTANCE) * f.len() as f64;
-        all += f.len();
+        moved.extend(
+            q_out[0]
+                .iter()
+                .zip(&f32_out[0])
+                .map(|(q, f)| f64::from(usip::geometry::dist2(&q.position, &f.position)).sqrt()),
+        );
     }
     let med = |v: &[f64]| median(v).unwrap_or(f64::NAN) * 1e3;
+    let within = moved
+        .iter()
+        .filter(|&&d| d <= f64::from(usip::detect::AUTO_DISTANCE))
+        .count();
+    let (layers, kernel, made) = match calibration {
+        None => (
+            quantised.int16_layers(),
+            usip::inference::int16::kernel_name(),
+            String::new(),
+        ),
+        Some(c) => (
+            quantised.int8_layers(),
+            usip::inference::int8::kernel_name(),
+            format!("; calibrated on {} scans of {}", c.clouds, c.data),
+        ),
+    };
     println!(
         "
-int8 ({} of the network's layers, {} kernel; calibrated on {} scans of {}): network {:.2} ms against f32 FMA {:.2} ms, alternated; {:.1}% of the proposals within 2 cm of f32's (by proposal, {} raw scans)",
-        int8.int8_layers(),
-        usip::inference::int8::kernel_name(),
-        calibration.clouds,
-        calibration.data,
-        med(&t_int8),
+{precision:?} ({layers} of the network's layers, {kernel} kernel{made}): network {:.2} ms against f32 FMA {:.2} ms, alternated; {:.1}% of the proposals within 2 cm of f32's, median {:.2} mm (by proposal, {} raw scans)",
+        med(&t_q),
         med(&t_f32),
-        100.0 * near / all.max(1) as f64,
+        100.0 * within as f64 / moved.len().max(1) as f64,
+        med(&moved),
         raw.len()
     );
     Ok(())

@@ -42,8 +42,8 @@ pub struct EvalArgs {
     /// USIP model file for the usip detector.
     #[arg(long, env = "USIP_MODEL")]
     pub model: Option<PathBuf>,
-    /// The usip detector's network precision: int8 and auto read the model folder's int8.json
-    /// (`usip quantize`; experimental, docs/performance.md).
+    /// The usip detector's network precision, as `usip serve --precision` (int8 reads the model
+    /// folder's int8.json, made by `usip quantize`).
     #[arg(long, value_enum, default_value = "f32")]
     pub precision: usip::detect::Precision,
     /// The usip detector's matrix-product kernel, as `usip serve --matmul` (auto: AMX tiles where
@@ -150,13 +150,17 @@ impl EvalArgs {
         if self.precision == Precision::F32 {
             return Ok(Box::new(detector));
         }
-        let calibration = Int8Calibration::read(&dir)?;
+        let calibration = match self.precision {
+            Precision::Int8 => Int8Calibration::read(&dir)?,
+            _ => None,
+        };
         let share = detector
             .set_precision(self.precision, calibration.as_ref())
             .map_err(anyhow::Error::msg)?;
         eprintln!(
-            "usip at {:?}: {} int8 layers{}",
+            "usip at {:?}: {} int16 and {} int8 layers{}",
             self.precision,
+            detector.int16_layers(),
             detector.int8_layers(),
             share.map_or(String::new(), |s| format!(
                 " (calibration scene: {:.1}% within 2 cm of f32)",

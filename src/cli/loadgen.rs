@@ -399,7 +399,15 @@ pub fn run(args: LoadgenArgs) -> anyhow::Result<()> {
     }
     let detector = if args.modes.contains(&Mode::InProcess) {
         let (model, random) = (args.model.as_deref(), args.random_config.as_deref());
-        Some(super::serve::load_model(model, random, usip::inference::Matmul::Auto)?.0)
+        Some(
+            super::serve::load_model(
+                model,
+                random,
+                usip::inference::Matmul::Auto,
+                usip::detect::Precision::F32,
+            )?
+            .0,
+        )
     } else {
         None
     };

@@ -72,7 +72,7 @@ impl QuantizeArgs {
             .with_context(|| format!("writing {}", dir.join(INT8_FILE).display()))?;
         let mut quantised = detector.clone();
         let share = quantised
-            .set_precision(usip::detect::Precision::Auto, Some(&calibration))
+            .set_precision(usip::detect::Precision::Int8, Some(&calibration))
             .map_err(anyhow::Error::msg)?;
         println!(
             "wrote {} from {n} scans: {} of {} layer inputs ranged; on the calibration scene {:.1}% of the proposals stay within 2 cm of f32",

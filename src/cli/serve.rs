@@ -4,7 +4,7 @@ use std::sync::Arc;
 use anyhow::Context;
 use clap::Args;
 
-use usip::detect::{Detector, UsipDetector};
+use usip::detect::{Detector, Int8Calibration, Precision, UsipDetector};
 use usip::inference::Matmul;
 use usip::model::{FpnConfig, MANIFEST_FILE, WEIGHTS_FILE, default_model_dir};
 use usip::serve::{LogFormat, ModelInfo, ServeConfig, Server};
@@ -21,14 +21,16 @@ pub struct ServeArgs {
 }
 
 /// Loads the model directory (default: the shipped model), or builds a random network of
-/// `random_config` with a fixed seed, and describes it for clients.
+/// `random_config` with a fixed seed, at `precision`, and describes it for clients.
 pub fn load_model(
     model: Option<&Path>,
     random_config: Option<&str>,
     matmul: Matmul,
+    precision: Precision,
 ) -> anyhow::Result<(Arc<dyn Detector>, ModelInfo)> {
     let mut memory_bytes = 0;
-    let detector = match random_config {
+    let mut calibration = None;
+    let mut detector = match random_config {
         Some(name) => UsipDetector::random_with(
             FpnConfig::by_name(name).with_context(|| format!("unknown config {name}"))?,
             1,
@@ -37,14 +39,24 @@ pub fn load_model(
         None => {
             let dir = model.map_or_else(default_model_dir, Path::to_path_buf);
             memory_bytes = std::fs::metadata(dir.join(WEIGHTS_FILE)).map_or(0, |m| m.len());
+            if precision == Precision::Int8 {
+                calibration = Int8Calibration::read(&dir)?;
+            }
             UsipDetector::load_with(&dir, matmul)
                 .with_context(|| format!("loading model {}", dir.display()))?
         }
     };
+    let share = detector
+        .set_precision(precision, calibration.as_ref())
+        .map_err(anyhow::Error::msg)?;
     tracing::info!(
         ?matmul,
+        ?precision,
         tiled_layers = detector.tiled_layers(),
+        int16_layers = detector.int16_layers(),
+        int8_layers = detector.int8_layers(),
         calibration_shift = ?detector.tile_shift(),
+        calibration_share_within_2cm = ?share,
         "matrix-product kernel"
     );
     let m = detector.manifest();
@@ -117,6 +129,7 @@ impl ServeArgs {
                 config.model.as_deref(),
                 self.random_config.as_deref(),
                 config.matmul,
+                config.precision,
             )?);
         }
         let default = config
@@ -125,7 +138,8 @@ impl ServeArgs {
             .or_else(|| models.first().map(|(_, info)| info.name.clone()));
         if let Some(dir) = &config.models {
             for (name, path) in model_folders(dir)? {
-                let (detector, mut info) = load_model(Some(&path), None, config.matmul)?;
+                let (detector, mut info) =
+                    load_model(Some(&path), None, config.matmul, config.precision)?;
                 // named by its folder: two copies of one model differ only there
                 info.name = name;
                 models.push((detector, info));

@@ -24,11 +24,14 @@ pub enum Precision {
     /// f32 throughout (with AMX tiles where `--matmul` allows them).
     #[default]
     F32,
+    /// 16-bit integer products (each row quantised on its own step, each weight column on its
+    /// own scale, summed exactly in i32), unchecked; needs no calibration file.
+    Int16,
     /// int8 products on the model folder's calibration (`usip quantize`), unchecked
-    /// (experimental: not yet within 2 cm of f32, docs/performance.md).
+    /// (experimental: 8 bits move most proposals over 2 cm, docs/performance.md).
     Int8,
-    /// int8 where the model folder has a calibration and, checked at load, at least 95% of the
-    /// calibration scene's proposals stay within 2 cm of f32's; f32 otherwise.
+    /// int16 where, checked at load, at least 95% of the calibration scene's proposals stay
+    /// within 2 cm of f32's and the CPU has no AMX tiles in use (they are faster); f32 otherwise.
     Auto,
 }
 

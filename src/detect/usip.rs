@@ -109,6 +109,7 @@ impl UsipDetector {
     pub fn set_matmul(&mut self, matmul: Matmul) {
         self.matmul = matmul;
         self.folded.set_int8(None).expect("no ranges always fit");
+        self.folded.set_int16(false);
         self.folded.set_tiles(matmul != Matmul::F32);
         self.tile_shift = None;
         if matmul == Matmul::Auto && self.folded.tiled_layers > 0 {
@@ -174,54 +175,79 @@ impl UsipDetector {
         }))
     }
 
-    /// Runs the network at `precision` on the model folder's `calibration` ([`Precision`]);
-    /// for [`Precision::Auto`], the share of the calibration scene's proposals int8 kept within
-    /// [`AUTO_DISTANCE`] of f32's (int8 stays only at [`AUTO_SHARE`] or more).
+    /// Runs the network at `precision` ([`Precision`]; int8 on the model folder's
+    /// `calibration`), and returns, for every precision but f32, the share of the calibration
+    /// scene's proposals it keeps within [`AUTO_DISTANCE`] of f32's. [`Precision::Auto`] keeps
+    /// int16 only at [`AUTO_SHARE`] or more, and not where AMX tiles already run the network.
     pub fn set_precision(
         &mut self,
         precision: Precision,
         calibration: Option<&Int8Calibration>,
     ) -> Result<Option<f64>, String> {
         let matmul = self.matmul;
-        // back to f32 (and its tile choice) only from int8: set_matmul re-measures the tiles
-        if self.folded.int8_layers > 0 {
+        // back to f32 (and its tile choice) only from a quantised form: set_matmul re-measures
+        // the tiles
+        if self.folded.int8_layers > 0 || self.folded.int16_layers > 0 {
             self.set_matmul(matmul);
         }
-        let calibration = match (precision, calibration) {
-            (Precision::F32, _) | (Precision::Auto, None) => return Ok(None),
-            (Precision::Int8, None) => {
-                return Err(format!(
-                    "int8: the model folder has no {INT8_FILE} (make one with usip quantize)"
-                ));
-            }
-            (_, Some(c)) => c,
+        let int16 = |f: &mut FoldedFpn| {
+            f.set_int16(true);
+            Ok(())
         };
-        if calibration.weights_sha256 != self.manifest.weights_sha256 {
-            return Err(format!(
-                "{INT8_FILE} was calibrated for weights {}, not these ({})",
-                calibration.weights_sha256, self.manifest.weights_sha256
-            ));
+        match precision {
+            Precision::F32 => Ok(None),
+            // The tiles took the network to about half its f32 time, int16 to about the same
+            // (docs/performance.md): the tiles are kept.
+            Precision::Auto if self.folded.tiled_layers > 0 => Ok(None),
+            Precision::Int16 => self.quantised_share(int16).map(Some),
+            Precision::Auto => {
+                let share = self.quantised_share(int16)?;
+                if share < AUTO_SHARE {
+                    self.set_matmul(matmul);
+                }
+                Ok(Some(share))
+            }
+            Precision::Int8 => {
+                let Some(calibration) = calibration else {
+                    return Err(format!(
+                        "int8: the model folder has no {INT8_FILE} (make one with usip quantize)"
+                    ));
+                };
+                if calibration.weights_sha256 != self.manifest.weights_sha256 {
+                    return Err(format!(
+                        "{INT8_FILE} was calibrated for weights {}, not these ({})",
+                        calibration.weights_sha256, self.manifest.weights_sha256
+                    ));
+                }
+                self.quantised_share(|f| f.set_int8(Some(&calibration.ranges)))
+                    .map(Some)
+            }
         }
-        if precision == Precision::Int8 {
-            self.folded.set_int8(Some(&calibration.ranges))?;
-            return Ok(None);
-        }
-        // The f32 proposals first, so no copy of the f32 network is kept for the comparison.
+    }
+
+    /// Applies `quantise` to the network and returns the share of the calibration scene's
+    /// proposals that stay within [`AUTO_DISTANCE`] of f32's (0 where the scene cannot be
+    /// detected on). The f32 proposals are taken first, so no copy of the network is kept.
+    fn quantised_share(
+        &mut self,
+        quantise: impl FnOnce(&mut FoldedFpn) -> Result<(), String>,
+    ) -> Result<f64, String> {
         let scene = self.prepared_calibration_scene();
         let reference = scene.as_ref().map(|p| self.folded.forward(&[p]));
-        self.folded.set_int8(Some(&calibration.ranges))?;
-        let share = match (&scene, reference) {
+        quantise(&mut self.folded)?;
+        Ok(match (&scene, reference) {
             (Some(prepared), Some(f32_out)) => share_within(
                 &self.folded.forward(&[prepared])[0],
                 &f32_out[0],
                 AUTO_DISTANCE,
             ),
             _ => 0.0,
-        };
-        if share < AUTO_SHARE {
-            self.set_matmul(matmul);
-        }
-        Ok(Some(share))
+        })
+    }
+
+    /// Layers of the CPU path that run in 16-bit integers (0: none).
+    pub fn int16_layers(&self) -> usize {
+        self.folded.int16_layers
     }
 
     /// Layers of the CPU path that run in int8 (0: all f32).

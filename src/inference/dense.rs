@@ -2,6 +2,7 @@ use std::sync::Arc;
 
 use super::amx::{self, PackedWeight};
 use super::int8::{ActQuant, InputRange, Int8Layer, QuantWeight, dense_int8};
+use super::int16::{QuantWeight16, dense_int16};
 use super::rows::{bias_act, grown};
 
 /// How the CPU inference path computes its matrix products.
@@ -32,13 +33,15 @@ pub struct Dense {
     pub tiles: Option<PackedWeight>,
     /// The layer's int8 form, when [`Self::set_int8`] chose it: it then runs instead of f32.
     pub int8: Option<Int8Layer>,
+    /// The layer's 16-bit integer form, when [`Self::set_int16`] chose it: it then runs instead.
+    pub int16: Option<QuantWeight16>,
     /// Where a calibration forward records this layer's inputs.
     pub calibrating: Option<Arc<InputRange>>,
 }
 
-/// Layers with fewer inputs stay in f32 under int8: their products are a sliver of the work
-/// and their inputs (offsets, normals) the least forgiving of 7 bits.
-pub const MIN_INT8_D_IN: usize = 16;
+/// Layers with fewer inputs stay in f32 under int8 and int16: their products are a sliver of
+/// the work and their inputs (offsets, normals) the least forgiving of rounding.
+pub const MIN_QUANT_D_IN: usize = 16;
 
 /// Layers narrower than one tile's depth or width would mostly multiply padding.
 const MIN_TILE_D_IN: usize = 32;
@@ -57,19 +60,27 @@ impl Dense {
             relu,
             tiles: None,
             int8: None,
+            int16: None,
             calibrating: None,
         }
     }
 
     /// Quantises the layer to int8 for inputs in `range` (see [`super::int8`]), or drops its
-    /// int8 form (`None`, or a layer under [`MIN_INT8_D_IN`] inputs).
+    /// int8 form (`None`, or a layer under [`MIN_QUANT_D_IN`] inputs).
     pub fn set_int8(&mut self, range: Option<(f32, f32)>) {
         self.int8 = range
-            .filter(|_| self.d_in >= MIN_INT8_D_IN)
+            .filter(|_| self.d_in >= MIN_QUANT_D_IN)
             .map(|(lo, _)| Int8Layer {
                 weight: QuantWeight::new(&self.weight, self.d_in, self.d_out),
                 act: ActQuant::for_lowest(lo),
             });
+    }
+
+    /// Quantises the layer's weight for 16-bit integer products (see [`super::int16`]), or
+    /// drops that form (`false`, or a layer under [`MIN_QUANT_D_IN`] inputs).
+    pub fn set_int16(&mut self, on: bool) {
+        self.int16 = (on && self.d_in >= MIN_QUANT_D_IN)
+            .then(|| QuantWeight16::new(&self.weight, self.d_in, self.d_out));
     }
 
     /// Packs the weight for AMX tiles (where the CPU has them and the shape suits them), or
@@ -95,6 +106,10 @@ impl Dense {
     ) {
         if let Some(range) = &self.calibrating {
             range.record(&x[..rows * self.d_in]);
+        }
+        if let Some(w) = &self.int16 {
+            dense_int16(x, rows, w, bias_relu, out);
+            return;
         }
         if let Some(q) = &self.int8 {
             dense_int8(x, rows, &q.weight, &q.act, bias_relu, out);

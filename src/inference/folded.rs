@@ -38,6 +38,8 @@ pub struct FoldedFpn {
     pub tiled_layers: usize,
     /// Layers that run in int8 (0: none).
     pub int8_layers: usize,
+    /// Layers that run in 16-bit integers (0: none).
+    pub int16_layers: usize,
 }
 
 impl FoldedFpn {
@@ -83,6 +85,7 @@ impl FoldedFpn {
             },
             tiled_layers: 0,
             int8_layers: 0,
+            int16_layers: 0,
         }
     }
 
@@ -152,11 +155,28 @@ impl FoldedFpn {
         let mut quantised = 0;
         for layer in self.layers_mut() {
             let range = ranges.as_mut().and_then(|r| r.next().copied().flatten());
+            layer.int16 = None;
             layer.set_int8(range);
             quantised += usize::from(layer.int8.is_some());
         }
         self.int8_layers = quantised;
+        self.int16_layers = 0;
         Ok(())
+    }
+
+    /// Runs every layer of at least [`super::dense::MIN_QUANT_D_IN`] inputs in 16-bit integers,
+    /// the rest in f32 without tiles (`true`), or goes back to f32 throughout (`false`). Needs
+    /// no calibration: each row is quantised on its own step as it comes.
+    pub fn set_int16(&mut self, on: bool) {
+        self.set_tiles(false);
+        let mut quantised = 0;
+        for layer in self.layers_mut() {
+            layer.int8 = None;
+            layer.set_int16(on);
+            quantised += usize::from(layer.int16.is_some());
+        }
+        self.int8_layers = 0;
+        self.int16_layers = quantised;
     }
 }
 

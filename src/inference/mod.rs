@@ -5,6 +5,7 @@ pub(crate) mod amx;
 mod cpu_forward;
 mod dense;
 mod folded;
+pub mod int16;
 pub mod int8;
 mod rows;
 

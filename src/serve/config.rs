@@ -7,6 +7,7 @@ use std::time::Duration;
 use super::auth::ApiKey;
 use super::limits::Limits;
 use crate::affinity::Pinning;
+use crate::detect::Precision;
 use crate::inference::Matmul;
 
 /// How the dynamic batcher groups requests into forward passes.
@@ -152,6 +153,12 @@ pub struct ServeConfig {
     /// finds this model's proposals on them within 2 mm of f32's; f32 and tiles force one or the other.
     #[arg(long, env = "USIP_MATMUL", value_enum, default_value_t = Matmul::Auto)]
     pub matmul: Matmul,
+    /// Network precision: f32; int16 (16-bit integer products, 99.8% of the shipped model's
+    /// proposals within 2 cm of f32's on the real scans); int8 (experimental, reads the model
+    /// folder's int8.json); auto runs int16 where no AMX tiles run the model and a check at load
+    /// keeps 95% of a calibration scene's proposals within 2 cm of f32's.
+    #[arg(long, env = "USIP_PRECISION", value_enum, default_value_t = Precision::F32)]
+    pub precision: Precision,
     #[command(flatten)]
     pub limits: Limits,
     #[command(flatten)]

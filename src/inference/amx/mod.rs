@@ -40,7 +40,7 @@ thread_local! {
 /// `USIP_KERNELS=portable` turns them off.
 pub fn available() -> bool {
     static AVAILABLE: OnceLock<bool> = OnceLock::new();
-    !crate::kernels::portable_only() && *AVAILABLE.get_or_init(request_tiles)
+    crate::kernels::beyond_avx2() && *AVAILABLE.get_or_init(request_tiles)
 }
 
 #[cfg(all(target_arch = "x86_64", target_os = "linux"))]
