@@ -225,9 +225,16 @@ fn bench_prints_stage_times_and_both_bounds() {
         "against the factored work",
         "clouds/s batched",
         "per alternation median",
+        "Int16 (",
+        "within 2 cm of f32's, median",
     ] {
         assert!(text.contains(line), "no {line:?} in\n{text}");
     }
+    // the int16 peak beside it, wherever a vector kernel runs the int16 products
+    assert!(
+        text.contains("int16 peak (") || text.contains("portable kernel"),
+        "{text}"
+    );
     // The header says whether the compute threads were pinned; on and off force it.
     assert!(
         text.contains("threads, each pinned to its own CPU") || text.contains("threads, unpinned"),

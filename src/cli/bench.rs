@@ -269,7 +269,7 @@ impl BenchArgs {
         if let Some(learned) = detector.learned_descriptor() {
             time_descriptors(&detector, learned, &raw, self.repeat)?;
         }
-        time_quantised(&detector, Precision::Int16, None, &raw, self.repeat)?;
+        time_quantised(&detector, Precision::Int16, None, &raw, self.repeat, work)?;
         if let Some(dir) = &self.model
             && let Some(calibration) = usip::detect::Int8Calibration::read(dir)?
         {
@@ -279,6 +279,7 @@ impl BenchArgs {
                 Some(&calibration),
                 &raw,
                 self.repeat,
+                work,
             )?;
         }
         if !self.network_only {
@@ -700,13 +701,15 @@ fn reset_peak_rss() -> Option<f64> {
 
 /// The model at `precision` (int16, or int8 on its folder's `calibration`) beside f32 on the
 /// raw scans: the network's time, alternated forward by forward, and how far the proposals
-/// moved from f32's, matched by proposal (the same node's).
+/// moved from f32's, matched by proposal (the same node's); for int16, the factored `work`'s
+/// rate against the CPU's int16 peak, measured after the forwards.
 fn time_quantised(
     detector: &UsipDetector,
     precision: Precision,
     calibration: Option<&usip::detect::Int8Calibration>,
     raw: &[PointCloud],
     repeat: usize,
+    work: f64,
 ) -> anyhow::Result<()> {
     let mut plain = detector.clone();
     plain.set_matmul(Matmul::F32);
@@ -767,6 +770,15 @@ fn time_quantised(
         med(&moved),
         raw.len()
     );
+    if precision == Precision::Int16
+        && let Some((peak, instruction)) = usip::bench::int16_peak_gops()
+    {
+        let rate = work / (med(&t_q) / 1e3) / 1e9;
+        println!(
+            "int16 peak ({instruction}, registers only, all threads): {peak:.0} GOPS; the network's factored work runs at {rate:.0} under int16 ({:.0}% of that)",
+            100.0 * rate / peak
+        );
+    }
     Ok(())
 }
 

@@ -160,3 +160,52 @@ async fn client_errors_are_logged_below_error_with_their_message() {
         "an ERROR line for a caller's mistake:\n{log}"
     );
 }
+
+/// `--precision int16` serves the 16-bit integer network: the answers are those of the same
+/// network in this process, and not f32's; an int8 server without the model folder's int8.json
+/// refuses to start, naming the command that makes one.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn precision_int16_serves_the_in_process_int16_answers() {
+    use super::checks::from_detect;
+    use usip::detect::{Detector, Precision};
+    let scan = match scans::kitti() {
+        Some(k) => k.scans.into_iter().next().unwrap(),
+        None => scans::simulated(1).scans.remove(0),
+    };
+    let o = DetectOptions {
+        keypoint_count: 64,
+        ..DetectOptions::default()
+    };
+    let server = ServerProcess::start(&["--precision", "int16", "--matmul", "f32"]).await;
+    let log = server.output();
+    assert!(log.contains("\"int16_layers\":14"), "{log}");
+    let got = server
+        .client()
+        .await
+        .detect(request(&scan.id, &scan, &o))
+        .await
+        .expect("Detect succeeds")
+        .into_inner()
+        .keypoints;
+    let mut local = scans::in_process_detector();
+    local.set_matmul(usip::inference::Matmul::F32);
+    let f32_points = local.detect(&scan.cloud, &o).unwrap().points;
+    local.set_precision(Precision::Int16, None).unwrap();
+    let want = local.detect(&scan.cloud, &o).unwrap().points;
+    assert_same(
+        "--precision int16 server against int16 in process",
+        &from_pb(&got),
+        &from_detect(&want),
+    );
+    assert_ne!(from_pb(&got), from_detect(&f32_points), "int16 ran");
+
+    let refused = std::process::Command::new(env!("CARGO_BIN_EXE_usip"))
+        .current_dir(super::harness::repo())
+        .args(["serve", "--model", "models/default", "--precision", "int8"])
+        .args(["--grpc-addr", "127.0.0.1:0", "--http-addr", "127.0.0.1:0"])
+        .output()
+        .unwrap();
+    let text = String::from_utf8_lossy(&refused.stderr);
+    assert!(!refused.status.success(), "{text}");
+    assert!(text.contains("usip quantize"), "{text}");
+}
