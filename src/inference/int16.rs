@@ -8,8 +8,8 @@
 //!
 //! Exactness: a layer `d_in` deep quantises both sides to at most [`levels`]`(d_in)` in
 //! magnitude, so that `d_in` products sum to at most `i32::MAX` in any order. No kernel can
-//! overflow or saturate (`vpmaddwd` saturates nothing; its pair sums stay far below `i32`),
-//! so the three forms agree bit for bit, a tested property.
+//! overflow (`vpmaddwd` wraps only a pair of -32,768 squares, which the levels exclude), so the
+//! three forms agree bit for bit, a tested property.
 
 use crate::inference::rows::grown;
 
@@ -17,8 +17,6 @@ use crate::inference::rows::grown;
 const PANEL: usize = 16;
 /// Inputs multiplied and added into one `i32` lane by one `vpmaddwd` / `vpdpwssd`.
 const PAIR: usize = 2;
-/// Rows one kernel step keeps in accumulators.
-const ROWS: usize = 4;
 
 /// The largest magnitude either side of a `d_in`-deep product is quantised to: `L` with
 /// `L² · d_in ≤ i32::MAX` (2,896 for 256 inputs, 11,585 for 16), at most `i16::MAX`.
@@ -134,13 +132,33 @@ pub fn quantize_rows(
     assert!(x.len() >= rows * d_in && row_len >= d_in);
     let out = grown(out, rows * row_len);
     steps.clear();
-    for (row, q) in x
+    steps.resize(rows, 0.0);
+    quantize_each(&x[..rows * d_in], d_in, row_len, levels, out, steps);
+}
+
+/// The rows of [`quantize_rows`], compiled for the wider vectors once for all rows (a
+/// dispatch a row cost as much as a short row's work).
+#[multiversion::multiversion(targets(
+    "x86_64+avx512f+avx512vl+avx512bw+avx2+fma",
+    "x86_64+avx2+fma"
+))]
+fn quantize_each(
+    x: &[f32],
+    d_in: usize,
+    row_len: usize,
+    levels: i32,
+    out: &mut [i16],
+    steps: &mut [f32],
+) {
+    for ((row, q), step) in x
         .chunks_exact(d_in)
-        .take(rows)
         .zip(out.chunks_exact_mut(row_len))
+        .zip(steps.iter_mut())
     {
-        steps.push(quantize_row(row, &mut q[..d_in], levels));
-        q[d_in..].fill(0);
+        *step = quantize_row(row, &mut q[..d_in], levels);
+        if row_len > d_in {
+            q[d_in..].fill(0);
+        }
     }
 }
 
@@ -149,10 +167,7 @@ pub fn quantize_rows(
 /// of finite values, each within `levels` steps of zero, converts without the saturating
 /// cast's checks (which kept the loop scalar); any other row goes through them on step 1, so a
 /// NaN becomes 0 and an infinity the bound.
-#[multiversion::multiversion(targets(
-    "x86_64+avx512f+avx512vl+avx512bw+avx2+fma",
-    "x86_64+avx2+fma"
-))]
+#[inline(always)]
 fn quantize_row(row: &[f32], q: &mut [i16], levels: i32) -> f32 {
     let bits = row
         .iter()
@@ -175,27 +190,106 @@ fn quantize_row(row: &[f32], q: &mut [i16], levels: i32) -> f32 {
     step
 }
 
+/// Where a kernel's sums go: into `i32` rows as they are, or dequantised into f32 rows while
+/// they are in registers (`y = (step[r] · scale[c]) · acc (+ b[c])`, then ReLU where asked), so
+/// the sums never make a round trip through memory.
+pub enum Sink<'a> {
+    Sums(&'a mut [i32]),
+    Dequantised {
+        out: &'a mut [f32],
+        steps: &'a [f32],
+        scale: &'a [f32],
+        bias_relu: Option<(&'a [f32], bool)>,
+    },
+}
+
+impl Sink<'_> {
+    /// Writes the sums `lanes` of rows `r0..` at columns `col..` (up to 16, as the layer has).
+    #[inline(always)]
+    fn put(&mut self, lanes: &[[i32; PANEL]], d_out: usize, r0: usize, col: usize) {
+        if col >= d_out {
+            return;
+        }
+        let width = (d_out - col).min(PANEL);
+        for (i, l) in lanes.iter().enumerate() {
+            let at = (r0 + i) * d_out + col;
+            match self {
+                Sink::Sums(out) => out[at..at + width].copy_from_slice(&l[..width]),
+                Sink::Dequantised {
+                    out,
+                    steps,
+                    scale,
+                    bias_relu,
+                } => {
+                    let (o, sc) = (&mut out[at..at + width], &scale[col..col + width]);
+                    dequantize_row(&l[..width], steps[r0 + i], sc, *bias_relu, col, o);
+                }
+            }
+        }
+    }
+}
+
+/// One row's `y = (step · scale[c]) · acc (+ b[c])`, then ReLU where asked, for columns from
+/// `col`: the one formula every kernel and [`dequantize`] use, so all give the same bits.
+#[inline(always)]
+fn dequantize_row(
+    acc: &[i32],
+    step: f32,
+    scale: &[f32],
+    bias_relu: Option<(&[f32], bool)>,
+    col: usize,
+    out: &mut [f32],
+) {
+    let s = out.iter_mut().zip(acc).zip(scale);
+    match bias_relu {
+        Some((bias, relu)) => {
+            for (((o, &a), &sc), &b) in s.zip(&bias[col..]) {
+                let v = (step * sc) * a as f32 + b;
+                *o = if relu { v.max(0.0) } else { v };
+            }
+        }
+        None => s.for_each(|((o, &a), &sc)| *o = (step * sc) * a as f32),
+    }
+}
+
 /// `out[r][c] = Σ_k a[r][k] · w[k][c]` exactly in `i32`, for `rows` rows of `a` (each
 /// `w.row_len()` long, values at most `w.levels` in magnitude); `out` is `rows × d_out`.
 pub fn product_i32(a: &[i16], rows: usize, w: &QuantWeight16, out: &mut [i32]) {
+    product_into(a, rows, w, &mut Sink::Sums(out));
+}
+
+/// The product of [`product_i32`] into `sink`, on the fastest kernel here.
+pub fn product_into(a: &[i16], rows: usize, w: &QuantWeight16, sink: &mut Sink) {
     let rl = w.row_len();
     assert!(a.len() >= rows * rl, "a holds rows x row_len");
-    assert!(out.len() >= rows * w.d_out, "out holds rows x d_out");
+    match sink {
+        Sink::Sums(out) => assert!(out.len() >= rows * w.d_out, "out holds rows x d_out"),
+        Sink::Dequantised {
+            out,
+            steps,
+            scale,
+            bias_relu,
+        } => {
+            assert!(out.len() >= rows * w.d_out && steps.len() >= rows);
+            assert_eq!(scale.len(), w.d_out);
+            assert!(bias_relu.is_none_or(|(b, _)| b.len() == w.d_out));
+        }
+    }
     debug_assert!(a[..rows * rl].iter().all(|&v| (v as i32).abs() <= w.levels));
     #[cfg(target_arch = "x86_64")]
     {
         if vnni() {
             // SAFETY: AVX-512F and AVX-512 VNNI are present; the slices were checked above.
-            unsafe { product_vnni(a, rows, w, out) };
+            unsafe { product_vnni(a, rows, w, sink) };
             return;
         }
         if avx2() {
             // SAFETY: AVX2 is present; the slices were checked above.
-            unsafe { product_avx2(a, rows, w, out) };
+            unsafe { product_avx2(a, rows, w, sink) };
             return;
         }
     }
-    product_portable(a, rows, w, out);
+    product_portable_into(a, rows, w, sink);
 }
 
 /// Which kernel [`product_i32`] runs here.
@@ -242,60 +336,82 @@ pub fn product_portable(a: &[i16], rows: usize, w: &QuantWeight16, out: &mut [i3
     }
 }
 
-/// Copies the leading `d_out - col` (at most 16) lanes of each accumulated row into `out`.
-#[inline(always)]
-fn store_rows<const R: usize>(
-    lanes: &[[i32; PANEL]; R],
-    out: &mut [i32],
-    d_out: usize,
-    r0: usize,
-    col: usize,
-) {
-    if col >= d_out {
-        return;
-    }
-    let width = (d_out - col).min(PANEL);
-    for (i, l) in lanes.iter().enumerate() {
-        let at = (r0 + i) * d_out + col;
-        out[at..at + width].copy_from_slice(&l[..width]);
-    }
-}
-
-/// [`product_i32`] on AVX-512 VNNI: four rows against two 16-column panels at a time (eight
-/// `i32` vectors); each pair of a row, broadcast from memory, adds 32 products to a panel's
-/// vector in one `vpdpwssd`.
-///
-/// # Safety
-/// The CPU must have AVX-512F and AVX-512 VNNI; `a` and `out` must hold `rows` rows.
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f,avx512vnni")]
-unsafe fn product_vnni(a: &[i16], rows: usize, w: &QuantWeight16, out: &mut [i32]) {
-    let panels = w.d_out.div_ceil(PANEL);
-    for p in (0..panels).step_by(2) {
-        let two = p + 1 < panels;
-        let mut r0 = 0;
-        while r0 < rows {
-            let n = (rows - r0).min(ROWS);
-            // SAFETY: the features are present; rows r0..r0 + n of `a` and panels p (and p + 1
-            // where `two`) of the weight exist.
-            unsafe {
-                match (n, two) {
-                    (4, true) => vnni_block::<4, 2>(a, w, r0, p, out),
-                    (3, true) => vnni_block::<3, 2>(a, w, r0, p, out),
-                    (2, true) => vnni_block::<2, 2>(a, w, r0, p, out),
-                    (_, true) => vnni_block::<1, 2>(a, w, r0, p, out),
-                    (4, false) => vnni_block::<4, 1>(a, w, r0, p, out),
-                    (3, false) => vnni_block::<3, 1>(a, w, r0, p, out),
-                    (2, false) => vnni_block::<2, 1>(a, w, r0, p, out),
-                    (_, false) => vnni_block::<1, 1>(a, w, r0, p, out),
-                }
-            }
-            r0 += n;
+/// [`product_portable`] into `sink`, a row at a time.
+fn product_portable_into(a: &[i16], rows: usize, w: &QuantWeight16, sink: &mut Sink) {
+    let mut sums = vec![0i32; w.d_out];
+    let mut lanes = [[0i32; PANEL]];
+    for r in 0..rows {
+        product_portable(&a[r * w.row_len()..], 1, w, &mut sums);
+        for (p, chunk) in sums.chunks(PANEL).enumerate() {
+            lanes[0][..chunk.len()].copy_from_slice(chunk);
+            sink.put(&lanes, w.d_out, r, p * PANEL);
         }
     }
 }
 
-/// Rows `r0..r0 + R` against panels `p..p + P` on AVX-512 VNNI, into `out`.
+/// Rows one kernel step keeps in accumulators, against two panels on AVX-512 (12 of its 32
+/// vector registers) and one panel's two halves on AVX2 (12 of its 16).
+const BLOCK_ROWS: usize = 6;
+
+/// [`product_into`] on AVX-512 VNNI: six rows against two 16-column panels at a time (twelve
+/// `i32` vectors); each pair of a row, broadcast from memory, adds 32 products to a panel's
+/// vector in one `vpdpwssd`.
+///
+/// # Safety
+/// The CPU must have AVX-512F and AVX-512 VNNI; `a` and the sink must hold `rows` rows.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx512vnni")]
+unsafe fn product_vnni(a: &[i16], rows: usize, w: &QuantWeight16, sink: &mut Sink) {
+    let panels = w.d_out.div_ceil(PANEL);
+    let mut p = 0;
+    while p < panels {
+        // SAFETY: the features are present; panels p.. of the weight exist as many as taken.
+        unsafe {
+            p += match panels - p {
+                4.. => vnni_rows::<4>(a, rows, w, p, sink),
+                2 | 3 => vnni_rows::<2>(a, rows, w, p, sink),
+                _ => vnni_rows::<1>(a, rows, w, p, sink),
+            };
+        }
+    }
+}
+
+/// Every row against panels `p..p + P`, in blocks of as many rows as leave room in the
+/// registers (four for four panels, else six); returns P.
+///
+/// # Safety
+/// As [`product_vnni`]; those panels must exist.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx512vnni")]
+#[inline]
+unsafe fn vnni_rows<const P: usize>(
+    a: &[i16],
+    rows: usize,
+    w: &QuantWeight16,
+    p: usize,
+    sink: &mut Sink,
+) -> usize {
+    let block = if P >= 4 { 4 } else { BLOCK_ROWS };
+    let mut r0 = 0;
+    while r0 < rows {
+        let n = (rows - r0).min(block);
+        // SAFETY: rows r0..r0 + n of `a` and panels p..p + P exist.
+        unsafe {
+            match n {
+                6 => vnni_block::<6, P>(a, w, r0, p, sink),
+                5 => vnni_block::<5, P>(a, w, r0, p, sink),
+                4 => vnni_block::<4, P>(a, w, r0, p, sink),
+                3 => vnni_block::<3, P>(a, w, r0, p, sink),
+                2 => vnni_block::<2, P>(a, w, r0, p, sink),
+                _ => vnni_block::<1, P>(a, w, r0, p, sink),
+            }
+        }
+        r0 += n;
+    }
+    P
+}
+
+/// Rows `r0..r0 + R` against panels `p..p + P` on AVX-512 VNNI, into `sink`.
 ///
 /// # Safety
 /// As [`product_vnni`]; those rows and panels must exist.
@@ -307,7 +423,7 @@ unsafe fn vnni_block<const R: usize, const P: usize>(
     w: &QuantWeight16,
     r0: usize,
     p: usize,
-    out: &mut [i32],
+    sink: &mut Sink,
 ) {
     use std::arch::x86_64::*;
     let rl = w.row_len();
@@ -315,18 +431,18 @@ unsafe fn vnni_block<const R: usize, const P: usize>(
     let x = a.as_ptr().wrapping_add(r0 * rl);
     let b = w.packed.as_ptr().wrapping_add(p * w.panel_len());
     let mut acc = [[_mm512_setzero_si512(); P]; R];
+    // each row as pairs (one i32 a pair), and each panel as 16 pairs of 32-bit lanes a step
+    let rows: [*const i32; R] = std::array::from_fn(|i| x.wrapping_add(i * rl).cast::<i32>());
+    let panel = w.panel_len() / PAIR;
+    let b = b.cast::<i32>();
     for g in 0..rl / PAIR {
         // SAFETY: the assert above bounds every load: pair g of rows r0..r0 + R, and 64 bytes
         // of pair g in panels p..p + P.
         unsafe {
-            let mut wv = [_mm512_setzero_si512(); P];
-            for (j, v) in wv.iter_mut().enumerate() {
-                *v = _mm512_loadu_si512(b.add(j * w.panel_len() + g * PANEL * PAIR).cast());
-            }
-            for (i, row) in acc.iter_mut().enumerate() {
-                let xv = _mm512_set1_epi32(std::ptr::read_unaligned(
-                    x.add(i * rl + g * PAIR).cast::<i32>(),
-                ));
+            let wv: [__m512i; P] =
+                std::array::from_fn(|j| _mm512_loadu_si512(b.add(j * panel + g * PANEL).cast()));
+            for (row, &ptr) in acc.iter_mut().zip(&rows) {
+                let xv = _mm512_set1_epi32(std::ptr::read_unaligned(ptr.add(g)));
                 for (v, wj) in row.iter_mut().zip(&wv) {
                     *v = _mm512_dpwssd_epi32(*v, xv, *wj);
                 }
@@ -334,35 +450,74 @@ unsafe fn vnni_block<const R: usize, const P: usize>(
         }
     }
     for j in 0..P {
+        let col = (p + j) * PANEL;
+        if let Sink::Dequantised {
+            out,
+            steps,
+            scale,
+            bias_relu,
+        } = sink
+        {
+            if col >= w.d_out {
+                continue;
+            }
+            // Dequantised in registers, the lanes past the layer's columns masked off: the
+            // scalar epilogue took longer than the product on layers 32 inputs deep.
+            let width = (w.d_out - col).min(PANEL);
+            let mask: __mmask16 = ((1u32 << width) - 1) as __mmask16;
+            assert!(out.len() >= (r0 + R) * w.d_out && steps.len() >= r0 + R);
+            // SAFETY: the masked loads and stores touch columns col..col + width of scale,
+            // bias and rows r0..r0 + R of `out`, all inside them (asserted above and by
+            // `product_into`).
+            unsafe {
+                let sc = _mm512_maskz_loadu_ps(mask, scale.as_ptr().add(col));
+                let bias = bias_relu
+                    .map(|(b, relu)| (_mm512_maskz_loadu_ps(mask, b.as_ptr().add(col)), relu));
+                for (i, v) in acc.iter().enumerate() {
+                    let k = _mm512_mul_ps(_mm512_set1_ps(steps[r0 + i]), sc);
+                    let mut y = _mm512_mul_ps(k, _mm512_cvtepi32_ps(v[j]));
+                    if let Some((b, relu)) = bias {
+                        y = _mm512_add_ps(y, b);
+                        if relu {
+                            y = _mm512_max_ps(y, _mm512_setzero_ps());
+                        }
+                    }
+                    _mm512_mask_storeu_ps(out.as_mut_ptr().add((r0 + i) * w.d_out + col), mask, y);
+                }
+            }
+            continue;
+        }
         let mut lanes = [[0i32; PANEL]; R];
         for (l, v) in lanes.iter_mut().zip(&acc) {
             // SAFETY: 64 bytes into a 16-lane array.
             unsafe { _mm512_storeu_si512(l.as_mut_ptr().cast(), v[j]) };
         }
-        store_rows(&lanes, out, w.d_out, r0, (p + j) * PANEL);
+        sink.put(&lanes, w.d_out, r0, col);
     }
 }
 
-/// [`product_i32`] on AVX2: four rows against a panel's two 8-column halves at a time (eight
+/// [`product_into`] on AVX2: six rows against a panel's two 8-column halves at a time (twelve
 /// `i32` vectors); a row's broadcast pair times a half's 16 weights gives 8 pairwise `i32` sums
 /// in one `vpmaddwd`, added to the accumulator.
 ///
 /// # Safety
-/// The CPU must have AVX2; `a` and `out` must hold `rows` rows.
+/// The CPU must have AVX2; `a` and the sink must hold `rows` rows.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
-unsafe fn product_avx2(a: &[i16], rows: usize, w: &QuantWeight16, out: &mut [i32]) {
+unsafe fn product_avx2(a: &[i16], rows: usize, w: &QuantWeight16, sink: &mut Sink) {
     for p in 0..w.d_out.div_ceil(PANEL) {
         let mut r0 = 0;
         while r0 < rows {
-            let n = (rows - r0).min(ROWS);
+            let n = (rows - r0).min(BLOCK_ROWS);
             // SAFETY: AVX2 is present; rows r0..r0 + n of `a` and panel p exist.
             unsafe {
                 match n {
-                    4 => avx2_block::<4>(a, w, r0, p, out),
-                    3 => avx2_block::<3>(a, w, r0, p, out),
-                    2 => avx2_block::<2>(a, w, r0, p, out),
-                    _ => avx2_block::<1>(a, w, r0, p, out),
+                    6 => avx2_block::<6>(a, w, r0, p, sink),
+                    5 => avx2_block::<5>(a, w, r0, p, sink),
+                    4 => avx2_block::<4>(a, w, r0, p, sink),
+                    3 => avx2_block::<3>(a, w, r0, p, sink),
+                    2 => avx2_block::<2>(a, w, r0, p, sink),
+                    _ => avx2_block::<1>(a, w, r0, p, sink),
                 }
             }
             r0 += n;
@@ -370,7 +525,7 @@ unsafe fn product_avx2(a: &[i16], rows: usize, w: &QuantWeight16, out: &mut [i32
     }
 }
 
-/// Rows `r0..r0 + R` against panel `p` on AVX2, into `out`.
+/// Rows `r0..r0 + R` against panel `p` on AVX2, into `sink`.
 ///
 /// # Safety
 /// As [`product_avx2`]; those rows and the panel must exist.
@@ -382,7 +537,7 @@ unsafe fn avx2_block<const R: usize>(
     w: &QuantWeight16,
     r0: usize,
     p: usize,
-    out: &mut [i32],
+    sink: &mut Sink,
 ) {
     use std::arch::x86_64::*;
     let rl = w.row_len();
@@ -408,6 +563,43 @@ unsafe fn avx2_block<const R: usize>(
             }
         }
     }
+    let col = p * PANEL;
+    if let Sink::Dequantised {
+        out,
+        steps,
+        scale,
+        bias_relu,
+    } = sink
+        && col + PANEL <= w.d_out
+    {
+        // A whole panel dequantised in registers (a part panel takes the lanes below).
+        assert!(out.len() >= (r0 + R) * w.d_out && steps.len() >= r0 + R);
+        // SAFETY: columns col..col + 16 of scale, bias and rows r0..r0 + R of `out` exist
+        // (asserted above and by `product_into`).
+        unsafe {
+            let sc = [0, 8].map(|h| _mm256_loadu_ps(scale.as_ptr().add(col + h)));
+            let bias = bias_relu.map(|(b, relu)| {
+                (
+                    [0, 8].map(|h| _mm256_loadu_ps(b.as_ptr().add(col + h))),
+                    relu,
+                )
+            });
+            for (i, halves) in acc.iter().enumerate() {
+                let step = _mm256_set1_ps(steps[r0 + i]);
+                for (h, v) in halves.iter().enumerate() {
+                    let mut y = _mm256_mul_ps(_mm256_mul_ps(step, sc[h]), _mm256_cvtepi32_ps(*v));
+                    if let Some((b, relu)) = bias {
+                        y = _mm256_add_ps(y, b[h]);
+                        if relu {
+                            y = _mm256_max_ps(y, _mm256_setzero_ps());
+                        }
+                    }
+                    _mm256_storeu_ps(out.as_mut_ptr().add((r0 + i) * w.d_out + col + 8 * h), y);
+                }
+            }
+        }
+        return;
+    }
     let mut lanes = [[0i32; PANEL]; R];
     for (l, [lo, hi]) in lanes.iter_mut().zip(&acc) {
         // SAFETY: 2 x 32 bytes into a 16-lane array.
@@ -416,11 +608,12 @@ unsafe fn avx2_block<const R: usize>(
             _mm256_storeu_si256(l.as_mut_ptr().add(8).cast(), *hi);
         }
     }
-    store_rows(&lanes, out, w.d_out, r0, p * PANEL);
+    sink.put(&lanes, w.d_out, r0, col);
 }
 
 /// `x W (+ b, then ReLU)` through 16-bit integers: `x` quantised a row at a time
-/// ([`quantize_rows`]), the product in `i32`, then `y = (step[r] · w.scale[c]) · acc (+ b[c])`.
+/// ([`quantize_rows`]), the product in `i32` dequantised as it leaves the registers
+/// ([`Sink::Dequantised`]).
 pub fn dense_int16(
     x: &[f32],
     rows: usize,
@@ -428,17 +621,21 @@ pub fn dense_int16(
     bias_relu: Option<(&[f32], bool)>,
     out: &mut [f32],
 ) {
-    INT16_SCRATCH.with_borrow_mut(|(q, acc, steps)| {
+    INT16_SCRATCH.with_borrow_mut(|(q, steps)| {
         quantize_rows(x, rows, w.d_in, w.row_len(), w.levels, q, steps);
-        let acc = grown(acc, rows * w.d_out);
-        product_i32(q, rows, w, acc);
-        dequantize(acc, steps, &w.scale, bias_relu, &mut out[..rows * w.d_out]);
+        let mut sink = Sink::Dequantised {
+            out: &mut out[..rows * w.d_out],
+            steps,
+            scale: &w.scale,
+            bias_relu,
+        };
+        product_into(q, rows, w, &mut sink);
     });
 }
 
-/// The f32 rows of [`dense_int16`] from the `i32` sums, in one pass.
-#[multiversion::multiversion(targets("x86_64+avx512f+avx512vl+avx2+fma", "x86_64+avx2+fma"))]
-fn dequantize(
+/// The f32 rows of [`dense_int16`] from `i32` sums already in memory: the definition the fused
+/// kernels are tested against.
+pub fn dequantize(
     acc: &[i32],
     steps: &[f32],
     scale: &[f32],
@@ -451,24 +648,15 @@ fn dequantize(
         .zip(acc.chunks_exact(d_out))
         .zip(steps)
     {
-        let s = o.iter_mut().zip(a).zip(scale);
-        match bias_relu {
-            Some((bias, true)) => s
-                .zip(bias)
-                .for_each(|(((o, &a), &sc), b)| *o = ((step * sc) * a as f32 + b).max(0.0)),
-            Some((bias, false)) => s
-                .zip(bias)
-                .for_each(|(((o, &a), &sc), b)| *o = (step * sc) * a as f32 + b),
-            None => s.for_each(|((o, &a), &sc)| *o = (step * sc) * a as f32),
-        }
+        dequantize_row(a, step, scale, bias_relu, 0, o);
     }
 }
 
 thread_local! {
-    /// Each worker's quantised input, `i32` sums and row steps, kept across layers so the hot
+    /// Each worker's quantised input and row steps, kept across layers so the hot
     /// path does not allocate once they have grown.
-    static INT16_SCRATCH: std::cell::RefCell<(Vec<i16>, Vec<i32>, Vec<f32>)> =
-        const { std::cell::RefCell::new((Vec::new(), Vec::new(), Vec::new())) };
+    static INT16_SCRATCH: std::cell::RefCell<(Vec<i16>, Vec<f32>)> =
+        const { std::cell::RefCell::new((Vec::new(), Vec::new())) };
 }
 
 #[cfg(test)]
@@ -598,7 +786,7 @@ mod tests {
                 if std::arch::is_x86_feature_detected!("avx2") {
                     let mut avx2 = vec![0i32; rows * d_out];
                     // SAFETY: AVX2 is present; the slices hold `rows` rows.
-                    unsafe { product_avx2(&a, rows, w, &mut avx2) };
+                    unsafe { product_avx2(&a, rows, w, &mut Sink::Sums(&mut avx2)) };
                     assert_eq!(avx2, want, "avx2, {d_in}x{d_out}");
                 }
             }
@@ -608,6 +796,49 @@ mod tests {
                 "int16-vector",
                 "no AVX2 or VNNI here: only the portable form ran",
             );
+        }
+    }
+
+    /// The kernels dequantise in registers exactly as [`dequantize`] does from the sums in
+    /// memory, on every kernel, with and without bias and ReLU, at ragged sizes.
+    #[test]
+    fn every_kernel_dequantises_to_the_same_bits_as_the_sums_in_memory() {
+        let mut rng = Pcg64Mcg::seed_from_u64(9);
+        for (d_in, d_out, rows) in [(16, 16, 1), (33, 40, 7), (128, 64, 13), (64, 3, 6)] {
+            let w = QuantWeight16::new(&random_weight(&mut rng, d_in, d_out), d_in, d_out);
+            let x: Vec<f32> = (0..rows * d_in)
+                .map(|_| rng.random_range(-2.0f32..2.0))
+                .collect();
+            let bias: Vec<f32> = (0..d_out).map(|_| rng.random_range(-1.0f32..1.0)).collect();
+            let (mut q, mut steps) = (Vec::new(), Vec::new());
+            quantize_rows(&x, rows, d_in, w.row_len(), w.levels, &mut q, &mut steps);
+            let mut sums = vec![0i32; rows * d_out];
+            product_portable(&q, rows, &w, &mut sums);
+            for bias_relu in [None, Some((&bias[..], false)), Some((&bias[..], true))] {
+                let mut want = vec![0.0f32; rows * d_out];
+                dequantize(&sums, &steps, &w.scale, bias_relu, &mut want);
+                let fused = |kernel: &dyn Fn(&mut Sink)| {
+                    let mut got = vec![f32::NAN; rows * d_out];
+                    kernel(&mut Sink::Dequantised {
+                        out: &mut got,
+                        steps: &steps,
+                        scale: &w.scale,
+                        bias_relu,
+                    });
+                    got.iter().map(|v| v.to_bits()).collect::<Vec<_>>()
+                };
+                let want: Vec<u32> = want.iter().map(|v| v.to_bits()).collect();
+                let here = fused(&|s| product_into(&q, rows, &w, s));
+                assert_eq!(here, want, "{} kernel, {d_in}x{d_out}", kernel_name());
+                let portable = fused(&|s| product_portable_into(&q, rows, &w, s));
+                assert_eq!(portable, want, "portable, {d_in}x{d_out}");
+                #[cfg(target_arch = "x86_64")]
+                if std::arch::is_x86_feature_detected!("avx2") {
+                    // SAFETY: AVX2 is present; the sink holds `rows` rows.
+                    let avx2 = fused(&|s| unsafe { product_avx2(&q, rows, &w, s) });
+                    assert_eq!(avx2, want, "avx2, {d_in}x{d_out}");
+                }
+            }
         }
     }
 
