@@ -75,6 +75,37 @@ pub fn avx512f() -> bool {
     false
 }
 
+/// AVX-512F with VNNI (the integer dot products) may run.
+pub fn avx512_vnni() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        avx512f() && std::arch::is_x86_feature_detected!("avx512vnni")
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    false
+}
+
+/// AVX2 kernels may run.
+pub fn avx2() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        !portable_only() && std::arch::is_x86_feature_detected!("avx2")
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    false
+}
+
+/// Which form the integer products (int8 and int16) run here.
+pub fn integer_kernel() -> &'static str {
+    if avx512_vnni() {
+        "avx512-vnni"
+    } else if avx2() {
+        "avx2"
+    } else {
+        "portable"
+    }
+}
+
 /// AVX-512F with the BF16 conversions may run.
 pub fn avx512_bf16() -> bool {
     #[cfg(target_arch = "x86_64")]
@@ -102,16 +133,22 @@ pub fn describe() -> String {
 /// Runs the calling test binary again under `USIP_KERNELS=portable` on the tests `filters`
 /// select (less those named in `skip`), and panics unless they all pass and there are some;
 /// inside that run it does nothing. So the suite runs its kernel and detector tests once on the
-/// portable twins, the code an AVX2-only or non-x86 server runs.
+/// portable twins, the code a non-x86 server runs.
 pub fn rerun_tests_portable(filters: &[&str], skip: &[&str]) {
-    if selected() == Kernels::Portable {
+    rerun_tests_under("portable", filters, skip);
+}
+
+/// [`rerun_tests_portable`] under `USIP_KERNELS=family` (inside a rerun of any family it does
+/// nothing): `avx2` runs the kernels an AVX2-only server runs.
+pub fn rerun_tests_under(family: &str, filters: &[&str], skip: &[&str]) {
+    if std::env::var_os("USIP_KERNELS").is_some_and(|v| !v.is_empty() && v != "native") {
         return;
     }
     let exe = std::env::current_exe().expect("the test binary's path");
     let mut command = std::process::Command::new(exe);
     // Skips for a missing CPU feature are expected there, so no requirement turns them fatal.
     command
-        .env("USIP_KERNELS", "portable")
+        .env("USIP_KERNELS", family)
         .env_remove("USIP_REQUIRE")
         .args(filters);
     for s in skip {
@@ -123,7 +160,7 @@ pub fn rerun_tests_portable(filters: &[&str], skip: &[&str]) {
         String::from_utf8_lossy(&out.stdout),
         String::from_utf8_lossy(&out.stderr)
     );
-    assert!(out.status.success(), "under USIP_KERNELS=portable:\n{text}");
+    assert!(out.status.success(), "under USIP_KERNELS={family}:\n{text}");
     let passed: usize = text
         .lines()
         .filter_map(|l| l.strip_prefix("test result: ok. "))
@@ -131,9 +168,9 @@ pub fn rerun_tests_portable(filters: &[&str], skip: &[&str]) {
         .sum();
     assert!(
         passed > 0,
-        "no test ran under USIP_KERNELS=portable:\n{text}"
+        "no test ran under USIP_KERNELS={family}:\n{text}"
     );
-    println!("under USIP_KERNELS=portable: {passed} tests passed ({filters:?})");
+    println!("under USIP_KERNELS={family}: {passed} tests passed ({filters:?})");
 }
 
 /// Unit tests compare the two forms on one thread at a time by forcing the portable one.
@@ -168,7 +205,7 @@ mod tests {
     use super::*;
 
     #[test]
-    fn parses_the_two_families_and_names_an_unknown_one() {
+    fn parses_the_families_and_names_an_unknown_one() {
         assert_eq!("portable".parse::<Kernels>(), Ok(Kernels::Portable));
         assert_eq!("native".parse::<Kernels>(), Ok(Kernels::Native));
         assert_eq!("avx2".parse::<Kernels>(), Ok(Kernels::Avx2));
@@ -188,6 +225,26 @@ mod tests {
                 "detect::",
             ],
             &["kernels::"],
+        );
+    }
+
+    /// The integer products' AVX2 form, and every kernel an AVX2-only server runs, against the
+    /// same tests (this CPU's wider kernels are off in that run).
+    #[test]
+    fn kernel_tests_pass_with_only_the_avx2_kernels() {
+        if selected() == Kernels::Avx2 {
+            assert!(!avx512f() && !avx512_vnni() && !crate::inference::tiles_available());
+            return;
+        }
+        rerun_tests_under(
+            "avx2",
+            &[
+                "kernels::tests::kernel_tests_pass_with_only_the_avx2_kernels",
+                "inference::",
+                "preprocess::",
+                "geometry::",
+            ],
+            &["kernels::tests::kernel_tests_pass_with_only_the_portable"],
         );
     }
 

@@ -60,6 +60,12 @@ pub struct LoadgenArgs {
     /// Random network of this built-in configuration for the baseline, as `usip serve --random-config`.
     #[arg(long, conflicts_with = "model")]
     pub random_config: Option<String>,
+    /// Matrix-product kernel of the in-process baseline, as the server's `--matmul`.
+    #[arg(long, env = "USIP_MATMUL", value_enum, default_value_t = usip::inference::Matmul::Auto)]
+    pub matmul: usip::inference::Matmul,
+    /// Network precision of the in-process baseline, as the server's `--precision`.
+    #[arg(long, env = "USIP_PRECISION", value_enum, default_value_t = usip::detect::Precision::F32)]
+    pub precision: usip::detect::Precision,
     /// Pid of a server on this machine whose resident memory to sample, and whose CPU time per
     /// request to report beside this process's own, from /proc.
     #[arg(long)]
@@ -399,15 +405,7 @@ pub fn run(args: LoadgenArgs) -> anyhow::Result<()> {
     }
     let detector = if args.modes.contains(&Mode::InProcess) {
         let (model, random) = (args.model.as_deref(), args.random_config.as_deref());
-        Some(
-            super::serve::load_model(
-                model,
-                random,
-                usip::inference::Matmul::Auto,
-                usip::detect::Precision::F32,
-            )?
-            .0,
-        )
+        Some(super::serve::load_model(model, random, args.matmul, args.precision)?.0)
     } else {
         None
     };

@@ -196,7 +196,7 @@ impl UsipDetector {
         };
         match precision {
             Precision::F32 => Ok(None),
-            // The tiles took the network to about half its f32 time, int16 to about the same
+            // The tiles take the network to about 0.6 of its f32 time, int16 to about 0.8
             // (docs/performance.md): the tiles are kept.
             Precision::Auto if self.folded.tiled_layers > 0 => Ok(None),
             Precision::Int16 => self.quantised_share(int16).map(Some),

@@ -130,7 +130,7 @@ impl FoldedFpn {
         let ranges: Vec<Arc<InputRange>> = probe
             .layers_mut()
             .map(|layer| {
-                layer.int8 = None;
+                (layer.int8, layer.int16) = (None, None);
                 let r = Arc::new(InputRange::default());
                 layer.calibrating = Some(r.clone());
                 r

@@ -162,12 +162,12 @@ pub fn product_i32(a: &[u8], rows: usize, w: &QuantWeight, out: &mut [i32]) {
     debug_assert!(a[..rows * rb].iter().all(|&v| v <= ACT_MAX));
     #[cfg(target_arch = "x86_64")]
     {
-        if vnni() {
+        if crate::kernels::avx512_vnni() {
             // SAFETY: AVX-512F and AVX-512 VNNI are present; the slices were checked above.
             unsafe { product_vnni(a, rows, w, out) };
             return;
         }
-        if avx2() {
+        if crate::kernels::avx2() {
             // SAFETY: AVX2 is present; the slices were checked above.
             unsafe { product_avx2(a, rows, w, out) };
             return;
@@ -176,33 +176,9 @@ pub fn product_i32(a: &[u8], rows: usize, w: &QuantWeight, out: &mut [i32]) {
     product_portable(a, rows, w, out);
 }
 
-/// Which int8 kernel [`product_i32`] runs here.
+/// Which kernel [`product_i32`] runs here.
 pub fn kernel_name() -> &'static str {
-    if vnni() {
-        "avx512-vnni"
-    } else if avx2() {
-        "avx2"
-    } else {
-        "portable"
-    }
-}
-
-fn vnni() -> bool {
-    #[cfg(target_arch = "x86_64")]
-    {
-        crate::kernels::avx512f() && std::arch::is_x86_feature_detected!("avx512vnni")
-    }
-    #[cfg(not(target_arch = "x86_64"))]
-    false
-}
-
-fn avx2() -> bool {
-    #[cfg(target_arch = "x86_64")]
-    {
-        !crate::kernels::portable_only() && std::arch::is_x86_feature_detected!("avx2")
-    }
-    #[cfg(not(target_arch = "x86_64"))]
-    false
+    crate::kernels::integer_kernel()
 }
 
 /// [`product_i32`] in portable code: the definition the vector forms are tested against.
