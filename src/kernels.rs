@@ -141,7 +141,7 @@ pub fn rerun_tests_portable(filters: &[&str], skip: &[&str]) {
 /// [`rerun_tests_portable`] under `USIP_KERNELS=family` (inside a rerun of any family it does
 /// nothing): `avx2` runs the kernels an AVX2-only server runs.
 pub fn rerun_tests_under(family: &str, filters: &[&str], skip: &[&str]) {
-    if std::env::var_os("USIP_KERNELS").is_some_and(|v| !v.is_empty() && v != "native") {
+    if selected() != Kernels::Native {
         return;
     }
     let exe = std::env::current_exe().expect("the test binary's path");

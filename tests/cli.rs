@@ -235,6 +235,10 @@ fn bench_prints_stage_times_and_both_bounds() {
         text.contains("int16 peak (") || text.contains("portable kernel"),
         "{text}"
     );
+    // the timed detector itself at int16, its quantised layers and check named
+    let int16 = bench_on_spiral(&["--network-only", "--batch", "0", "--precision", "int16"]);
+    assert!(int16.contains("precision Int16: "), "{int16}");
+    assert!(int16.contains("within 2 cm of f32's)"), "{int16}");
     // The header says whether the compute threads were pinned; on and off force it.
     assert!(
         text.contains("threads, each pinned to its own CPU") || text.contains("threads, unpinned"),

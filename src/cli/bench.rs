@@ -53,6 +53,10 @@ pub struct BenchArgs {
     /// network is also timed in f32 on the same weights.
     #[arg(long, env = "USIP_MATMUL", value_enum, default_value_t = Matmul::Auto)]
     pub matmul: Matmul,
+    /// Network precision of the timed detector, as `usip serve --precision` (int8 reads the
+    /// model folder's int8.json); int16 is also timed beside f32 on the raw scans whatever this is.
+    #[arg(long, env = "USIP_PRECISION", value_enum, default_value_t = Precision::F32)]
+    pub precision: Precision,
     /// Pin the compute threads to distinct CPUs, as `usip serve --pin-compute-threads` (auto:
     /// where there is a thread for every allowed CPU, as in this bench's pool).
     #[arg(long, env = "USIP_PIN_COMPUTE_THREADS", value_enum, default_value_t = Pinning::Auto)]
@@ -139,7 +143,7 @@ impl BenchArgs {
                 PointCloud::new(reduction.prepare(c, &mut Pcg64Mcg::seed_from_u64(i as u64)))
             })
             .collect();
-        let detector = match &self.model {
+        let mut detector = match &self.model {
             Some(dir) => UsipDetector::load_with(dir, self.matmul)?,
             None => UsipDetector::random_with(
                 FpnConfig::by_name(&self.config)
@@ -148,6 +152,25 @@ impl BenchArgs {
                 self.matmul,
             ),
         };
+        let calibration = match (&self.model, self.precision) {
+            (Some(dir), Precision::Int8) => usip::detect::Int8Calibration::read(dir)?,
+            _ => None,
+        };
+        let share = detector
+            .set_precision(self.precision, calibration.as_ref())
+            .map_err(anyhow::Error::msg)?;
+        if self.precision != Precision::F32 {
+            println!(
+                "precision {:?}: {} int16 and {} int8 layers{}",
+                self.precision,
+                detector.int16_layers(),
+                detector.int8_layers(),
+                share.map_or(String::new(), |s| format!(
+                    " (calibration scene: {:.1}% of the proposals within 2 cm of f32's)",
+                    100.0 * s
+                ))
+            );
+        }
         // The same weights in f32, to time the network both ways.
         let f32_twin = (detector.tiled_layers() > 0).then(|| {
             let mut twin = detector.clone();
