@@ -325,13 +325,14 @@ fn product_portable_into(a: &[i16], rows: usize, w: &QuantWeight16, sink: &mut S
     }
 }
 
-/// Rows one kernel step keeps in accumulators, against two panels on AVX-512 (12 of its 32
-/// vector registers) and one panel's two halves on AVX2 (12 of its 16).
+/// Rows one kernel step keeps in accumulators against two panels on AVX-512 (12 of its 32
+/// vector registers; four against four panels) and against one panel's two halves on AVX2 (12
+/// of its 16).
 const BLOCK_ROWS: usize = 6;
 
-/// [`product_into`] on AVX-512 VNNI: six rows against two 16-column panels at a time (twelve
-/// `i32` vectors); each pair of a row, broadcast from memory, adds 32 products to a panel's
-/// vector in one `vpdpwssd`.
+/// [`product_into`] on AVX-512 VNNI: four rows against four 16-column panels, or six against
+/// two (sixteen or twelve `i32` vectors); each pair of a row, broadcast from memory, adds 32
+/// products to a panel's vector in one `vpdpwssd`.
 ///
 /// # Safety
 /// The CPU must have AVX-512F and AVX-512 VNNI; `a` and the sink must hold `rows` rows.
