@@ -12,8 +12,9 @@ use usip::bench::sgemm_gflops;
 use usip::bench::tile_peak_gflops;
 use usip::classical::ClassicalConfig;
 use usip::cloud::{self, PointCloud};
-use usip::detect::Precision;
-use usip::detect::{DetectOptions, Detector, StageTimings, UsipDetector, select_keypoints};
+use usip::detect::{
+    DetectOptions, Detector, Precision, StageTimings, UsipDetector, select_keypoints,
+};
 use usip::eval::{detector_by_name, median};
 use usip::inference::{Matmul, tiles_available};
 use usip::model::FpnConfig;
