@@ -7,8 +7,8 @@ use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64Mcg;
 use usip::cloud::{self, PointCloud};
 use usip::detect::{
-    DetectError, DetectOptions, Detector, ProposalShift, UsipDetector, proposal_difference,
-    select_keypoints,
+    DetectError, DetectOptions, Detector, Keypoint, ProposalShift, UsipDetector,
+    proposal_difference, select_keypoints,
 };
 use usip::inference::{Matmul, tiles_available};
 use usip::model::{Fpn, FpnBatch, FpnConfig, ModelError, ModelFiles, Provenance, segment_max};
@@ -412,6 +412,33 @@ fn folded_forward_equals_burn_forward_for_the_shipped_model_on_real_scans() {
     assert_same_proposals(&mut detector, &clouds, &[Matmul::F32]);
 }
 
+/// The proposals of detectors `a` and `b` on the real scan `name` (None without the data),
+/// both from one preparation, so only their networks differ.
+fn real_proposals(
+    name: &str,
+    a: &UsipDetector,
+    b: &UsipDetector,
+    options: &DetectOptions,
+) -> Option<(Vec<Keypoint>, Vec<Keypoint>)> {
+    let cloud = cloud::read(&kitti(name)?).unwrap();
+    let (prepared, _) = b.prepare(&cloud, options).unwrap();
+    let propose = |d: &UsipDetector| d.propose(&[&prepared]).unwrap().pop().unwrap();
+    Some((propose(a), propose(b)))
+}
+
+/// How many of the keypoints `options` picks from proposals `a` are `near` one it picks from `b`.
+fn picked_alike(
+    a: Vec<Keypoint>,
+    b: Vec<Keypoint>,
+    options: &DetectOptions,
+    near: impl Fn(&[f32; 3], &[f32; 3]) -> bool,
+) -> usize {
+    let (a, b) = (select_keypoints(a, options), select_keypoints(b, options));
+    a.iter()
+        .filter(|k| b.iter().any(|q| near(&k.position, &q.position)))
+        .count()
+}
+
 /// What auto's check promises, on real scans rather than its calibration scene: it keeps the
 /// tiles for the shipped model, every proposal of a raw KITTI scan stays within the tile
 /// tolerance of f32's, and the 128 keypoints picked are the same ones.
@@ -435,24 +462,15 @@ fn the_tiles_auto_keeps_move_no_real_proposal_past_the_tolerance() {
     };
     let mut checked = 0;
     for name in ["000000.bin", "000003.bin"] {
-        let Some(path) = kitti(name) else { return };
-        let cloud = cloud::read(&path).unwrap();
-        let (prepared, _) = auto.prepare(&cloud, &options).unwrap();
-        let tiled = auto.propose(&[&prepared]).unwrap().pop().unwrap();
-        let exact = plain.propose(&[&prepared]).unwrap().pop().unwrap();
+        let Some((tiled, exact)) = real_proposals(name, &auto, &plain, &options) else {
+            return;
+        };
         let shift = ProposalShift::between(&tiled, &exact);
         eprintln!("{name}: {shift:?}");
         assert!(shift.within_tile_tolerance(), "{name}: {shift:?}");
         assert!(shift.moved > 0.0, "the tiles ran: some rounding differs");
-        let (a, b) = (
-            select_keypoints(tiled, &options),
-            select_keypoints(exact, &options),
-        );
         let near = |p: &[f32; 3], q: &[f32; 3]| (0..3).all(|k| (p[k] - q[k]).abs() < 5e-3);
-        let same = a
-            .iter()
-            .filter(|k| b.iter().any(|q| near(&k.position, &q.position)))
-            .count();
+        let same = picked_alike(tiled, exact, &options, near);
         assert!(same >= 126, "{name}: {same} of 128 keypoints kept");
         checked += 1;
     }
@@ -571,25 +589,14 @@ fn int16_keeps_the_shipped_models_real_proposals_within_2_cm() {
     };
     let mut checked = 0;
     for name in ["000000.bin", "000003.bin"] {
-        let Some(path) = kitti(name) else { return };
-        let cloud = cloud::read(&path).unwrap();
-        let (prepared, _) = plain.prepare(&cloud, &options).unwrap();
-        let exact = plain.propose(&[&prepared]).unwrap().pop().unwrap();
-        let quantised = int16.propose(&[&prepared]).unwrap().pop().unwrap();
+        let Some((quantised, exact)) = real_proposals(name, &int16, &plain, &options) else {
+            return;
+        };
         assert_ne!(quantised, exact, "int16 ran");
         let share = share_within(&quantised, &exact, AUTO_DISTANCE);
-        let (a, b) = (
-            select_keypoints(quantised, &options),
-            select_keypoints(exact, &options),
-        );
-        let same = a
-            .iter()
-            .filter(|k| {
-                b.iter().any(|q| {
-                    usip::geometry::dist2(&k.position, &q.position) <= AUTO_DISTANCE.powi(2)
-                })
-            })
-            .count();
+        let near =
+            |p: &[f32; 3], q: &[f32; 3]| usip::geometry::dist2(p, q) <= AUTO_DISTANCE.powi(2);
+        let same = picked_alike(quantised, exact, &options, near);
         eprintln!("{name}: {share:.4} of the proposals within 2 cm, {same} of 128 keypoints");
         assert!(share >= 0.95, "{name}: {share}");
         assert!(same >= 120, "{name}: {same} of 128 keypoints kept");

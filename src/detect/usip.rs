@@ -108,8 +108,7 @@ impl UsipDetector {
     /// Chooses how the CPU path computes its matrix products (see [`Matmul`]), in f32.
     pub fn set_matmul(&mut self, matmul: Matmul) {
         self.matmul = matmul;
-        self.folded.set_int8(None).expect("no ranges always fit");
-        self.folded.set_int16(false);
+        // every layer's form is set anew: tiles or f32, whatever ran before
         self.folded.set_tiles(matmul != Matmul::F32);
         self.tile_shift = None;
         if matmul == Matmul::Auto && self.folded.tiled_layers > 0 {

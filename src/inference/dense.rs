@@ -29,14 +29,24 @@ pub struct Dense {
     pub weight: Vec<f32>,
     pub bias: Vec<f32>,
     pub relu: bool,
-    /// The weight laid out for AMX tiles, when [`Self::set_tiles`] chose them.
-    pub tiles: Option<PackedWeight>,
-    /// The layer's int8 form, when [`Self::set_int8`] chose it: it then runs instead of f32.
-    pub int8: Option<Int8Layer>,
-    /// The layer's 16-bit integer form, when [`Self::set_int16`] chose it: it then runs instead.
-    pub int16: Option<QuantWeight16>,
+    /// How the products run: f32 FMA unless a `set_*` chose another form.
+    pub form: Form,
     /// Where a calibration forward records this layer's inputs.
     pub calibrating: Option<Arc<InputRange>>,
+}
+
+/// The one kernel a layer's products run on, with the weight laid out for it.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub enum Form {
+    /// f32 FMA on the weight itself.
+    #[default]
+    F32,
+    /// AMX tiles ([`Dense::set_tiles`]).
+    Tiles(PackedWeight),
+    /// int8 on a calibrated input range ([`Dense::set_int8`]).
+    Int8(Int8Layer),
+    /// 16-bit integers ([`Dense::set_int16`]).
+    Int16(QuantWeight16),
 }
 
 /// Layers with fewer inputs stay in f32 under int8 and int16: their products are a sliver of
@@ -58,37 +68,51 @@ impl Dense {
             weight,
             bias,
             relu,
-            tiles: None,
-            int8: None,
-            int16: None,
+            form: Form::F32,
             calibrating: None,
         }
     }
 
-    /// Quantises the layer to int8 for inputs in `range` (see [`super::int8`]), or drops its
-    /// int8 form (`None`, or a layer under [`MIN_QUANT_D_IN`] inputs).
+    /// Quantises the layer to int8 for inputs in `range` (see [`super::int8`]), or runs it in
+    /// f32 (`None`, or a layer under [`MIN_QUANT_D_IN`] inputs).
     pub fn set_int8(&mut self, range: Option<(f32, f32)>) {
-        self.int8 = range
-            .filter(|_| self.d_in >= MIN_QUANT_D_IN)
-            .map(|(lo, _)| Int8Layer {
+        self.form = match range.filter(|_| self.d_in >= MIN_QUANT_D_IN) {
+            Some((lo, _)) => Form::Int8(Int8Layer {
                 weight: QuantWeight::new(&self.weight, self.d_in, self.d_out),
                 act: ActQuant::for_lowest(lo),
-            });
+            }),
+            None => Form::F32,
+        };
     }
 
     /// Quantises the layer's weight for 16-bit integer products (see [`super::int16`]), or
-    /// drops that form (`false`, or a layer under [`MIN_QUANT_D_IN`] inputs).
+    /// runs it in f32 (`false`, or a layer under [`MIN_QUANT_D_IN`] inputs).
     pub fn set_int16(&mut self, on: bool) {
-        self.int16 = (on && self.d_in >= MIN_QUANT_D_IN)
-            .then(|| QuantWeight16::new(&self.weight, self.d_in, self.d_out));
+        self.form = if on && self.d_in >= MIN_QUANT_D_IN {
+            Form::Int16(QuantWeight16::new(&self.weight, self.d_in, self.d_out))
+        } else {
+            Form::F32
+        };
     }
 
     /// Packs the weight for AMX tiles (where the CPU has them and the shape suits them), or
-    /// drops the packed copy.
+    /// runs the layer in f32.
     pub fn set_tiles(&mut self, tiles: bool) {
         let tiles =
             tiles && amx::available() && self.d_in >= MIN_TILE_D_IN && self.d_out >= MIN_TILE_D_OUT;
-        self.tiles = tiles.then(|| PackedWeight::new(&self.weight, self.d_in, self.d_out));
+        self.form = if tiles {
+            Form::Tiles(PackedWeight::new(&self.weight, self.d_in, self.d_out))
+        } else {
+            Form::F32
+        };
+    }
+
+    /// The packed weight, where the layer runs on AMX tiles.
+    pub fn tiles(&self) -> Option<&PackedWeight> {
+        match &self.form {
+            Form::Tiles(w) => Some(w),
+            _ => None,
+        }
     }
 
     /// `out[..rows * d_out] = x W`, without bias or activation.
@@ -107,17 +131,11 @@ impl Dense {
         if let Some(range) = &self.calibrating {
             range.record(&x[..rows * self.d_in]);
         }
-        if let Some(w) = &self.int16 {
-            dense_int16(x, rows, w, bias_relu, out);
-            return;
-        }
-        if let Some(q) = &self.int8 {
-            dense_int8(x, rows, &q.weight, &q.act, bias_relu, out);
-            return;
-        }
-        match &self.tiles {
-            Some(w) => amx::product(x, rows, w, out, false, bias_relu),
-            None => {
+        match &self.form {
+            Form::Int16(w) => dense_int16(x, rows, w, bias_relu, out),
+            Form::Int8(q) => dense_int8(x, rows, &q.weight, &q.act, bias_relu, out),
+            Form::Tiles(w) => amx::product(x, rows, w, out, false, bias_relu),
+            Form::F32 => {
                 matmul(x, rows, self.d_in, &self.weight, self.d_out, out, false);
                 if let Some((bias, relu)) = bias_relu {
                     bias_act(out, bias, relu);
@@ -189,7 +207,7 @@ pub fn matmul(
 
 impl amx::ChainLayer for Dense {
     fn weight(&self) -> &PackedWeight {
-        self.tiles.as_ref().expect("a chained layer is tiled")
+        self.tiles().expect("a chained layer is tiled")
     }
 
     fn bias(&self) -> &[f32] {
@@ -246,7 +264,7 @@ impl DenseChain {
         let mut end = start + 1;
         while end < self.layers.len() {
             let (last, next) = (&self.layers[end - 1], &self.layers[end]);
-            if last.tiles.is_none() || next.tiles.is_none() || !amx::chains_after(last.d_out) {
+            if last.tiles().is_none() || next.tiles().is_none() || !amx::chains_after(last.d_out) {
                 break;
             }
             end += 1;

@@ -3,7 +3,7 @@ use burn::tensor::Tensor;
 
 use std::sync::Arc;
 
-use super::dense::{Dense, DenseChain};
+use super::dense::{Dense, DenseChain, Form};
 use super::int8::InputRange;
 use crate::model::{Fpn, FpnConfig, Mlp};
 
@@ -114,12 +114,8 @@ impl FoldedFpn {
 
     /// Runs every layer it can on AMX tiles, or every layer in f32 (see [`Dense::set_tiles`]).
     pub fn set_tiles(&mut self, tiles: bool) {
-        let mut tiled = 0;
-        for layer in self.layers_mut() {
-            layer.set_tiles(tiles);
-            tiled += usize::from(layer.tiles.is_some());
-        }
-        self.tiled_layers = tiled;
+        self.layers_mut().for_each(|layer| layer.set_tiles(tiles));
+        self.recount();
     }
 
     /// Each layer's input range over the forwards `run` makes on this network (in f32), in
@@ -130,7 +126,6 @@ impl FoldedFpn {
         let ranges: Vec<Arc<InputRange>> = probe
             .layers_mut()
             .map(|layer| {
-                (layer.int8, layer.int16) = (None, None);
                 let r = Arc::new(InputRange::default());
                 layer.calibrating = Some(r.clone());
                 r
@@ -150,17 +145,11 @@ impl FoldedFpn {
                 r.len()
             ));
         }
-        self.set_tiles(false);
         let mut ranges = ranges.map(|r| r.iter());
-        let mut quantised = 0;
         for layer in self.layers_mut() {
-            let range = ranges.as_mut().and_then(|r| r.next().copied().flatten());
-            layer.int16 = None;
-            layer.set_int8(range);
-            quantised += usize::from(layer.int8.is_some());
+            layer.set_int8(ranges.as_mut().and_then(|r| r.next().copied().flatten()));
         }
-        self.int8_layers = quantised;
-        self.int16_layers = 0;
+        self.recount();
         Ok(())
     }
 
@@ -168,15 +157,22 @@ impl FoldedFpn {
     /// the rest in f32 without tiles (`true`), or goes back to f32 throughout (`false`). Needs
     /// no calibration: each row is quantised on its own step as it comes.
     pub fn set_int16(&mut self, on: bool) {
-        self.set_tiles(false);
-        let mut quantised = 0;
+        self.layers_mut().for_each(|layer| layer.set_int16(on));
+        self.recount();
+    }
+
+    /// The layer counts of each form, after a `set_*` changed the forms.
+    fn recount(&mut self) {
+        let mut counts = [0usize; 3];
         for layer in self.layers_mut() {
-            layer.int8 = None;
-            layer.set_int16(on);
-            quantised += usize::from(layer.int16.is_some());
+            match layer.form {
+                Form::Tiles(_) => counts[0] += 1,
+                Form::Int8(_) => counts[1] += 1,
+                Form::Int16(_) => counts[2] += 1,
+                Form::F32 => {}
+            }
         }
-        self.int8_layers = 0;
-        self.int16_layers = quantised;
+        [self.tiled_layers, self.int8_layers, self.int16_layers] = counts;
     }
 }
 

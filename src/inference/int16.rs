@@ -207,9 +207,7 @@ impl Sink<'_> {
     /// Writes the sums `lanes` of rows `r0..` at columns `col..` (up to 16, as the layer has).
     #[inline(always)]
     fn put(&mut self, lanes: &[[i32; PANEL]], d_out: usize, r0: usize, col: usize) {
-        if col >= d_out {
-            return;
-        }
+        debug_assert!(col < d_out, "a panel inside the layer");
         let width = (d_out - col).min(PANEL);
         for (i, l) in lanes.iter().enumerate() {
             let at = (r0 + i) * d_out + col;
@@ -301,26 +299,32 @@ pub fn kernel_name() -> &'static str {
 pub fn product_portable(a: &[i16], rows: usize, w: &QuantWeight16, out: &mut [i32]) {
     let rl = w.row_len();
     for r in 0..rows {
-        let row = &a[r * rl..(r + 1) * rl];
         for c in 0..w.d_out {
-            let mut acc = 0i32;
-            for (k, &v) in row.iter().enumerate().take(w.d_in) {
-                acc += v as i32 * w.at(k, c) as i32;
-            }
-            out[r * w.d_out + c] = acc;
+            out[r * w.d_out + c] = dot(&a[r * rl..(r + 1) * rl], w, c);
         }
     }
 }
 
-/// [`product_portable`] into `sink`, a row at a time.
+/// Row `row` of activations times column `c` of the weight, in `i32`.
+fn dot(row: &[i16], w: &QuantWeight16, c: usize) -> i32 {
+    row.iter()
+        .take(w.d_in)
+        .enumerate()
+        .map(|(k, &v)| v as i32 * w.at(k, c) as i32)
+        .sum()
+}
+
+/// [`product_portable`] into `sink`, a panel of a row at a time.
 fn product_portable_into(a: &[i16], rows: usize, w: &QuantWeight16, sink: &mut Sink) {
-    let mut sums = vec![0i32; w.d_out];
-    let mut lanes = [[0i32; PANEL]];
+    let rl = w.row_len();
     for r in 0..rows {
-        product_portable(&a[r * w.row_len()..], 1, w, &mut sums);
-        for (p, chunk) in sums.chunks(PANEL).enumerate() {
-            lanes[0][..chunk.len()].copy_from_slice(chunk);
-            sink.put(&lanes, w.d_out, r, p * PANEL);
+        let row = &a[r * rl..(r + 1) * rl];
+        for col in (0..w.d_out).step_by(PANEL) {
+            let mut lanes = [[0i32; PANEL]];
+            for (c, l) in (col..w.d_out.min(col + PANEL)).zip(&mut lanes[0]) {
+                *l = dot(row, w, c);
+            }
+            sink.put(&lanes, w.d_out, r, col);
         }
     }
 }
@@ -435,9 +439,6 @@ unsafe fn vnni_block<const R: usize, const P: usize>(
             bias_relu,
         } = sink
         {
-            if col >= w.d_out {
-                continue;
-            }
             // Dequantised in registers, the lanes past the layer's columns masked off: the
             // scalar epilogue took longer than the product on layers 32 inputs deep.
             let width = (w.d_out - col).min(PANEL);

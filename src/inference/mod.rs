@@ -10,7 +10,7 @@ pub mod int8;
 mod rows;
 
 pub use amx::available as tiles_available;
-pub use dense::{Dense, DenseChain, Matmul, max_over_groups};
+pub use dense::{Dense, DenseChain, Form, Matmul, max_over_groups};
 pub use folded::FoldedFpn;
 pub(crate) use folded::fold_layer;
 #[cfg(test)]
