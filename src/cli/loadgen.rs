@@ -13,7 +13,7 @@ use serde::Serialize;
 use usip::detect::Detector;
 
 use super::outcome::percentile;
-use super::proc_stats::{cpu_seconds, rss_mib};
+use super::proc_stats::{cpu_seconds, rss_mib, threads_cpu_seconds};
 use super::wire::{GrpcClient, Wire, WireArgs};
 
 /// What drives the load.
@@ -94,6 +94,9 @@ pub struct RunStats {
     pub client_cpu_ms: Option<f64>,
     /// The server's CPU milliseconds per request over the run, with `--server-pid`.
     pub server_cpu_ms: Option<f64>,
+    /// Of `server_cpu_ms`, what the threads outside the compute pools spent: the transport,
+    /// the decoding and the queue, the detection excluded.
+    pub server_io_cpu_ms: Option<f64>,
 }
 
 /// Hands out request indices and collects latencies; shared by the workers of one run.
@@ -163,6 +166,7 @@ impl Recorder {
             p99_ms: q(0.99),
             client_cpu_ms: None,
             server_cpu_ms: None,
+            server_io_cpu_ms: None,
         }
     }
 }
@@ -238,14 +242,22 @@ async fn run_mode(
     server_pid: Option<u32>,
 ) -> RunStats {
     let own = std::process::id();
-    let cpu_before = (cpu_seconds(own), server_pid.and_then(cpu_seconds));
+    let server = |pid: Option<u32>| {
+        let pid = pid?;
+        let compute = threads_cpu_seconds(pid, usip::serve::engine::COMPUTE_THREAD_PREFIX)?;
+        Some((cpu_seconds(pid)?, compute))
+    };
+    let before = (cpu_seconds(own), server(server_pid));
     let mut s = run_requests(target, mode, concurrency, total).await;
     let per_request = |before: Option<f64>, after: Option<f64>| {
         Some(1e3 * (after? - before?) / s.requests.max(1) as f64)
     };
-    s.client_cpu_ms = per_request(cpu_before.0, cpu_seconds(own));
+    s.client_cpu_ms = per_request(before.0, cpu_seconds(own));
     if mode != Mode::InProcess {
-        s.server_cpu_ms = per_request(cpu_before.1, server_pid.and_then(cpu_seconds));
+        let after = server(server_pid);
+        let (b, a) = (before.1, after);
+        s.server_cpu_ms = per_request(b.map(|b| b.0), a.map(|a| a.0));
+        s.server_io_cpu_ms = per_request(b.map(|b| b.0 - b.1), a.map(|a| a.0 - a.1));
     }
     s
 }
@@ -313,6 +325,7 @@ pub struct Summary {
     /// The server's CPU per request less in-process detection's (the baseline's own CPU per
     /// request), each round against its own baseline.
     pub server_cpu_over_in_process_ms: Option<f64>,
+    pub server_io_cpu_ms: Option<f64>,
 }
 
 fn ms_or_dash(v: Option<f64>) -> String {
@@ -382,6 +395,7 @@ fn summarize(runs: &[RunStats]) -> Vec<Summary> {
                     .iter()
                     .map(|(x, b)| Some(x.server_cpu_ms? - b.client_cpu_ms?)),
             ),
+            server_io_cpu_ms: median_of(same.iter().map(|x| x.server_io_cpu_ms)),
         });
     }
     out
@@ -448,7 +462,7 @@ pub fn run(args: LoadgenArgs) -> anyhow::Result<()> {
             args.requests
         );
         println!(
-            "{:<12} {:>5} {:>8} {:>7} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9}",
+            "{:<12} {:>5} {:>8} {:>7} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9}",
             "mode",
             "conc",
             "requests",
@@ -460,7 +474,8 @@ pub fn run(args: LoadgenArgs) -> anyhow::Result<()> {
             "vs local",
             "p50 +ms",
             "cli cpu",
-            "srv cpu"
+            "srv cpu",
+            "srv io"
         );
         let mut runs = Vec::new();
         for &c in &args.concurrency {
@@ -480,7 +495,7 @@ pub fn run(args: LoadgenArgs) -> anyhow::Result<()> {
                         _ => ("-".into(), "-".into()),
                     };
                     println!(
-                        "{:<12} {:>5} {:>8} {:>7} {:>9.2} {:>9.2} {:>9.2} {:>9.2} {:>9} {:>9} {:>9} {:>9}",
+                        "{:<12} {:>5} {:>8} {:>7} {:>9.2} {:>9.2} {:>9.2} {:>9.2} {:>9} {:>9} {:>9} {:>9} {:>9}",
                         format!("{mode:?}"),
                         c,
                         s.requests,
@@ -492,7 +507,8 @@ pub fn run(args: LoadgenArgs) -> anyhow::Result<()> {
                         ratio,
                         delta,
                         ms_or_dash(s.client_cpu_ms),
-                        ms_or_dash(s.server_cpu_ms)
+                        ms_or_dash(s.server_cpu_ms),
+                        ms_or_dash(s.server_io_cpu_ms)
                     );
                     if let Some(e) = &s.first_error {
                         println!("    first error: {e}");
@@ -511,7 +527,7 @@ pub fn run(args: LoadgenArgs) -> anyhow::Result<()> {
                 args.rounds
             );
             println!(
-                "{:<12} {:>5} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9}",
+                "{:<12} {:>5} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9}",
                 "mode",
                 "conc",
                 "req/s",
@@ -520,11 +536,12 @@ pub fn run(args: LoadgenArgs) -> anyhow::Result<()> {
                 "p50 +ms",
                 "cli cpu",
                 "srv cpu",
-                "srv +cpu"
+                "srv +cpu",
+                "srv io"
             );
             for s in &summary {
                 println!(
-                    "{:<12} {:>5} {:>9.2} {:>9.2} {:>9} {:>9} {:>9} {:>9} {:>9}",
+                    "{:<12} {:>5} {:>9.2} {:>9.2} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9}",
                     format!("{:?}", s.mode),
                     s.concurrency,
                     s.throughput,
@@ -536,11 +553,13 @@ pub fn run(args: LoadgenArgs) -> anyhow::Result<()> {
                     ms_or_dash(s.server_cpu_ms),
                     s.server_cpu_over_in_process_ms
                         .map_or("-".into(), |d| format!("{d:+.2}")),
+                    ms_or_dash(s.server_io_cpu_ms),
                 );
             }
             println!(
                 "cpu: milliseconds of CPU per request (user + system, all threads, from /proc at \
-                 10 ms resolution); srv +cpu: the server's less in-process detection's"
+                 10 ms resolution); srv +cpu: the server's less in-process detection's; srv io: \
+                 the server's outside its compute pools (transport, decoding, queue)"
             );
         }
         sampling.store(false, Ordering::Relaxed);
@@ -602,6 +621,7 @@ mod tests {
             p99_ms: p50_ms,
             client_cpu_ms: None,
             server_cpu_ms: None,
+            server_io_cpu_ms: None,
         }
     }
 
@@ -610,6 +630,8 @@ mod tests {
         let cpu = |mut r: RunStats, client: f64, server: Option<f64>| {
             r.client_cpu_ms = Some(client);
             r.server_cpu_ms = server;
+            // a tenth of the server's outside its compute pools: 1.0, 2.1, 0.95, median 1.0
+            r.server_io_cpu_ms = server.map(|s| s / 10.0);
             r
         };
         // in-process detection costs 9, 18 (a slow round) and 9 ms of CPU a request; the
@@ -627,12 +649,14 @@ mod tests {
         assert_eq!(http.server_cpu_over_in_process_ms, Some(1.0));
         assert_eq!(http.server_cpu_ms, Some(10.0));
         assert_eq!(http.client_cpu_ms, Some(2.0));
+        assert_eq!(http.server_io_cpu_ms, Some(1.0));
         let local = s.iter().find(|s| s.mode == Mode::InProcess).unwrap();
         assert_eq!(
             (local.server_cpu_ms, local.client_cpu_ms),
             (None, Some(9.0))
         );
         assert_eq!(local.server_cpu_over_in_process_ms, None);
+        assert_eq!(local.server_io_cpu_ms, None);
     }
 
     #[test]

@@ -32,6 +32,31 @@ pub fn cpu_seconds(pid: u32) -> Option<f64> {
     (hz > 0).then(|| (user + system) as f64 / hz as f64)
 }
 
+/// CPU seconds (user + system) the live threads of a process whose names start with `prefix`
+/// have used, from /proc/PID/task/*/stat (a thread's name is cut to 15 bytes there).
+pub fn threads_cpu_seconds(pid: u32, prefix: &str) -> Option<f64> {
+    let mut ticks = 0;
+    for task in std::fs::read_dir(format!("/proc/{pid}/task"))
+        .ok()?
+        .flatten()
+    {
+        let stat = std::fs::read_to_string(task.path().join("stat"));
+        // A thread that exited since the listing is simply not counted.
+        let Ok(stat) = stat else { continue };
+        let name = stat
+            .find('(')
+            .zip(stat.rfind(')'))
+            .map(|(a, b)| &stat[a + 1..b]);
+        if name.is_some_and(|n| n.starts_with(prefix)) {
+            let (user, system) = stat_cpu_ticks(&stat)?;
+            ticks += user + system;
+        }
+    }
+    // SAFETY: sysconf reads a constant of the running system; no memory is passed.
+    let hz = unsafe { libc::sysconf(libc::_SC_CLK_TCK) };
+    (hz > 0).then(|| ticks as f64 / hz as f64)
+}
+
 /// utime and stime (fields 14 and 15) of a /proc/PID/stat line. The command name (field 2) is
 /// in parentheses and may itself hold spaces and parentheses, so fields count from the last ')'.
 fn stat_cpu_ticks(stat: &str) -> Option<(u64, u64)> {
@@ -159,6 +184,33 @@ mod tests {
         let used = cpu_seconds(pid).unwrap() - before;
         // 300 ms of spinning on this thread, read at 10 ms resolution; other test threads add
         assert!(used >= 0.2, "{used} s of CPU after 300 ms spinning");
+    }
+
+    #[test]
+    fn a_named_thread_cpu_time_counts_under_its_prefix_only() {
+        let pid = std::process::id();
+        let (ready, go) = std::sync::mpsc::channel();
+        let spinner = std::thread::Builder::new()
+            .name("usip-spin-test-thread".into())
+            .spawn(move || {
+                let spin = Instant::now();
+                let mut x = 1u64;
+                while spin.elapsed() < Duration::from_millis(300) {
+                    x = std::hint::black_box(x.wrapping_mul(6364136223846793005).wrapping_add(1));
+                }
+                // Still alive while the test reads it.
+                ready.send(()).unwrap();
+                std::thread::sleep(Duration::from_millis(200));
+            })
+            .unwrap();
+        go.recv().unwrap();
+        let named = threads_cpu_seconds(pid, "usip-spin-test").unwrap();
+        let other = threads_cpu_seconds(pid, "usip-no-such-thread").unwrap();
+        spinner.join().unwrap();
+        // 300 ms of spinning at 10 ms resolution, under a name cut to 15 bytes
+        assert!(named >= 0.2, "{named} s");
+        assert_eq!(other, 0.0);
+        assert_eq!(threads_cpu_seconds(u32::MAX, "usip"), None);
     }
 
     #[test]

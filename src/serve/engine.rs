@@ -59,6 +59,9 @@ struct PassDone {
     pool: Arc<rayon::ThreadPool>,
 }
 
+/// How the compute pools' threads are named (`usip loadgen` tells their CPU from the rest).
+pub const COMPUTE_THREAD_PREFIX: &str = "usip-compute-";
+
 /// Weight of the newest pass in the running mean of seconds a cloud.
 const COMPUTE_EMA_WEIGHT: f64 = 0.2;
 
@@ -116,7 +119,7 @@ impl Engine {
                 let cpus = cpus.clone();
                 rayon::ThreadPoolBuilder::new()
                     .num_threads(threads)
-                    .thread_name(move |i| format!("usip-compute-{slot}-{i}"))
+                    .thread_name(move |i| format!("{COMPUTE_THREAD_PREFIX}{slot}-{i}"))
                     .start_handler(move |i| {
                         lower_priority(nice);
                         if pin {

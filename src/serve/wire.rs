@@ -186,7 +186,9 @@ pub fn decode_pointcloud2(
     checked(cloud, max_points, field)
 }
 
-/// Decodes packed records into a cloud; sizes are checked before any allocation, coordinates after.
+/// Decodes packed records into a cloud; sizes are checked before any allocation. Coordinates
+/// are not: every decoded cloud goes through `Limits::check`, which refuses NaN and infinite
+/// ones naming `field` (a check here as well was a second pass over the cloud a request).
 /// A PCD or PLY file sent as records is refused, naming the format to send it as.
 pub fn decode_cloud(
     bytes: &[u8],
@@ -197,28 +199,14 @@ pub fn decode_cloud(
     if let Some(found) = FileFormat::sniff(bytes) {
         return Err(found.sent_as_records(field));
     }
-    let n = layout.check_len(bytes.len(), max_points, field)?;
-    let cloud = match layout {
+    layout.check_len(bytes.len(), max_points, field)?;
+    Ok(match layout {
         Layout::Xyzi => kitti_bin::from_bytes(bytes).map_err(|source| ServeError::Cloud {
             field: field.to_string(),
             source,
         })?,
-        Layout::Xyz => {
-            let mut points = Vec::with_capacity(n);
-            for rec in bytes.chunks_exact(12) {
-                let f = |i: usize| {
-                    f32::from_le_bytes([rec[4 * i], rec[4 * i + 1], rec[4 * i + 2], rec[4 * i + 3]])
-                };
-                points.push([f(0), f(1), f(2)]);
-            }
-            PointCloud::new(points)
-        }
-    };
-    cloud.check_finite().map_err(|source| ServeError::Cloud {
-        field: field.to_string(),
-        source,
-    })?;
-    Ok(cloud)
+        Layout::Xyz => PointCloud::new(kitti_bin::split_records::<12, 0>(bytes).0),
+    })
 }
 
 /// Encodes a cloud as packed records; XYZI writes intensity 0 where the cloud has none.
@@ -288,10 +276,21 @@ mod tests {
     }
 
     #[test]
-    fn refuses_non_finite_and_unknown_layouts() {
+    fn non_finite_records_are_refused_by_the_limits_and_layouts_by_name() {
         let mut bytes = encode_cloud(&PointCloud::new(vec![[0.0; 3]; 3]), Layout::Xyz);
         bytes[12 + 4..12 + 8].copy_from_slice(&f32::INFINITY.to_le_bytes());
-        let e = decode_cloud(&bytes, Layout::Xyz, 10, "cloud.data").unwrap_err();
+        // decoded as sent; the limits, which every decoded cloud passes, refuse it
+        let decoded = decode_cloud(&bytes, Layout::Xyz, 10, "cloud.data").unwrap();
+        assert_eq!(decoded.points[1], [0.0, f32::INFINITY, 0.0]);
+        let cloud = super::super::proto::Cloud {
+            layout: super::super::proto::Layout::Xyz as i32,
+            data: bytes.into(),
+            ..Default::default()
+        };
+        let model = super::super::model_info::ModelInfo::for_tests(1, 16);
+        let limits = super::super::limits::Limits::default();
+        let e =
+            super::super::request::job_from_proto(&limits, &model, Some(cloud), None).unwrap_err();
         assert_eq!(
             e.to_string(),
             "cloud.data: point 1 has a non-finite coordinate (NaN or Inf)"
