@@ -665,12 +665,12 @@ pub async fn serve(
     }
     builder
         .tcp_nodelay(true)
-        // A scan in one HTTP/2 frame instead of 128 of 16 KiB: the server's own CPU a 2 MB
+        // A scan in one HTTP/2 frame instead of 128 of 16 KiB: the I/O threads' CPU a 2 MB
         // request fell from 2.1 to 1.5 ms (docs/performance.md). A frame may not exceed the
         // stream's window, so both windows grow with it.
         .max_frame_size(MAX_FRAME_BYTES)
         .initial_stream_window_size(2 * MAX_FRAME_BYTES)
-        .initial_connection_window_size(8 * MAX_FRAME_BYTES)
+        .initial_connection_window_size(2 * MAX_FRAME_BYTES)
         .max_concurrent_streams(state.limits.max_concurrent_streams)
         .http2_keepalive_interval(Some(Duration::from_secs(30)))
         .http2_keepalive_timeout(Some(Duration::from_secs(10)))
