@@ -19,15 +19,28 @@ pub fn from_bytes(bytes: &[u8]) -> Result<PointCloud, CloudError> {
 }
 
 /// Packed little-endian float32 records of `R` bytes: the first three floats of each as a
-/// point, the `E` floats after them apart. One pass over the bytes, each output written once:
-/// a scan arrives cold from the socket, and a pass a field read its 2 MB from memory again.
+/// point, the `E` floats after them apart.
 pub fn split_records<const R: usize, const E: usize>(
     bytes: &[u8],
 ) -> (Vec<[f32; 3]>, Vec<[f32; E]>) {
+    let (mut points, mut extra) = (Vec::new(), Vec::new());
+    extend_records::<R, E>(bytes, &mut points, &mut extra);
+    (points, extra)
+}
+
+/// [`split_records`] appended to `points` and `extra`; a partial record at the end is ignored.
+/// One pass over the bytes, each output written once: a scan arrives cold from the socket, and
+/// a pass a field read its 2 MB from memory again.
+pub fn extend_records<const R: usize, const E: usize>(
+    bytes: &[u8],
+    points: &mut Vec<[f32; 3]>,
+    extra: &mut Vec<[f32; E]>,
+) {
     debug_assert_eq!(R, 4 * (3 + E));
+    debug_assert_eq!(points.len(), extra.len());
     let n = bytes.len() / R;
-    let mut points = Vec::with_capacity(n);
-    let mut extra = Vec::with_capacity(n);
+    points.reserve(n);
+    extra.reserve(n);
     let float = |r: &[u8], i: usize| f32::from_le_bytes(r[4 * i..4 * i + 4].try_into().unwrap());
     for ((r, p), e) in bytes
         .chunks_exact(R)
@@ -37,12 +50,12 @@ pub fn split_records<const R: usize, const E: usize>(
         p.write([float(r, 0), float(r, 1), float(r, 2)]);
         e.write(std::array::from_fn(|i| float(r, 3 + i)));
     }
-    // SAFETY: the loop wrote all `n` slots of both (`chunks_exact` yields exactly `n` records).
+    // SAFETY: the loop wrote the `n` slots past each length (`chunks_exact` yields exactly `n`
+    // records, and both have room for `n` more).
     unsafe {
-        points.set_len(n);
-        extra.set_len(n);
+        points.set_len(points.len() + n);
+        extra.set_len(extra.len() + n);
     }
-    (points, extra)
 }
 
 /// Writes reflectance 0 where the cloud has no intensity.

@@ -113,6 +113,39 @@ async fn read_body(
     body: Body,
     limits: &super::limits::Limits,
 ) -> Result<Vec<u8>, ServeError> {
+    let mut out = Vec::with_capacity(declared_length(headers).unwrap_or(0));
+    read_chunks(headers, body, limits, |chunk| out.extend_from_slice(chunk)).await?;
+    Ok(out)
+}
+
+/// Packed records of `layout`, parsed chunk by chunk as [`read_body`] would read them
+/// (the same limits), into the cloud `decode_cloud` gives the whole body.
+async fn read_records(
+    headers: &HeaderMap,
+    body: Body,
+    limits: &super::limits::Limits,
+    layout: super::wire::Layout,
+) -> Result<crate::cloud::PointCloud, ServeError> {
+    let declared = declared_length(headers).filter(|&n| n <= limits.max_body_bytes);
+    let mut reader = super::records::RecordReader::new(layout, limits.max_points, declared);
+    read_chunks(headers, body, limits, |chunk| reader.push(chunk)).await?;
+    reader.finish("body")
+}
+
+fn declared_length(headers: &HeaderMap) -> Option<usize> {
+    headers
+        .get(header::CONTENT_LENGTH)
+        .and_then(|v| v.to_str().ok())
+        .and_then(|s| s.parse::<usize>().ok())
+}
+
+/// The body's chunks to `each`, within `--max-body-bytes` and `--body-timeout-ms`.
+async fn read_chunks(
+    headers: &HeaderMap,
+    body: Body,
+    limits: &super::limits::Limits,
+    mut each: impl FnMut(&[u8]),
+) -> Result<(), ServeError> {
     let (limit, timeout_ms) = (limits.max_body_bytes, limits.body_timeout_ms);
     let declared = headers
         .get(header::CONTENT_LENGTH)
@@ -121,7 +154,7 @@ async fn read_body(
     if declared.is_some_and(|n| n > limit as u64) {
         return Err(ServeError::BodyTooLarge { max: limit });
     }
-    let mut out = Vec::with_capacity(declared.map_or(0, |n| n as usize));
+    let mut read = 0;
     let mut stream = body.into_data_stream();
     while let Some(chunk) = stream.next().await {
         let chunk = chunk.map_err(|e| {
@@ -135,12 +168,13 @@ async fn read_body(
                 }
             }
         })?;
-        if out.len() + chunk.len() > limit {
+        read += chunk.len();
+        if read > limit {
             return Err(ServeError::BodyTooLarge { max: limit });
         }
-        out.extend_from_slice(&chunk);
+        each(&chunk);
     }
-    Ok(out)
+    Ok(())
 }
 
 async fn detect(State(state): State<Arc<AppState>>, request: Request) -> Response {
@@ -172,37 +206,24 @@ async fn detect_one(
             let params = BinaryParams::from_query(parts.uri.query().unwrap_or(""))?;
             let served = served_as(params.model.as_deref(), "query.model")?;
             detector = params.detector.unwrap_or_default();
+            let layout = params.layout()?;
             // Refuse an oversized cloud from its declared length, before reading a byte of it.
-            let declared = parts
-                .headers
-                .get(header::CONTENT_LENGTH)
-                .and_then(|v| v.to_str().ok())
-                .and_then(|s| s.parse::<usize>().ok())
-                .filter(|len| *len <= limits.max_body_bytes);
-            let early = match declared {
-                Some(len) => match params.layout()?.check_len(len, limits.max_points, "body") {
-                    Err(
-                        e @ ServeError::Cloud {
-                            source: crate::cloud::CloudError::TooManyPoints { .. },
-                            ..
-                        },
-                    ) => return Err(e),
-                    other => other.err(),
+            let declared = declared_length(&parts.headers).filter(|&n| n <= limits.max_body_bytes);
+            if let Some(Err(
+                e @ ServeError::Cloud {
+                    source: crate::cloud::CloudError::TooManyPoints { .. },
+                    ..
                 },
-                None => None,
-            };
-            let bytes = read_body(&parts.headers, body, limits).await?;
-            // A length that is no whole number of records is often a file: name its format if
-            // the bytes (within the body limit, so cheap to read) open with its header.
-            if let Some(e) = early {
-                return Err(match super::wire::FileFormat::sniff(&bytes) {
-                    Some(found) => found.sent_as_records("body"),
-                    None => e,
-                });
+            )) = declared.map(|len| layout.check_len(len, limits.max_points, "body"))
+            {
+                return Err(e);
             }
+            // A length that is no whole number of records is often a file: the reader names
+            // its format if the bytes open with its header.
+            let cloud = read_records(&parts.headers, body, limits, layout).await?;
             (
                 None,
-                request::job_from_binary(limits, &served.info, &params, &bytes)?,
+                request::job_from_binary(limits, &served.info, &params, cloud)?,
                 served,
             )
         }

@@ -25,6 +25,7 @@ pub mod multipart;
 pub mod odometry;
 pub mod pace;
 pub mod proto;
+pub mod records;
 pub mod register;
 pub mod request;
 pub mod server;

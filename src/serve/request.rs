@@ -316,15 +316,14 @@ impl BinaryParams {
     }
 }
 
-/// Checks an octet-stream request: its body bytes under the query's layout and options.
+/// Checks an octet-stream request: its body's cloud (decoded under the query's layout, as it
+/// arrived) and the query's options.
 pub fn job_from_binary(
     limits: &Limits,
     model: &ModelInfo,
     params: &BinaryParams,
-    body: &[u8],
+    cloud: PointCloud,
 ) -> Result<Job, ServeError> {
-    let layout = params.layout()?;
-    let cloud = wire::decode_cloud(body, layout, limits.max_points, "body")?;
     checked_job(limits, model, cloud, params.options(), "body")
 }
 
