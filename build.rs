@@ -18,5 +18,17 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         // Cloud bytes become slices of the received buffer instead of copies.
         .bytes(".usip.v1.Cloud.data")
         .compile_fds(fds)?;
+    // Our codec in tonic-prost's place (src/serve/codec.rs says why); tonic-prost-build 0.14.9
+    // has no public option for it.
+    let generated = out_dir.join("usip.v1.rs");
+    let code = std::fs::read_to_string(&generated)?;
+    let ours = code.replace(
+        "tonic_prost::ProstCodec::default()",
+        "crate::serve::codec::ScanCodec::default()",
+    );
+    if ours == code {
+        return Err("the generated code no longer names tonic_prost::ProstCodec::default()".into());
+    }
+    std::fs::write(&generated, ours)?;
     Ok(())
 }

@@ -6,6 +6,7 @@
 pub mod admission;
 pub mod auth;
 pub mod classical;
+pub mod codec;
 pub mod config;
 pub mod deadline;
 pub mod drain;
