@@ -1,6 +1,8 @@
-//! The services' protobuf codec: prost's, with a receive buffer a scan fits twice over.
-//! tonic reserves a message's whole length again once its header is read, so a 2 MB scan that
-//! arrived in one frame was copied a second time into a buffer of twice its size.
+//! The services' protobuf codec: prost's, with buffers a scan fits in from the start.
+//! - Receiving: tonic reserves a message's whole length again once its header is read, so a
+//!   2 MB scan that arrived in one frame was copied a second time into a buffer of twice its size.
+//! - Sending: growing from tonic's 8 KiB copied a client's scan a second time (12% of the load
+//!   generator's samples).
 
 use std::marker::PhantomData;
 
@@ -10,6 +12,9 @@ use tonic_prost::{ProstCodec, ProstDecoder, ProstEncoder};
 /// Room a call's receive buffer starts with: two 4 MiB frames (grpc::MAX_FRAME_BYTES), so a
 /// message that came in one frame never moves. Pages are only taken as bytes arrive.
 const RECEIVE_BUFFER_BYTES: usize = 8 << 20;
+
+/// Room a call's send buffer starts with: a 4 MiB frame's worth, so a scan encodes in place.
+const SEND_BUFFER_BYTES: usize = 4 << 20;
 
 /// tonic's default yield threshold: the encoder hands on its buffer past 32 KiB.
 const YIELD_THRESHOLD_BYTES: usize = 32 << 10;
@@ -36,7 +41,10 @@ where
     type Decoder = ProstDecoder<U>;
 
     fn encoder(&mut self) -> Self::Encoder {
-        ProstCodec::<T, U>::raw_encoder(BufferSettings::default())
+        ProstCodec::<T, U>::raw_encoder(BufferSettings::new(
+            SEND_BUFFER_BYTES,
+            YIELD_THRESHOLD_BYTES,
+        ))
     }
 
     fn decoder(&mut self) -> Self::Decoder {
