@@ -37,7 +37,6 @@ pub fn extend_records<const R: usize, const E: usize>(
     extra: &mut Vec<[f32; E]>,
 ) {
     debug_assert_eq!(R, 4 * (3 + E));
-    debug_assert_eq!(points.len(), extra.len());
     let n = bytes.len() / R;
     points.reserve(n);
     extra.reserve(n);

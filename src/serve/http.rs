@@ -147,11 +147,7 @@ async fn read_chunks(
     mut each: impl FnMut(&[u8]),
 ) -> Result<(), ServeError> {
     let (limit, timeout_ms) = (limits.max_body_bytes, limits.body_timeout_ms);
-    let declared = headers
-        .get(header::CONTENT_LENGTH)
-        .and_then(|v| v.to_str().ok())
-        .and_then(|s| s.parse::<u64>().ok());
-    if declared.is_some_and(|n| n > limit as u64) {
+    if declared_length(headers).is_some_and(|n| n > limit) {
         return Err(ServeError::BodyTooLarge { max: limit });
     }
     let mut read = 0;
