@@ -254,10 +254,10 @@ async fn run_mode(
     };
     s.client_cpu_ms = per_request(before.0, cpu_seconds(own));
     if mode != Mode::InProcess {
-        let after = server(server_pid);
-        let (b, a) = (before.1, after);
+        let (b, a) = (before.1, server(server_pid));
+        let io = |(total, compute): (f64, f64)| total - compute;
         s.server_cpu_ms = per_request(b.map(|b| b.0), a.map(|a| a.0));
-        s.server_io_cpu_ms = per_request(b.map(|b| b.0 - b.1), a.map(|a| a.0 - a.1));
+        s.server_io_cpu_ms = per_request(b.map(io), a.map(io));
     }
     s
 }

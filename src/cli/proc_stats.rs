@@ -27,9 +27,7 @@ pub fn rss_mib(pid: u32) -> Option<(f64, f64)> {
 pub fn cpu_seconds(pid: u32) -> Option<f64> {
     let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
     let (user, system) = stat_cpu_ticks(&stat)?;
-    // SAFETY: sysconf reads a constant of the running system; no memory is passed.
-    let hz = unsafe { libc::sysconf(libc::_SC_CLK_TCK) };
-    (hz > 0).then(|| (user + system) as f64 / hz as f64)
+    ticks_to_seconds(user + system)
 }
 
 /// CPU seconds (user + system) the live threads of a process whose names start with `prefix`
@@ -52,6 +50,11 @@ pub fn threads_cpu_seconds(pid: u32, prefix: &str) -> Option<f64> {
             ticks += user + system;
         }
     }
+    ticks_to_seconds(ticks)
+}
+
+/// Clock ticks of /proc's stat files in seconds.
+fn ticks_to_seconds(ticks: u64) -> Option<f64> {
     // SAFETY: sysconf reads a constant of the running system; no memory is passed.
     let hz = unsafe { libc::sysconf(libc::_SC_CLK_TCK) };
     (hz > 0).then(|| ticks as f64 / hz as f64)

@@ -9,12 +9,12 @@ use std::marker::PhantomData;
 use tonic::codec::{BufferSettings, Codec};
 use tonic_prost::{ProstCodec, ProstDecoder, ProstEncoder};
 
-/// Room a call's receive buffer starts with: two 4 MiB frames (grpc::MAX_FRAME_BYTES), so a
-/// message that came in one frame never moves. Pages are only taken as bytes arrive.
-const RECEIVE_BUFFER_BYTES: usize = 8 << 20;
+/// Room a call's receive buffer starts with: two of the server's largest frames, so a message
+/// that came in one frame never moves. Pages are only taken as bytes arrive.
+const RECEIVE_BUFFER_BYTES: usize = 2 * super::grpc::MAX_FRAME_BYTES as usize;
 
-/// Room a call's send buffer starts with: a 4 MiB frame's worth, so a scan encodes in place.
-const SEND_BUFFER_BYTES: usize = 4 << 20;
+/// Room a call's send buffer starts with: one frame's worth, so a scan encodes in place.
+const SEND_BUFFER_BYTES: usize = super::grpc::MAX_FRAME_BYTES as usize;
 
 /// tonic's default yield threshold: the encoder hands on its buffer past 32 KiB.
 const YIELD_THRESHOLD_BYTES: usize = 32 << 10;

@@ -24,7 +24,7 @@ use super::request::{job_from_proto, job_from_proto_cloud};
 use super::state::AppState;
 
 /// Largest HTTP/2 frame a client may send: 4 MiB holds a raw KITTI scan (2 MB) whole.
-const MAX_FRAME_BYTES: u32 = 4 << 20;
+pub(super) const MAX_FRAME_BYTES: u32 = 4 << 20;
 
 /// The KeypointDetector service.
 #[derive(Clone)]

@@ -119,14 +119,15 @@ async fn read_body(
 }
 
 /// Packed records of `layout`, parsed chunk by chunk as [`read_body`] would read them
-/// (the same limits), into the cloud `decode_cloud` gives the whole body.
+/// (the same limits), into the cloud `decode_cloud` gives the whole body; `declared` is the
+/// body's length where it is known and within the limit.
 async fn read_records(
     headers: &HeaderMap,
     body: Body,
     limits: &super::limits::Limits,
     layout: super::wire::Layout,
+    declared: Option<usize>,
 ) -> Result<crate::cloud::PointCloud, ServeError> {
-    let declared = declared_length(headers).filter(|&n| n <= limits.max_body_bytes);
     let mut reader = super::records::RecordReader::new(layout, limits.max_points, declared);
     read_chunks(headers, body, limits, |chunk| reader.push(chunk)).await?;
     reader.finish("body")
@@ -216,7 +217,7 @@ async fn detect_one(
             }
             // A length that is no whole number of records is often a file: the reader names
             // its format if the bytes open with its header.
-            let cloud = read_records(&parts.headers, body, limits, layout).await?;
+            let cloud = read_records(&parts.headers, body, limits, layout, declared).await?;
             (
                 None,
                 request::job_from_binary(limits, &served.info, &params, cloud)?,
