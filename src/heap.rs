@@ -30,6 +30,19 @@ pub fn keep_freed_blocks() -> bool {
     false
 }
 
+/// Hands the arenas' free pages back to the kernel (glibc's `malloc_trim`), where the allocator
+/// is glibc's; elsewhere it does nothing. Returns whether any memory was released.
+pub fn release_freed() -> bool {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    {
+        // SAFETY: malloc_trim only returns free pages of the allocator's own arenas to the
+        // kernel; live blocks are untouched.
+        unsafe { libc::malloc_trim(0) == 1 }
+    }
+    #[cfg(not(all(target_os = "linux", target_env = "gnu")))]
+    false
+}
+
 #[cfg(test)]
 mod tests {
     #[test]

@@ -2,6 +2,7 @@
 //! before the message is even read), or a fast refusal.
 
 use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, Ordering};
 
 use prometheus::IntGauge;
 use tokio::sync::{OwnedSemaphorePermit, Semaphore, TryAcquireError};
@@ -22,6 +23,8 @@ pub struct Admission {
     pace: Arc<Pace>,
     /// When an idle server last computed a request whose deadline looked too short anyway.
     last_probe: Arc<std::sync::Mutex<Option<Instant>>>,
+    /// Admissions so far, batches' growth included: whether any work came in between two looks.
+    admitted: Arc<AtomicU64>,
 }
 
 /// How often an idle server computes a request that looks too short anyway, so a fastest pace
@@ -80,6 +83,7 @@ impl Admission {
             in_flight,
             pace,
             last_probe: Arc::new(std::sync::Mutex::new(None)),
+            admitted: Arc::new(AtomicU64::new(0)),
         }
     }
 
@@ -185,17 +189,25 @@ impl Admission {
 
     fn raw(&self, clouds: usize) -> Result<OwnedSemaphorePermit, ServeError> {
         let n = u32::try_from(clouds).map_err(|_| ServeError::Overloaded { limit: self.limit })?;
-        self.semaphore
+        let permit = self
+            .semaphore
             .clone()
             .try_acquire_many_owned(n)
             .map_err(|e| match e {
                 TryAcquireError::NoPermits => ServeError::Overloaded { limit: self.limit },
                 TryAcquireError::Closed => ServeError::Unavailable("the server is shutting down"),
-            })
+            })?;
+        self.admitted.fetch_add(1, Ordering::Relaxed);
+        Ok(permit)
     }
 
     pub fn limit(&self) -> usize {
         self.limit
+    }
+
+    /// Admissions so far (a batch's growth counts as one more): it moves whenever work comes in.
+    pub fn admitted(&self) -> u64 {
+        self.admitted.load(Ordering::Relaxed)
     }
 
     /// Clouds admitted and not yet answered.

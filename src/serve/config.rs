@@ -175,6 +175,11 @@ pub struct ServeConfig {
     /// Seconds allowed after SIGTERM/SIGINT for queued and running requests to finish.
     #[arg(long, env = "USIP_DRAIN_TIMEOUT_S", default_value_t = 30)]
     pub drain_timeout_s: u64,
+    /// Seconds with no request, after work, before the server hands the heap memory it keeps
+    /// for the next detection back to the kernel (that detection then faults its scratch in
+    /// again, a few milliseconds); 0 = never.
+    #[arg(long, env = "USIP_TRIM_AFTER_IDLE_S", default_value_t = 30)]
+    pub trim_after_idle_s: u64,
 }
 
 impl ServeConfig {
@@ -190,6 +195,11 @@ impl ServeConfig {
 
     pub fn drain_timeout(&self) -> Duration {
         Duration::from_secs(self.drain_timeout_s)
+    }
+
+    /// None where the heap is never trimmed.
+    pub fn trim_after_idle(&self) -> Option<Duration> {
+        (self.trim_after_idle_s > 0).then(|| Duration::from_secs(self.trim_after_idle_s))
     }
 
     pub fn validate(&self) -> Result<(), ConfigError> {

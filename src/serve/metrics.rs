@@ -1,8 +1,8 @@
 //! Prometheus metrics, served as text on the HTTP port's `/metrics`.
 
 use prometheus::{
-    Encoder, Histogram, HistogramOpts, HistogramVec, IntCounterVec, IntGauge, IntGaugeVec, Opts,
-    Registry, TextEncoder, exponential_buckets,
+    Encoder, Histogram, HistogramOpts, HistogramVec, IntCounter, IntCounterVec, IntGauge,
+    IntGaugeVec, Opts, Registry, TextEncoder, exponential_buckets,
 };
 
 use crate::detect::StageTimings;
@@ -35,6 +35,8 @@ pub struct Metrics {
     pub model_info: IntGaugeVec,
     /// Bytes of each served model's weights (its weights file), labelled model.
     pub model_memory: IntGaugeVec,
+    /// Times the idle server handed its freed heap memory back to the kernel (`--trim-after-idle-s`).
+    pub heap_trims: IntCounter,
 }
 
 impl Default for Metrics {
@@ -92,6 +94,11 @@ impl Metrics {
             "Clouds admitted and not yet answered",
         )
         .expect("static metric");
+        let heap_trims = IntCounter::new(
+            "usip_heap_trims_total",
+            "Times the idle server handed its freed heap memory back to the kernel",
+        )
+        .expect("static metric");
         let queue_depth = IntGauge::new("usip_queue_depth", "Clouds waiting in the batch queue")
             .expect("static metric");
         let failures = IntCounterVec::new(
@@ -124,6 +131,7 @@ impl Metrics {
             Box::new(failures.clone()),
             Box::new(model_info.clone()),
             Box::new(model_memory.clone()),
+            Box::new(heap_trims.clone()),
         ] {
             registry.register(m).expect("metric names are unique");
         }
@@ -139,6 +147,7 @@ impl Metrics {
             failures,
             model_info,
             model_memory,
+            heap_trims,
         }
     }
 
@@ -295,6 +304,7 @@ mod tests {
             "usip_model_memory_bytes{model=\"test-echo\"} 0",
             "usip_requests_in_flight 0",
             "usip_queue_depth 0",
+            "usip_heap_trims_total 0",
         ] {
             assert!(text.contains(needle), "missing {needle} in\n{text}");
         }

@@ -16,6 +16,7 @@ pub mod gate;
 pub mod grpc;
 pub mod health;
 pub mod http;
+pub mod idle_trim;
 pub mod json;
 pub mod limits;
 pub mod linger;

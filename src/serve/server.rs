@@ -149,6 +149,14 @@ impl Server {
         ];
         tracing::info!(%grpc_addr, %http_addr, tls = tls.is_some(), models = ?state.models.names(), default = %state.default_model().info.name, version = %state.default_model().info.version, "listening");
         let warm_up = tokio::spawn(warm_up(state.clone()));
+        if let Some(idle) = config.trim_after_idle() {
+            tokio::spawn(super::idle_trim::run(
+                state.admission.clone(),
+                idle,
+                state.metrics.heap_trims.clone(),
+                state.stop.clone(),
+            ));
+        }
         Ok(Self {
             grpc_addr,
             http_addr,

@@ -78,8 +78,8 @@ async fn eight_concurrent_streams_each_get_their_own_answers() {
     assert_ne!(per_scan[0][0][0], per_scan[1][0][0], "scans differ");
 }
 
-/// `usip_requests_in_flight` from /metrics.
-async fn in_flight(server: &ServerProcess) -> Option<f64> {
+/// The unlabelled series `name` from /metrics.
+async fn metric(server: &ServerProcess, name: &str) -> Option<f64> {
     let text = reqwest::get(server.http_url("/metrics"))
         .await
         .ok()?
@@ -87,10 +87,15 @@ async fn in_flight(server: &ServerProcess) -> Option<f64> {
         .await
         .ok()?;
     text.lines()
-        .find_map(|l| l.strip_prefix("usip_requests_in_flight "))?
+        .find_map(|l| l.strip_prefix(name)?.strip_prefix(' '))?
         .trim()
         .parse()
         .ok()
+}
+
+/// `usip_requests_in_flight` from /metrics.
+async fn in_flight(server: &ServerProcess) -> Option<f64> {
+    metric(server, "usip_requests_in_flight").await
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -240,5 +245,88 @@ async fn a_slow_reader_does_not_make_the_server_buffer_without_bound() {
     assert!(
         growth_mib < MAX_GROWTH_MIB,
         "server RSS grew {growth_mib} MiB while the client read slowly"
+    );
+}
+
+/// Polls `usip_heap_trims_total` until it reaches `at_least` (20 s at most); returns it.
+async fn trims_reach(server: &ServerProcess, at_least: f64) -> f64 {
+    let t0 = Instant::now();
+    loop {
+        let n = metric(server, "usip_heap_trims_total").await.unwrap_or(0.0);
+        if n >= at_least || t0.elapsed() > Duration::from_secs(20) {
+            return n;
+        }
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn an_idle_server_hands_back_the_heap_it_kept() {
+    const STREAMS: usize = 8;
+    let seq = Arc::new(scans::simulated(4));
+    // 2 s: the server looks once a second, so its trim comes at least 1 s after the work ends,
+    // after the busy RSS below is read
+    let server = ServerProcess::start(&["--trim-after-idle-s", "2"]).await;
+    // the start-up (model loading, warm-up) counts as work, so one trim comes first
+    assert_eq!(
+        trims_reach(&server, 1.0).await,
+        1.0,
+        "the trim after start-up"
+    );
+    let tasks: Vec<_> = (0..STREAMS)
+        .map(|s| {
+            let (seq, url) = (seq.clone(), server.grpc_url());
+            tokio::spawn(async move {
+                let channel = Channel::from_shared(url).unwrap().connect().await;
+                let mut client = KeypointDetectorClient::new(channel.expect("gRPC connects"));
+                let requests: Vec<pb::DetectRequest> = (0..seq.scans.len())
+                    .map(|k| request(&format!("s{s}-{k}"), &seq.scans[k], &options(k, 64)))
+                    .collect();
+                let mut rx = client
+                    .detect_stream(tokio_stream::iter(requests))
+                    .await
+                    .expect("DetectStream opens")
+                    .into_inner();
+                let mut answered = 0;
+                while let Some(r) = rx.message().await.expect("stream stays healthy") {
+                    assert!(r.error.is_none(), "{:?}", r.error);
+                    answered += 1;
+                }
+                answered
+            })
+        })
+        .collect();
+    for t in tasks {
+        assert_eq!(t.await.unwrap(), seq.scans.len());
+    }
+    let busy = server.rss_kib().expect("VmRSS of the server");
+    // no trim while the work went on, one once it has been idle
+    assert_eq!(
+        metric(&server, "usip_heap_trims_total").await,
+        Some(1.0),
+        "trimmed during the work"
+    );
+    assert_eq!(
+        trims_reach(&server, 2.0).await,
+        2.0,
+        "the trim after the work"
+    );
+    let idle = server.rss_kib().expect("VmRSS of the server");
+    println!(
+        "idle trim: server RSS {} MiB after {STREAMS} streams of {} scans, {} MiB once trimmed",
+        busy / 1024,
+        seq.scans.len(),
+        idle / 1024
+    );
+    assert!(
+        idle < busy,
+        "RSS {idle} KiB after the idle trim, {busy} KiB before it"
+    );
+    // nothing more to give back without new work
+    tokio::time::sleep(Duration::from_secs(2)).await;
+    assert_eq!(
+        metric(&server, "usip_heap_trims_total").await,
+        Some(2.0),
+        "trimmed again with no work in between"
     );
 }
