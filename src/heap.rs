@@ -3,8 +3,8 @@
 //! glibc serves blocks over its mmap threshold with fresh mappings and unmaps them when freed,
 //! and trims its arenas' tops, so the next request faults every page in again and the kernel
 //! clears each: in `usip serve` the voxel grid took 4.6-5.8 ms a raw scan against 2.8-2.9 ms
-//! with the blocks kept (`docs/performance.md`). Keeping freed memory in the arenas costs no
-//! more than the peak they already reached.
+//! with the blocks kept (`docs/performance.md`). Kept blocks fragment under open streams, to well
+//! over the live data ("Memory" there); an idle server hands them back (`serve::idle_trim`).
 
 /// The largest mmap threshold glibc accepts on 64-bit targets (its `DEFAULT_MMAP_THRESHOLD_MAX`).
 #[cfg(all(target_os = "linux", target_env = "gnu"))]

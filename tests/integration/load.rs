@@ -25,6 +25,23 @@ fn options(k: usize, count: usize) -> DetectOptions {
     }
 }
 
+/// Sends `requests` over one DetectStream of a client of its own, on its own connection, and
+/// returns every answer.
+async fn stream_alone(url: String, requests: Vec<pb::DetectRequest>) -> Vec<pb::DetectResponse> {
+    let channel = Channel::from_shared(url).unwrap().connect().await;
+    let mut client = KeypointDetectorClient::new(channel.expect("gRPC connects"));
+    let mut rx = client
+        .detect_stream(tokio_stream::iter(requests))
+        .await
+        .expect("DetectStream opens")
+        .into_inner();
+    let mut out = Vec::new();
+    while let Some(r) = rx.message().await.expect("stream stays healthy") {
+        out.push(r);
+    }
+    out
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn eight_concurrent_streams_each_get_their_own_answers() {
     const STREAMS: usize = 8;
@@ -37,25 +54,13 @@ async fn eight_concurrent_streams_each_get_their_own_answers() {
         .map(|s| {
             let seq = seq.clone();
             let url = server.grpc_url();
-            // each stream a client of its own, on its own connection
             tokio::spawn(async move {
-                let channel = Channel::from_shared(url).unwrap().connect().await;
-                let mut client = KeypointDetectorClient::new(channel.expect("gRPC connects"));
                 let order: Vec<usize> = (0..n).map(|j| (s + j) % n).collect();
                 let requests: Vec<pb::DetectRequest> = order
                     .iter()
                     .map(|&k| request(&format!("s{s}-{k}"), &seq.scans[k], &options(k, 32)))
                     .collect();
-                let mut rx = client
-                    .detect_stream(tokio_stream::iter(requests))
-                    .await
-                    .expect("DetectStream opens")
-                    .into_inner();
-                let mut out = Vec::new();
-                while let Some(r) = rx.message().await.expect("stream stays healthy") {
-                    out.push(r);
-                }
-                (order, out)
+                (order, stream_alone(url, requests).await)
             })
         })
         .collect();
@@ -277,22 +282,14 @@ async fn an_idle_server_hands_back_the_heap_it_kept() {
         .map(|s| {
             let (seq, url) = (seq.clone(), server.grpc_url());
             tokio::spawn(async move {
-                let channel = Channel::from_shared(url).unwrap().connect().await;
-                let mut client = KeypointDetectorClient::new(channel.expect("gRPC connects"));
                 let requests: Vec<pb::DetectRequest> = (0..seq.scans.len())
                     .map(|k| request(&format!("s{s}-{k}"), &seq.scans[k], &options(k, 64)))
                     .collect();
-                let mut rx = client
-                    .detect_stream(tokio_stream::iter(requests))
-                    .await
-                    .expect("DetectStream opens")
-                    .into_inner();
-                let mut answered = 0;
-                while let Some(r) = rx.message().await.expect("stream stays healthy") {
+                let answers = stream_alone(url, requests).await;
+                for r in &answers {
                     assert!(r.error.is_none(), "{:?}", r.error);
-                    answered += 1;
                 }
-                answered
+                answers.len()
             })
         })
         .collect();
