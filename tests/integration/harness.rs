@@ -12,6 +12,7 @@ use tonic_health::pb::HealthCheckRequest;
 use tonic_health::pb::health_check_response::ServingStatus;
 use tonic_health::pb::health_client::HealthClient;
 use usip::serve::health::SERVICE_NAME;
+use usip::serve::proto as pb;
 use usip::serve::proto::keypoint_detector_client::KeypointDetectorClient;
 
 /// Longest wait for the server to bind and then report SERVING (a loaded CI machine is slow).
@@ -155,7 +156,26 @@ impl ServerProcess {
     pub async fn client(&self) -> KeypointDetectorClient<Channel> {
         KeypointDetectorClient::new(self.channel().await).max_decoding_message_size(64 << 20)
     }
+}
 
+/// Sends `requests` over one DetectStream of `client` and returns every answer.
+pub async fn stream_all(
+    mut client: KeypointDetectorClient<Channel>,
+    requests: Vec<pb::DetectRequest>,
+) -> Vec<pb::DetectResponse> {
+    let mut rx = client
+        .detect_stream(tokio_stream::iter(requests))
+        .await
+        .expect("DetectStream opens")
+        .into_inner();
+    let mut out = Vec::new();
+    while let Some(r) = rx.message().await.expect("stream stays healthy") {
+        out.push(r);
+    }
+    out
+}
+
+impl ServerProcess {
     /// The gRPC health status of the detector service, or None when the call fails.
     pub async fn health(&self) -> Option<i32> {
         let channel = Channel::from_shared(self.grpc_url())

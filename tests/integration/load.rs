@@ -14,7 +14,7 @@ use usip::serve::proto as pb;
 use usip::serve::proto::keypoint_detector_client::KeypointDetectorClient;
 
 use super::checks::{Kp, assert_same, from_pb};
-use super::harness::{ServerProcess, rss_kib};
+use super::harness::{ServerProcess, rss_kib, stream_all};
 use super::scans::{self, request};
 
 fn options(k: usize, count: usize) -> DetectOptions {
@@ -25,23 +25,6 @@ fn options(k: usize, count: usize) -> DetectOptions {
     }
 }
 
-/// Sends `requests` over one DetectStream of a client of its own, on its own connection, and
-/// returns every answer.
-async fn stream_alone(url: String, requests: Vec<pb::DetectRequest>) -> Vec<pb::DetectResponse> {
-    let channel = Channel::from_shared(url).unwrap().connect().await;
-    let mut client = KeypointDetectorClient::new(channel.expect("gRPC connects"));
-    let mut rx = client
-        .detect_stream(tokio_stream::iter(requests))
-        .await
-        .expect("DetectStream opens")
-        .into_inner();
-    let mut out = Vec::new();
-    while let Some(r) = rx.message().await.expect("stream stays healthy") {
-        out.push(r);
-    }
-    out
-}
-
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn eight_concurrent_streams_each_get_their_own_answers() {
     const STREAMS: usize = 8;
@@ -50,20 +33,20 @@ async fn eight_concurrent_streams_each_get_their_own_answers() {
     let server = ServerProcess::start(&[]).await;
     // stream s sends the scans rotated by s, so answers delivered to the wrong stream or
     // slot would not match the same scan's answer elsewhere
-    let tasks: Vec<_> = (0..STREAMS)
-        .map(|s| {
-            let seq = seq.clone();
-            let url = server.grpc_url();
-            tokio::spawn(async move {
-                let order: Vec<usize> = (0..n).map(|j| (s + j) % n).collect();
-                let requests: Vec<pb::DetectRequest> = order
-                    .iter()
-                    .map(|&k| request(&format!("s{s}-{k}"), &seq.scans[k], &options(k, 32)))
-                    .collect();
-                (order, stream_alone(url, requests).await)
-            })
-        })
-        .collect();
+    let mut tasks = Vec::new();
+    for s in 0..STREAMS {
+        let seq = seq.clone();
+        // each stream a client of its own, on its own connection
+        let client = server.client().await;
+        tasks.push(tokio::spawn(async move {
+            let order: Vec<usize> = (0..n).map(|j| (s + j) % n).collect();
+            let requests: Vec<pb::DetectRequest> = order
+                .iter()
+                .map(|&k| request(&format!("s{s}-{k}"), &seq.scans[k], &options(k, 32)))
+                .collect();
+            (order, stream_all(client, requests).await)
+        }));
+    }
     let mut per_scan: Vec<Vec<Vec<Kp>>> = vec![Vec::new(); n];
     for (s, t) in tasks.into_iter().enumerate() {
         let (order, out) = t.await.expect("stream task");
@@ -278,21 +261,20 @@ async fn an_idle_server_hands_back_the_heap_it_kept() {
         1.0,
         "the trim after start-up"
     );
-    let tasks: Vec<_> = (0..STREAMS)
-        .map(|s| {
-            let (seq, url) = (seq.clone(), server.grpc_url());
-            tokio::spawn(async move {
-                let requests: Vec<pb::DetectRequest> = (0..seq.scans.len())
-                    .map(|k| request(&format!("s{s}-{k}"), &seq.scans[k], &options(k, 64)))
-                    .collect();
-                let answers = stream_alone(url, requests).await;
-                for r in &answers {
-                    assert!(r.error.is_none(), "{:?}", r.error);
-                }
-                answers.len()
-            })
-        })
-        .collect();
+    let mut tasks = Vec::new();
+    for s in 0..STREAMS {
+        let (seq, client) = (seq.clone(), server.client().await);
+        tasks.push(tokio::spawn(async move {
+            let requests: Vec<pb::DetectRequest> = (0..seq.scans.len())
+                .map(|k| request(&format!("s{s}-{k}"), &seq.scans[k], &options(k, 64)))
+                .collect();
+            let answers = stream_all(client, requests).await;
+            for r in &answers {
+                assert!(r.error.is_none(), "{:?}", r.error);
+            }
+            answers.len()
+        }));
+    }
     for t in tasks {
         assert_eq!(t.await.unwrap(), seq.scans.len());
     }

@@ -9,7 +9,7 @@ use usip::serve::proto as pb;
 use super::checks::{
     Kp, assert_same, distances_to_cloud, from_detect, from_pb, mean_repeatability, positions,
 };
-use super::harness::ServerProcess;
+use super::harness::{ServerProcess, stream_all};
 use super::scans::{self, Sequence, in_process_detector, request};
 
 /// Every keypoint within this distance of the nearest raw point of its scan: the shipped
@@ -63,17 +63,7 @@ async fn stream_and_check(server: &ServerProcess, seq: &Sequence) -> f64 {
         .map(|(id, k, o)| request(id, &seq.scans[*k], o))
         .collect();
     let t1 = Instant::now();
-    let mut responses = server
-        .client()
-        .await
-        .detect_stream(tokio_stream::iter(requests))
-        .await
-        .expect("DetectStream opens")
-        .into_inner();
-    let mut got = Vec::new();
-    while let Some(r) = responses.message().await.expect("stream stays healthy") {
-        got.push(r);
-    }
+    let got = stream_all(server.client().await, requests).await;
     println!(
         "{}: {} responses streamed in {:.2} s",
         seq.name,
